@@ -1,0 +1,103 @@
+"""The ``fleet-sim`` command line.
+
+Exit status: 0 on success, 2 for bad input (one line on stderr naming the file and
+key), 1 for an internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import InputError
+
+__all__ = ["main"]
+
+
+def _design(args) -> int:
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    result = {"scenario": scenario.name,
+              "axes": {name: spec.design.summary() for name, spec in scenario.axes.items()}}
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(_design_table(scenario))
+    if args.plot:
+        from .plots import plot_design
+
+        names = [n for n, s in scenario.axes.items() if s.model.n == 2]
+        if not names:
+            raise InputError("--plot draws 2-state axes; this scenario has none", file=args.scenario)
+        plot_design([scenario.axes[n] for n in names], args.plot)
+        print(f"plot written to {args.plot}")
+    return 0
+
+
+def _design_table(scenario) -> str:
+    rows = [("axis", "n", "v_max", "t_max s", "t_off* s", "t_max used", "t_off used", "duty", "feedback")]
+    for name, spec in scenario.axes.items():
+        s = spec.design.summary()
+        m = s["margins"]
+        fmt = lambda v: "-" if v is None else f"{v:.4f}"  # noqa: E731
+        rows.append((name, str(s["n"]), f"{s['v_max']:.4g}", fmt(s["t_max"]), fmt(s["t_off"]),
+                     fmt(m["t_max_used"]), fmt(m["t_off_used"]), f"{s['duty']:.3f}",
+                     "needed" if s["feedback_needed"] else "never again"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
+             for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    ch = scenario.channel
+    lines.append("")
+    lines.append(f"margins for feedback at {ch.sample_rate:g} Hz, latency {ch.latency:g} s, "
+                 f"{scenario.policy.lost_frames} lost frame(s), arrival tolerance "
+                 f"{scenario.policy.arrival_tolerance:g}")
+    lines.append("duty = t_max used / (t_max used + t_off used): worst-case fraction of time the link is on")
+    return "\n".join(lines)
+
+
+def _run(args) -> int:
+    from .runner import run_scenario
+
+    return run_scenario(args.scenario, out=args.out, seed=args.seed, tlog=args.tlog,
+                        progress=not args.quiet)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("design", help="offline design of every axis model of a scenario")
+    p.add_argument("scenario", help="scenario file (TOML)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--plot", metavar="FILE.png", help="draw W, S*, the switching curve and A_D(t_off)")
+    p.set_defaults(func=_design)
+
+    p = sub.add_parser("run", help="simulate a scenario and write its report")
+    p.add_argument("scenario", help="scenario file (TOML)")
+    p.add_argument("--out", default=None, help="output folder (default: out/NAME)")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--tlog", default=None, help="write every MAVLink frame to this .tlog file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except InputError as exc:
+        print(f"fleet-sim: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fleet-sim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

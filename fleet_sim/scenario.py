@@ -1,0 +1,352 @@
+"""Scenario files (TOML) -> validated, frozen objects.
+
+Every error names the file and the dotted key path and says what is expected;
+unknown keys are refused. See the README for the full list of keys.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from policies.model import AxisModel, ModelError
+from policies.sets import Design, Sampling, design
+
+from .errors import InputError
+from .tables import Table, as_array
+
+__all__ = [
+    "AxisSpec",
+    "FleetSpec",
+    "ChannelSpec",
+    "PolicySpec",
+    "EnergySpec",
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+    "read_toml",
+    "set_dotted",
+    "COMPONENTS",
+    "POLICIES",
+    "WIND_KINDS",
+]
+
+COMPONENTS = ("north", "east", "down", "none")
+"""Direction of an axis in the local NED frame ("none": not driven by wind, e.g. yaw)."""
+
+POLICIES = ("intermittent", "continuous", "periodic", "event-triggered")
+SCHEDULERS = ("edf", "round-robin", "tdma", "fifo")
+WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
+
+
+@dataclass(frozen=True, eq=False)
+class AxisSpec:
+    """One axis model of the scenario.
+
+    Attributes
+    ----------
+    name : str
+        Its key in ``[axes]``.
+    model : AxisModel
+    component : str
+        NED direction of the axis (one of :data:`COMPONENTS`): which wind
+        component drives it and which MAVLink fields carry it.
+    drag : float
+        Linear drag ``k/m`` (1/s) turning wind velocity into acceleration,
+        ``d = drag * v_wind``.
+    design : Design
+        Offline design with the scenario's sampling margins.
+    """
+
+    name: str
+    model: AxisModel
+    component: str
+    drag: float
+    design: Design
+
+
+@dataclass(frozen=True, eq=False)
+class FleetSpec:
+    """The fleet: ``drones`` drones, each carrying ``axes``.
+
+    ``initial_state`` maps an axis name to an array of shape (drones, n), or to
+    the string ``"random"`` (uniform inside that axis's ``S*``, drawn from the
+    scenario seed).
+    """
+
+    drones: int
+    axes: tuple[str, ...]
+    initial_state: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """Feedback channel.
+
+    Attributes
+    ----------
+    sample_rate : float
+        Feedback samples per second while a drone's link is on (Hz).
+    latency : float
+        One-way latency of a frame (s).
+    bitrate : float or None
+        Air bitrate (bit/s); ``None`` for an unconstrained channel.
+    """
+
+    sample_rate: float
+    latency: float
+    bitrate: float | None = None
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """Feedback policy and its parameters.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`POLICIES`.
+    arrival_tolerance : float
+        Extra arrival-ball radius (state units) for the robust off-time.
+    lost_frames : int
+        Consecutive lost samples the margins allow for.
+    on_time, off_time : float
+        ``periodic``: fixed link-on and link-off durations (s).
+    threshold : float
+        ``event-triggered``: the drone asks for feedback when its state estimate
+        leaves ``threshold * W`` (fraction of the safe region's gauge).
+    """
+
+    kind: str = "intermittent"
+    arrival_tolerance: float = 0.0
+    lost_frames: int = 0
+    on_time: float | None = None
+    off_time: float | None = None
+    threshold: float = 0.5
+
+
+@dataclass(frozen=True)
+class EnergySpec:
+    """Radio power draw (W) used for the energy figures.
+
+    Defaults: an RFD900-class 1 W telemetry radio draws about 800 mA at 5 V when
+    transmitting (``tx_power = 4.0`` W, REFERENCES.md); receiving is taken as
+    ``rx_power = 0.5`` W (about 100 mA at 5 V, an assumption: set it from your
+    radio's datasheet).
+    """
+
+    tx_power: float = 4.0
+    rx_power: float = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario. ``source`` keeps the parsed TOML for records."""
+
+    name: str
+    duration: float
+    dt: float
+    seed: int
+    axes: Mapping[str, AxisSpec]
+    fleet: FleetSpec
+    wind: Mapping[str, Any]
+    channel: ChannelSpec
+    scheduler: str
+    policy: PolicySpec
+    energy: EnergySpec
+    file: str | None = None
+    source: Mapping[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+
+# ----------------------------------------------------------------------------
+def read_toml(path: str | Path) -> dict:
+    """Parse a TOML file; a syntax error or a missing file is an :class:`InputError`."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise InputError("no such file", file=str(path)) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, not a scenario file", file=str(path)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"not valid TOML: {exc}", file=str(path)) from None
+
+
+def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read, override (dotted keys -> values) and validate a scenario file."""
+    data = read_toml(path)
+    for key, value in (overrides or {}).items():
+        set_dotted(data, key, value, file=str(path))
+    return parse_scenario(data, file=str(path))
+
+
+def set_dotted(data: dict, key: str, value: Any, *, file: str | None = None) -> None:
+    """Set ``data["a"]["b"] = value`` for ``key = "a.b"`` (creating tables)."""
+    parts = key.split(".")
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise InputError(f"cannot set {key}: {'.'.join(parts[:i + 1])} is not a table", file=file, key=key)
+    node[parts[-1]] = copy.deepcopy(value)
+
+
+def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scenario:
+    """Validate a parsed scenario (see module docstring)."""
+    top = Table(data, "", file)
+    name = top.string("name", Path(file).stem if file else "scenario")
+    duration = top.number("duration", unit="s", positive=True)
+    dt = top.number("dt", unit="s", positive=True)
+    if dt > duration:
+        raise top.error("dt", f"must not exceed duration ({duration:g} s), got {dt:g}")
+    seed = top.integer("seed", 0, minimum=0)
+
+    channel = _channel(top.sub("channel", {}), dt)
+    policy = _policy(top.sub("policy", {}))
+    sampling = Sampling(
+        period=1.0 / channel.sample_rate,
+        latency=channel.latency,
+        arrival_tolerance=policy.arrival_tolerance,
+        lost_frames=policy.lost_frames,
+    )
+    axes_table = top.sub("axes")
+    if not axes_table.names():
+        raise axes_table.error(None, "needs at least one axis model, e.g. [axes.x]")
+    axes = {n: _axis(axes_table.sub(n), n, sampling) for n in axes_table.names()}
+    fleet = _fleet(top.sub("fleet"), axes)
+    wind = _wind(top.sub("wind", {}), dt, file)
+    scheduler_table = top.sub("scheduler", {})
+    scheduler = scheduler_table.choice("kind", SCHEDULERS, "edf")
+    scheduler_table.finish()
+    energy_table = top.sub("energy", {})
+    energy = EnergySpec(
+        tx_power=energy_table.number("tx_power", EnergySpec.tx_power, unit="W", minimum=0),
+        rx_power=energy_table.number("rx_power", EnergySpec.rx_power, unit="W", minimum=0),
+    )
+    energy_table.finish()
+    top.finish()
+    if policy.kind == "periodic" and (policy.on_time is None or policy.off_time is None):
+        raise InputError("policy 'periodic' needs on_time and off_time (s)", file=file, key="policy.on_time")
+    if wind.get("model") == "worst-case" and policy.kind not in ("intermittent", "continuous"):
+        raise InputError(
+            "the worst-case wind is the adversary of the min-max feedback; use it with the "
+            "intermittent or continuous policy",
+            file=file, key="wind.model",
+        )
+    return Scenario(name, duration, dt, seed, axes, fleet, wind, channel, scheduler, policy, energy,
+                    file, dict(data))
+
+
+def _channel(t: Table, dt: float) -> ChannelSpec:
+    sample_rate = t.number("sample_rate", 50.0, unit="Hz", positive=True)
+    if 1.0 / sample_rate < dt * (1 - 1e-9):
+        raise t.error("sample_rate", f"sample period 1/{sample_rate:g} s is shorter than dt = {dt:g} s")
+    latency = t.number("latency", 0.0, unit="s", minimum=0)
+    bitrate = t.number("bitrate", None, unit="bit/s", positive=True) if "bitrate" in t else None
+    if bitrate is not None:
+        raise t.error(
+            "bitrate",
+            "a constrained shared channel (bitrate, scheduler) is not available in this version; "
+            "omit bitrate for an unconstrained channel",
+        )
+    t.finish()
+    return ChannelSpec(sample_rate, latency, bitrate)
+
+
+def _policy(t: Table) -> PolicySpec:
+    kind = t.choice("kind", POLICIES, "intermittent")
+    spec = PolicySpec(
+        kind=kind,
+        arrival_tolerance=t.number("arrival_tolerance", 0.0, minimum=0),
+        lost_frames=t.integer("lost_frames", 0, minimum=0),
+        on_time=t.number("on_time", None, unit="s", positive=True) if kind == "periodic" else None,
+        off_time=t.number("off_time", None, unit="s", positive=True) if kind == "periodic" else None,
+        threshold=t.number("threshold", 0.5, positive=True, maximum=1.0) if kind == "event-triggered" else 0.5,
+    )
+    t.finish(f"for policy '{kind}'")
+    return spec
+
+
+def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
+    A = t.array("A", shape=(None, None))
+    n = A.shape[0]
+    B = t.array("B", shape=(n,)) if A.shape[0] == A.shape[1] else t.array("B")
+    region = {k: t.raw(k) for k in ("alpha", "scales", "limits") if k in t}
+    try:
+        model = AxisModel.build(A, B, t.raw("umax"), t.raw("dmax"), **region)
+    except ModelError as exc:
+        raise t.error(exc.key, exc.message) from None
+    component = t.choice("component", COMPONENTS, "none")
+    default_drag = max(-float(A[-1, -1]), 0.0)
+    drag = t.number("drag", default_drag, unit="1/s", minimum=0)
+    t.finish()
+    try:
+        axis_design = design(model, sampling)
+    except ModelError as exc:
+        key = exc.key
+        if key == "sample_rate":
+            raise InputError(exc.message, file=t.file, key="channel.sample_rate") from None
+        raise t.error(key, exc.message) from None
+    return AxisSpec(name, model, component, drag, axis_design)
+
+
+def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
+    drones = t.integer("drones", minimum=1)
+    names = t.raw("axes", list(axes))
+    if not isinstance(names, list) or not names or not all(isinstance(a, str) for a in names):
+        raise t.error("axes", f"must be a non-empty list of axis names from [axes]: {', '.join(axes)}")
+    for a in names:
+        if a not in axes:
+            raise t.error("axes", f"unknown axis model {a!r}; defined in [axes]: {', '.join(axes)}")
+    if len(set(names)) != len(names):
+        raise t.error("axes", "lists an axis model twice")
+    init_t = t.sub("initial_state", {})
+    initial: dict[str, Any] = {}
+    for a in init_t.names():
+        if a not in names:
+            init_t.raw(a)
+            raise init_t.error(a, f"is not an axis of the fleet ({', '.join(names)})")
+        value = init_t.raw(a)
+        n = axes[a].model.n
+        if value in ("origin", "random"):
+            initial[a] = value
+            continue
+        fail = lambda msg, a=a: init_t.error(a, msg)  # noqa: E731
+        arr = as_array(value, None, fail, "state units")
+        if arr.shape == (n,):
+            arr = np.broadcast_to(arr, (drones, n)).copy()
+        elif arr.shape != (drones, n):
+            raise fail(f'must be a list of {n} numbers, a list of {drones} such lists, "origin" or '
+                       f'"random"; got shape {arr.shape}')
+        arr.setflags(write=False)
+        initial[a] = arr
+    init_t.finish()
+    t.finish()
+    return FleetSpec(drones, tuple(names), initial)
+
+
+def _wind(t: Table, dt: float, file: str | None) -> dict:
+    from .wind import wind_config
+
+    table = dict(t.data)
+    model = table.get("model", "none")
+    t.raw("model", "none")
+    if model == "worst-case":
+        t.finish("for wind model 'worst-case' (it takes no parameters)")
+        return {"model": "worst-case"}
+    try:
+        wind_config({"model": model, **{k: v for k, v in table.items() if k != "model"}}, dt=dt)
+    except InputError as exc:
+        raise InputError(exc.message, file=file, key=exc.key) from None
+    table.setdefault("model", model)
+    return table

@@ -1,0 +1,758 @@
+"""Wind velocity generators: one protocol, vectorised over the fleet.
+
+Every model returns the wind velocity at every drone as an array of shape
+``(drones, 3)`` in m/s, NED frame (north, east, down). The engine owns the clock
+and calls :meth:`WindModel.sample` once per step at ``t = k*dt``; the random models
+hold their state between calls and draw from the ``numpy.random.Generator`` they
+were given (never from the global random state).
+
+Build a model from the scenario's ``[wind]`` table with :func:`make_wind`; read its
+validated parameters back from ``model.config`` (a frozen dataclass). The model
+``worst-case`` depends on the control policy and is dispatched by the caller before
+:func:`make_wind` is reached.
+
+Models (``model = ...``) and their keys:
+
+``none``
+    Zero wind. No other keys.
+``constant``
+    ``velocity`` [vn, ve, vd] (m/s, default [0, 0, 0]).
+``uniform``
+    ``bound`` (m/s, scalar or 3-list, default 1.0), ``mean`` (3-list m/s, default 0),
+    ``hold`` (s, default 0.1, must be >= dt).
+``dryden``
+    ``mean`` (3-list m/s, default 0), ``altitude`` (m, default 10),
+    ``intensity`` ("light" | "moderate" | "severe") or ``w20`` (m/s), not both
+    (default "light"), ``advection_speed`` (m/s, default 1.0).
+``gust``
+    ``amplitude`` (3-list m/s, required), ``length`` (m, default 30), ``speed``
+    (m/s, default 5), ``start`` (s, default 0), ``period`` (s, default none: one
+    gust), ``hold`` (s, default 0, only with ``period``), ``mean`` (3-list m/s,
+    default 0), ``stagger`` (s, default 0).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from numbers import Real
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+import scipy.linalg
+
+from fleet_sim.errors import InputError
+
+__all__ = [
+    "WIND_MODELS",
+    "WindModel",
+    "WindConfig",
+    "NoWindConfig",
+    "ConstantWindConfig",
+    "UniformWindConfig",
+    "DrydenConfig",
+    "GustConfig",
+    "NoWind",
+    "ConstantWind",
+    "UniformWind",
+    "DrydenWind",
+    "GustWind",
+    "wind_config",
+    "make_wind",
+]
+
+FT = 0.3048
+"""One foot in metres."""
+KT = 1852.0 / 3600.0
+"""One knot in m/s."""
+
+W20_KT = {"light": 15.0, "moderate": 30.0, "severe": 45.0}
+"""Wind speed at 20 ft (kt) for each MIL-F-8785C turbulence intensity."""
+
+H_MIN_FT = 10.0
+H_MAX_FT = 1000.0
+"""Altitude range (ft) of the MIL-F-8785C low-altitude model; altitudes are clamped to it."""
+
+SCENARIO_ONLY_MODELS = ("worst-case",)
+"""Wind models valid in a scenario but dispatched by the caller, not by make_wind."""
+
+
+@runtime_checkable
+class WindModel(Protocol):
+    """What the engine needs from a wind model."""
+
+    def sample(self, t: float) -> np.ndarray:
+        """Wind velocity at time t (s) at every drone, m/s, NED frame, shape (drones, 3).
+
+        The engine owns the clock and calls this once per step at t = k*dt,
+        k = 0, 1, 2, ... in order.
+        """
+        ...
+
+
+# --------------------------------------------------------------------------------------
+# Validation of the [wind] table
+
+
+def _err(key: str, message: str) -> InputError:
+    return InputError(message, key=f"wind.{key}")
+
+
+def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], model: str) -> None:
+    for key in table:
+        if key not in allowed:
+            expected = ", ".join(allowed)
+            raise _err(str(key), f"unknown key for wind model '{model}'; expected one of: {expected}")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def _number(
+    table: Mapping[str, Any],
+    key: str,
+    default: float | None,
+    unit: str,
+    *,
+    positive: bool = False,
+) -> float:
+    """A finite number >= 0 (> 0 if ``positive``) from ``table[key]``, or ``default``."""
+    if key not in table:
+        if default is None:
+            raise _err(key, f"missing; expected a number ({unit})")
+        return float(default)
+    value = table[key]
+    bound = "> 0" if positive else ">= 0"
+    if not _is_number(value):
+        raise _err(key, f"expected a number {bound} ({unit}), got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or value < 0 or (positive and value == 0):
+        raise _err(key, f"expected a finite number {bound} ({unit}), got {value!r}")
+    return value
+
+
+def _vector3(table: Mapping[str, Any], key: str, default: tuple[float, float, float] | None,
+             unit: str = "m/s") -> tuple[float, float, float]:
+    """A 3-list [north, east, down] of finite numbers from ``table[key]``, or ``default``."""
+    expected = f"a list of 3 numbers [north, east, down] ({unit})"
+    if key not in table:
+        if default is None:
+            raise _err(key, f"missing; expected {expected}")
+        return default
+    value = table[key]
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        raise _err(key, f"expected {expected}, got {value!r}")
+    if len(value) != 3:
+        raise _err(key, f"expected {expected}, got {len(value)} items")
+    if not all(_is_number(v) and math.isfinite(v) for v in value):
+        raise _err(key, f"expected {expected} of finite numbers, got {value!r}")
+    return tuple(float(v) for v in value)  # type: ignore[return-value]
+
+
+def _bound3(table: Mapping[str, Any], key: str, default: float) -> tuple[float, float, float]:
+    """A non-negative bound (m/s): a scalar for all components or a 3-list."""
+    value = table.get(key, default)
+    if _is_number(value):
+        b = _number({key: value}, key, None, "m/s")
+        return (b, b, b)
+    b3 = _vector3({key: value}, key, None)
+    if any(v < 0 for v in b3):
+        raise _err(key, f"expected bounds >= 0 (m/s), got {list(b3)}")
+    return b3
+
+
+def _choice(table: Mapping[str, Any], key: str, choices: tuple[str, ...]) -> str:
+    value = table[key]
+    if value not in choices:
+        raise _err(key, f"expected one of: {', '.join(choices)}; got {value!r}")
+    return value
+
+
+# --------------------------------------------------------------------------------------
+# Configurations (frozen; validated from the [wind] table by ``from_table``)
+
+
+@dataclass(frozen=True)
+class NoWindConfig:
+    """Zero wind. Keys: ``model`` only."""
+
+    name: ClassVar[str] = "none"
+    keys: ClassVar[tuple[str, ...]] = ("model",)
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "NoWindConfig":
+        _check_keys(table, cls.keys, cls.name)
+        return cls()
+
+
+@dataclass(frozen=True)
+class ConstantWindConfig:
+    """Constant wind, the same at every drone.
+
+    Attributes
+    ----------
+    velocity : tuple of 3 float
+        Wind velocity [vn, ve, vd], m/s, NED. Key ``velocity``, default [0, 0, 0].
+    """
+
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    name: ClassVar[str] = "constant"
+    keys: ClassVar[tuple[str, ...]] = ("model", "velocity")
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "ConstantWindConfig":
+        _check_keys(table, cls.keys, cls.name)
+        return cls(velocity=_vector3(table, "velocity", cls.velocity))
+
+
+@dataclass(frozen=True)
+class UniformWindConfig:
+    """Bounded random wind, piecewise constant in time, independent per drone.
+
+    Each component is ``mean + U(-bound, +bound)``, redrawn at every multiple of
+    ``hold`` seconds.
+
+    Attributes
+    ----------
+    bound : tuple of 3 float
+        Half-width of the uniform distribution per NED component, m/s. Key ``bound``
+        (a scalar for all three components, or a 3-list), default 1.0.
+    mean : tuple of 3 float
+        Mean wind [vn, ve, vd], m/s. Key ``mean``, default [0, 0, 0].
+    hold : float
+        Time each draw is held, s; values change at t = j*hold. Key ``hold``,
+        default 0.1; must be >= dt.
+    """
+
+    bound: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    hold: float = 0.1
+
+    name: ClassVar[str] = "uniform"
+    keys: ClassVar[tuple[str, ...]] = ("model", "bound", "mean", "hold")
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "UniformWindConfig":
+        _check_keys(table, cls.keys, cls.name)
+        hold = _number(table, "hold", cls.hold, "s", positive=True)
+        if hold < dt * (1 - 1e-12):
+            raise _err("hold", f"must be >= the simulation step dt = {dt} s, got {hold} s")
+        return cls(bound=_bound3(table, "bound", 1.0), mean=_vector3(table, "mean", cls.mean),
+                   hold=hold)
+
+
+@dataclass(frozen=True)
+class DrydenConfig:
+    """MIL-F-8785C low-altitude Dryden turbulence on top of a mean wind.
+
+    Attributes
+    ----------
+    mean : tuple of 3 float
+        Mean wind [vn, ve, vd], m/s, NED. Key ``mean``, default [0, 0, 0].
+    altitude : float
+        Altitude above ground, m. Key ``altitude``, default 10. The formulas use
+        feet, clamped to the low-altitude model's range 10-1000 ft (3.05-304.8 m).
+    intensity : str or None
+        "light" | "moderate" | "severe" (W20 = 15 / 30 / 45 kt). Key ``intensity``;
+        None when ``w20`` was given. Default "light" when neither is given.
+    w20 : float
+        Wind speed at 20 ft, m/s (resolved from ``intensity`` when not given).
+        Key ``w20``; give ``intensity`` or ``w20``, not both.
+    advection_speed : float
+        Floor on the frozen-turbulence speed V = max(|mean|, advection_speed), m/s.
+        Key ``advection_speed``, default 1.0 (a hovering drone in still air).
+    """
+
+    mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    altitude: float = 10.0
+    intensity: str | None = "light"
+    w20: float = W20_KT["light"] * KT
+    advection_speed: float = 1.0
+
+    name: ClassVar[str] = "dryden"
+    keys: ClassVar[tuple[str, ...]] = ("model", "mean", "altitude", "intensity", "w20",
+                                       "advection_speed")
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "DrydenConfig":
+        _check_keys(table, cls.keys, cls.name)
+        if "intensity" in table and "w20" in table:
+            raise _err("w20", "give either 'intensity' (light | moderate | severe) or "
+                              "'w20' (m/s), not both")
+        if "w20" in table:
+            intensity, w20 = None, _number(table, "w20", None, "m/s")
+        else:
+            intensity = _choice(table, "intensity", tuple(W20_KT)) if "intensity" in table \
+                else "light"
+            w20 = W20_KT[intensity] * KT
+        return cls(
+            mean=_vector3(table, "mean", cls.mean),
+            altitude=_number(table, "altitude", cls.altitude, "m"),
+            intensity=intensity,
+            w20=w20,
+            advection_speed=_number(table, "advection_speed", cls.advection_speed, "m/s",
+                                    positive=True),
+        )
+
+
+@dataclass(frozen=True)
+class GustConfig:
+    """1-cosine discrete gusts on top of a mean wind.
+
+    For a hovering drone the distance travelled through the gust is
+    x = speed * (t - t0_i), with t0_i = start + i * stagger for drone i, and the gust
+    velocity per NED component is ``(amplitude/2) (1 - cos(pi x / length))`` for
+    0 <= x <= length. Without ``period`` (one gust) it then stays at ``amplitude``.
+    With ``period`` the gust repeats every ``period`` seconds: ramp up over
+    length/speed s, stay at ``amplitude`` for ``hold`` s, ramp down as the mirror
+    image of the ramp up over length/speed s, then zero until the next gust.
+
+    Attributes
+    ----------
+    amplitude : tuple of 3 float
+        Gust amplitude V_m per NED component, m/s. Key ``amplitude``, required.
+    length : float
+        Gust gradient distance d_m, m. Key ``length``, default 30.
+    speed : float
+        Advection speed U through the gust, m/s. Key ``speed``, default 5.
+    start : float
+        Start time t0 of drone 0's first gust, s. Key ``start``, default 0.
+    period : float or None
+        Repeat period, s; None for one gust that stays at full amplitude. Key
+        ``period``; must be >= 2*length/speed + hold.
+    hold : float
+        Time at full amplitude within a repeated gust, s. Key ``hold``, default 0;
+        only with ``period``.
+    mean : tuple of 3 float
+        Mean wind [vn, ve, vd], m/s. Key ``mean``, default [0, 0, 0].
+    stagger : float
+        Delay between successive drones' gusts, s. Key ``stagger``, default 0.
+    """
+
+    amplitude: tuple[float, float, float]
+    length: float = 30.0
+    speed: float = 5.0
+    start: float = 0.0
+    period: float | None = None
+    hold: float = 0.0
+    mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    stagger: float = 0.0
+
+    name: ClassVar[str] = "gust"
+    keys: ClassVar[tuple[str, ...]] = ("model", "amplitude", "length", "speed", "start",
+                                       "period", "hold", "mean", "stagger")
+
+    @property
+    def rise_time(self) -> float:
+        """Time to ramp from zero to full amplitude, length/speed, s."""
+        return self.length / self.speed
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "GustConfig":
+        _check_keys(table, cls.keys, cls.name)
+        length = _number(table, "length", cls.length, "m", positive=True)
+        speed = _number(table, "speed", cls.speed, "m/s", positive=True)
+        hold = _number(table, "hold", cls.hold, "s")
+        period = None
+        if "period" in table:
+            period = _number(table, "period", None, "s", positive=True)
+            duration = 2 * length / speed + hold
+            if period < duration:
+                raise _err("period", f"must be >= the gust duration 2*length/speed + hold = "
+                                     f"{duration:g} s, got {period:g} s")
+        elif "hold" in table:
+            raise _err("hold", "only used with 'period' (repeated gusts); a single gust "
+                               "stays at full amplitude")
+        return cls(
+            amplitude=_vector3(table, "amplitude", None),
+            length=length,
+            speed=speed,
+            start=_number(table, "start", cls.start, "s"),
+            period=period,
+            hold=hold,
+            mean=_vector3(table, "mean", cls.mean),
+            stagger=_number(table, "stagger", cls.stagger, "s"),
+        )
+
+
+WindConfig = NoWindConfig | ConstantWindConfig | UniformWindConfig | DrydenConfig | GustConfig
+
+_CONFIGS: dict[str, type] = {c.name: c for c in (NoWindConfig, ConstantWindConfig,
+                                                  UniformWindConfig, DrydenConfig, GustConfig)}
+
+WIND_MODELS: tuple[str, ...] = tuple(_CONFIGS)
+"""Names of the wind models :func:`make_wind` builds."""
+
+
+# --------------------------------------------------------------------------------------
+# Models
+
+
+def _check_run(drones: int, dt: float) -> None:
+    if isinstance(drones, bool) or not isinstance(drones, (int, np.integer)) or drones < 1:
+        raise ValueError(f"drones must be an integer >= 1, got {drones!r}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite number > 0 (s), got {dt!r}")
+
+
+class NoWind:
+    """Zero wind at every drone (m/s, shape (drones, 3))."""
+
+    def __init__(self, config: NoWindConfig, *, drones: int, dt: float,
+                 rng: np.random.Generator | None = None):
+        _check_run(drones, dt)
+        self.config = config
+        self.drones = drones
+
+    def sample(self, t: float) -> np.ndarray:
+        """Zero wind, m/s, NED, shape (drones, 3)."""
+        return np.zeros((self.drones, 3))
+
+
+class ConstantWind:
+    """The configured constant velocity at every drone (m/s, NED, shape (drones, 3))."""
+
+    def __init__(self, config: ConstantWindConfig, *, drones: int, dt: float,
+                 rng: np.random.Generator | None = None):
+        _check_run(drones, dt)
+        self.config = config
+        self.drones = drones
+        self._velocity = np.asarray(config.velocity, dtype=float)
+
+    def sample(self, t: float) -> np.ndarray:
+        """Wind velocity, m/s, NED, shape (drones, 3) (a fresh array each call)."""
+        return np.tile(self._velocity, (self.drones, 1))
+
+
+class UniformWind:
+    """Bounded random wind, independent per drone, held for ``config.hold`` seconds.
+
+    The value on ``[j*hold, (j+1)*hold)`` is ``mean + U(-bound, bound)`` per component,
+    drawn from ``rng`` in order of j; the value at a time does not depend on which
+    earlier times were sampled. Times must not decrease.
+    """
+
+    def __init__(self, config: UniformWindConfig, *, drones: int, dt: float,
+                 rng: np.random.Generator):
+        _check_run(drones, dt)
+        self.config = config
+        self.drones = drones
+        self._rng = rng
+        self._mean = np.asarray(config.mean, dtype=float)
+        self._bound = np.asarray(config.bound, dtype=float)
+        self._j = 0
+        self._value = self._draw()
+
+    def _draw(self) -> np.ndarray:
+        return self._mean + self._rng.uniform(-self._bound, self._bound, size=(self.drones, 3))
+
+    def sample(self, t: float) -> np.ndarray:
+        """Wind velocity at time t (s), m/s, NED, shape (drones, 3)."""
+        j = math.floor(t / self.config.hold + 1e-9)  # tolerate t = k*dt rounding
+        if j < self._j:
+            raise ValueError(f"sample times must not decrease: t = {t} s is before the "
+                             f"current hold interval starting at {self._j * self.config.hold} s")
+        while self._j < j:
+            self._j += 1
+            self._value = self._draw()
+        return self._value.copy()
+
+
+def _low_altitude_scales(altitude_m: float, w20: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """MIL-F-8785C low-altitude length scales (m) and sigmas (m/s) for u, v, w.
+
+    Returns (sigma (3,), length_scale (3,), h_ft) with h in feet clamped to 10-1000 ft.
+    """
+    h = min(max(altitude_m / FT, H_MIN_FT), H_MAX_FT)
+    base = 0.177 + 0.000823 * h
+    L_uv = h / base**1.2 * FT
+    L_w = h * FT
+    sigma_w = 0.1 * w20
+    sigma_uv = sigma_w / base**0.4
+    return np.array([sigma_uv, sigma_uv, sigma_w]), np.array([L_uv, L_uv, L_w]), h
+
+
+def _wind_axes(mean: np.ndarray) -> np.ndarray:
+    """Columns: unit vectors of u (along the horizontal mean wind; north if it is
+    zero), v (cross-wind, to the right) and w (down), in NED. Shape (3, 3)."""
+    speed_h = math.hypot(mean[0], mean[1])
+    c, s = (mean[0] / speed_h, mean[1] / speed_h) if speed_h > 0 else (1.0, 0.0)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _dryden_second_order(sigma: float, L: float, V: float) -> tuple[np.ndarray, ...]:
+    """Continuous state space (A, B, C) of H(s) = sigma sqrt(L/(pi V)) (1 + sqrt3 T s)/(1 + T s)^2,
+    T = L/V, in controllable canonical form. Driven by white noise of intensity pi
+    (E[eta(t) eta(s)] = pi delta(t - s)) the output variance is sigma**2."""
+    T = L / V
+    K = sigma * math.sqrt(L / (math.pi * V))
+    A = np.array([[0.0, 1.0], [-1.0 / T**2, -2.0 / T]])
+    B = np.array([[0.0], [1.0]])
+    C = np.array([K / T**2, K * math.sqrt(3.0) / T])
+    return A, B, C
+
+
+def _discretise(A: np.ndarray, BQB: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact discretisation of x' = A x + noise (intensity matrix BQB) over dt.
+
+    Returns (A_d, G_d, P): A_d = expm(A dt), G_d a factor with G_d G_d^T = Q_d (the
+    discrete noise covariance), and the stationary covariance P (A P + P A^T + BQB = 0).
+    Q_d comes from Van Loan's block exponential; for steps long compared with the
+    time constants (where that loses precision) from the Lyapunov identity
+    Q_d = P - A_d P A_d^T.
+    """
+    n = A.shape[0]
+    P = scipy.linalg.solve_continuous_lyapunov(A, -BQB)
+    A_d = scipy.linalg.expm(A * dt)
+    if dt * np.max(np.abs(np.linalg.eigvals(A))) <= 1.0:
+        M = np.block([[-A, BQB], [np.zeros((n, n)), A.T]]) * dt
+        F = scipy.linalg.expm(M)
+        Q_d = F[n:, n:].T @ F[:n, n:]
+    else:
+        Q_d = P - A_d @ P @ A_d.T
+    Q_d = 0.5 * (Q_d + Q_d.T)
+    return A_d, _sqrt_psd(Q_d), P
+
+
+def _sqrt_psd(Q: np.ndarray) -> np.ndarray:
+    """A factor G with G G^T = Q: the Cholesky factor, or, when Q is numerically
+    singular (very short steps), the symmetric square root with eigenvalues >= 0."""
+    try:
+        return np.linalg.cholesky(Q)
+    except np.linalg.LinAlgError:
+        lam, vec = np.linalg.eigh(Q)
+        return vec * np.sqrt(np.clip(lam, 0.0, None))
+
+
+class DrydenWind:
+    """MIL-F-8785C low-altitude Dryden turbulence plus the mean wind.
+
+    The turbulence components are u (along the horizontal mean wind, north if that
+    is zero), v (horizontal, cross-wind) and w (vertical, down), rotated into NED.
+    Frozen turbulence is advected at V = max(|mean|, advection_speed) m/s. The u
+    component is an Ornstein-Uhlenbeck process and v, w second-order Dryden filters,
+    all discretised exactly for the step dt (A_d = expm(A dt), Van Loan noise
+    covariance) and started in their stationary distributions, so the RMS of each
+    component is its sigma at every step. Each drone gets independent turbulence:
+    drones are assumed far apart compared with the length scales.
+
+    Attributes
+    ----------
+    sigma : ndarray, shape (3,)
+        RMS of u, v, w, m/s.
+    length_scale : ndarray, shape (3,)
+        Length scales L_u, L_v, L_w, m.
+    V : float
+        Advection speed, m/s.
+    altitude_ft : float
+        Altitude used in the formulas, ft (clamped to 10-1000 ft).
+    axes : ndarray, shape (3, 3)
+        Columns: the u, v, w unit vectors in NED.
+    """
+
+    def __init__(self, config: DrydenConfig, *, drones: int, dt: float,
+                 rng: np.random.Generator):
+        _check_run(drones, dt)
+        self.config = config
+        self.drones = drones
+        self.dt = dt
+        self._rng = rng
+        self._mean = np.asarray(config.mean, dtype=float)
+        self.sigma, self.length_scale, self.altitude_ft = _low_altitude_scales(
+            config.altitude, config.w20)
+        self.V = max(float(np.linalg.norm(self._mean)), config.advection_speed)
+        self.axes = _wind_axes(self._mean)
+
+        # u: Ornstein-Uhlenbeck, exact.
+        r = self.V * dt / self.length_scale[0]
+        self._a_u = math.exp(-r)
+        self._g_u = self.sigma[0] * math.sqrt(-math.expm1(-2.0 * r))
+        # v, w: second-order filters, exact.
+        self._Ad, self._Gd, self._C = [], [], []
+        P0 = []
+        for sigma, L in zip(self.sigma[1:], self.length_scale[1:]):
+            A, B, C = _dryden_second_order(sigma, L, self.V)
+            A_d, G_d, P = _discretise(A, math.pi * (B @ B.T), dt)
+            self._Ad.append(A_d)
+            self._Gd.append(G_d)
+            self._C.append(C)
+            P0.append(np.linalg.cholesky(P))
+
+        xi = rng.standard_normal((drones, 5))
+        self._u = self.sigma[0] * xi[:, 0]
+        self._x = [xi[:, 1:3] @ P0[0].T, xi[:, 3:5] @ P0[1].T]  # shape (drones, 2) each
+        self._k = 0
+
+    def _step(self) -> None:
+        xi = self._rng.standard_normal((self.drones, 5))
+        self._u = self._a_u * self._u + self._g_u * xi[:, 0]
+        for i, cols in enumerate((slice(1, 3), slice(3, 5))):
+            self._x[i] = self._x[i] @ self._Ad[i].T + xi[:, cols] @ self._Gd[i].T
+        self._k += 1
+
+    def turbulence(self) -> np.ndarray:
+        """Current turbulence in wind axes (u, v, w), m/s, shape (drones, 3)."""
+        return np.column_stack([self._u, self._x[0] @ self._C[0], self._x[1] @ self._C[1]])
+
+    def sample(self, t: float) -> np.ndarray:
+        """Wind velocity at t = k*dt (s), m/s, NED, shape (drones, 3).
+
+        Repeated calls at the same step return the same value; a later step
+        advances the filters through every step in between; earlier times raise
+        ValueError.
+        """
+        k = round(t / self.dt)
+        if k < self._k:
+            raise ValueError(f"sample times must not decrease: t = {t} s is before the "
+                             f"current step t = {self._k * self.dt} s")
+        while self._k < k:
+            self._step()
+        return self._mean + self.turbulence() @ self.axes.T
+
+    def psd(self, f: np.ndarray | float) -> np.ndarray:
+        """Analytic one-sided temporal PSD of u, v, w at frequency f (Hz).
+
+        Parameters
+        ----------
+        f : array_like
+            Frequency, Hz (>= 0).
+
+        Returns
+        -------
+        ndarray, shape f.shape + (3,)
+            S(f), (m/s)^2/Hz, with the integral of S over 0 <= f < inf equal to
+            sigma**2. S(f) = 2 pi Phi_t(2 pi f) with the rad/s PSD of
+            :meth:`psd_rad`.
+        """
+        f = np.asarray(f, dtype=float)
+        return 2.0 * np.pi * self.psd_rad(2.0 * np.pi * f)
+
+    def psd_rad(self, omega: np.ndarray | float) -> np.ndarray:
+        """Analytic one-sided temporal PSD of u, v, w at angular frequency omega (rad/s).
+
+        Phi_t(omega) = Phi(Omega)/V with Omega = omega/V (rad/m) and the MIL-F-8785C
+        spatial spectra Phi_u = sigma_u^2 (2 L_u/pi) / (1 + (L_u Omega)^2),
+        Phi_v = sigma_v^2 (L_v/pi) (1 + 3 (L_v Omega)^2) / (1 + (L_v Omega)^2)^2,
+        Phi_w likewise. Returns shape omega.shape + (3,), (m/s)^2/(rad/s); its
+        integral over 0 <= omega < inf is sigma**2.
+        """
+        Omega = np.asarray(omega, dtype=float)[..., None] / self.V
+        s2, L = self.sigma**2, self.length_scale
+        a = (L * Omega) ** 2
+        first = s2 * (2 * L / np.pi) / (1 + a)
+        second = s2 * (L / np.pi) * (1 + 3 * a) / (1 + a) ** 2
+        return np.concatenate([first[..., :1], second[..., 1:]], axis=-1) / self.V
+
+
+def _one_cosine(x: np.ndarray, d: float) -> np.ndarray:
+    """Normalised 1-cosine ramp (1 - cos(pi x/d))/2 for 0 <= x <= d, 0 before, 1 after."""
+    return 0.5 * (1.0 - np.cos(np.pi * np.clip(x, 0.0, d) / d))
+
+
+class GustWind:
+    """1-cosine discrete gusts plus the mean wind (see :class:`GustConfig`).
+
+    Deterministic; drone i's gusts start at ``start + i*stagger`` s.
+    """
+
+    def __init__(self, config: GustConfig, *, drones: int, dt: float,
+                 rng: np.random.Generator | None = None):
+        _check_run(drones, dt)
+        self.config = config
+        self.drones = drones
+        self._mean = np.asarray(config.mean, dtype=float)
+        self._amplitude = np.asarray(config.amplitude, dtype=float)
+        self.t0 = config.start + config.stagger * np.arange(drones)
+        """Start of each drone's first gust, s, shape (drones,)."""
+
+    def shape(self, t: float) -> np.ndarray:
+        """Gust level at time t (s) as a fraction of the amplitude, shape (drones,)."""
+        c = self.config
+        s = t - self.t0
+        if c.period is None:
+            g = _one_cosine(c.speed * s, c.length)
+        else:
+            x = c.speed * np.mod(s, c.period)
+            x_left = 2 * c.length + c.speed * c.hold - x  # distance to the gust's end
+            g = np.minimum(_one_cosine(x, c.length), _one_cosine(x_left, c.length))
+        return np.where(s >= 0, g, 0.0)
+
+    def sample(self, t: float) -> np.ndarray:
+        """Wind velocity at time t (s), m/s, NED, shape (drones, 3)."""
+        return self._mean + self.shape(t)[:, None] * self._amplitude
+
+
+_MODELS: dict[str, type] = {"none": NoWind, "constant": ConstantWind, "uniform": UniformWind,
+                            "dryden": DrydenWind, "gust": GustWind}
+
+
+# --------------------------------------------------------------------------------------
+# Factory
+
+
+def wind_config(table: Mapping[str, Any], *, dt: float) -> WindConfig:
+    """Validate a scenario's ``[wind]`` table into the frozen config of its model.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[wind]`` table, including ``model``.
+    dt : float
+        Simulation step, s (some keys are checked against it).
+
+    Raises
+    ------
+    InputError
+        With ``key="wind.<key>"`` for a missing or unknown model, an unknown key, or
+        a value of the wrong type, shape or range.
+    """
+    if not isinstance(table, Mapping):
+        raise InputError(f"expected a table, got {table!r}", key="wind")
+    if "model" not in table:
+        raise _err("model", f"missing; expected one of: {_model_list()}")
+    model = table["model"]
+    if not isinstance(model, str) or model not in _CONFIGS:
+        raise _err("model", f"{model!r} is not a wind model make_wind builds; expected one "
+                            f"of: {_model_list()} ('worst-case' is dispatched by the caller "
+                            f"from the control policy)")
+    return _CONFIGS[model].from_table(table, dt=dt)
+
+
+def _model_list() -> str:
+    return ", ".join(WIND_MODELS + SCENARIO_ONLY_MODELS)
+
+
+def make_wind(table: Mapping[str, Any], *, drones: int, dt: float,
+              rng: np.random.Generator) -> WindModel:
+    """Build the wind model described by a scenario's ``[wind]`` table.
+
+    Parameters
+    ----------
+    table : mapping
+        The ``[wind]`` table parsed from TOML, including ``model`` (one of
+        :data:`WIND_MODELS`; ``worst-case`` must be dispatched by the caller).
+    drones : int
+        Number of drones (>= 1).
+    dt : float
+        Simulation step, s; the engine samples at t = k*dt.
+    rng : numpy.random.Generator
+        The only source of randomness of the model.
+
+    Returns
+    -------
+    WindModel
+        ``sample(t)`` returns m/s, NED, shape (drones, 3); ``.config`` holds the
+        validated parameters.
+
+    Raises
+    ------
+    InputError
+        For a bad table (see :func:`wind_config`).
+    """
+    config = wind_config(table, dt=dt)
+    return _MODELS[config.name](config, drones=drones, dt=dt, rng=rng)
