@@ -130,10 +130,11 @@ def abs_exp_integral(c: np.ndarray, r: np.ndarray, t: float) -> np.ndarray:
     for p in range(starts.shape[-1]):
         a = starts[..., p, None]
         b = ends[..., p, None]
-        if np.isinf(t) and p == starts.shape[-1] - 1:
-            piece = _exp_integral(r, a, np.inf)
-        else:
-            piece = _exp_integral(r, a, np.where(np.isinf(b), a, b))
+        finite_a = np.where(np.isfinite(a), a, 0.0)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            bounded = _exp_integral(r, finite_a, np.where(np.isfinite(b), b, finite_a))
+            to_inf = np.exp(-r * finite_a) / r  # only used where b = inf (then r > 0)
+        piece = np.where(np.isinf(b), np.where(np.isinf(a), 0.0, to_inf), bounded)
         J += sign[..., p, None] * piece
     return J
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import exprel
 
 from .model import AxisModel, ModelError
 
@@ -39,13 +38,15 @@ __all__ = ["Plan", "MinMaxFeedback"]
 
 def _phi(lam: float, s):
     """``(1 - e^{-lam s}) / lam`` (``s`` when ``lam = 0``), elementwise."""
-    return s * exprel(-lam * s)
+    if lam == 0:
+        return s * 1.0
+    return np.expm1(-lam * s) * (-1.0 / lam)
 
 
 def _phi_inv(lam: float, y):
-    """Inverse of :func:`_phi` for ``lam != 0``; ``nan`` outside its range."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return -np.log1p(-lam * y) / lam
+    """Inverse of :func:`_phi` for ``lam != 0``; ``nan`` outside its range
+    (callers silence the floating-point warnings)."""
+    return np.log1p(-lam * y) * (-1.0 / lam)
 
 
 @dataclass(frozen=True)
@@ -108,16 +109,19 @@ class MinMaxFeedback:
         Z = self._Z
         return Z[self.a, 0] * x0 + Z[self.a, 1] * x1, Z[self.b, 0] * x0 + Z[self.b, 1] * x1
 
+    def _phi_b_of_phi_a_inv(self, y):
+        """``phi_b(phi_a^-1(y))`` for ``y >= 0`` (nan past the range of ``phi_a``)."""
+        # = -expm1((lam_b/lam_a) log1p(-lam_a y)) / lam_b
+        u = np.log1p(-self.lam_a * y)
+        if self.lam_b == 0:
+            return u * (-1.0 / self.lam_a)
+        g = np.expm1((self.lam_b / self.lam_a) * u)
+        g *= -1.0 / self.lam_b
+        return g
+
     def _curve(self, z_a):
         """``Gamma(z_a)``: the switching curve as a graph over coordinate a (nan past ``X_0``)."""
-        # phi_b(phi_a^-1(|z|)) = -expm1((lam_b/lam_a) log1p(-lam_a |z|)) / lam_b
-        u = np.log1p(-self.lam_a * np.abs(z_a))
-        if self.lam_b == 0:
-            g = u * (-1.0 / self.lam_a)
-        else:
-            g = np.expm1((self.lam_b / self.lam_a) * u)
-            g *= -1.0 / self.lam_b
-        return np.copysign(g, z_a)
+        return np.copysign(self._phi_b_of_phi_a_inv(np.abs(z_a)), z_a)
 
     def _side(self, za, zb):
         """First-arc sign from the normalised coordinates (0 at the origin)."""
@@ -148,9 +152,9 @@ class MinMaxFeedback:
             if lam > 0:
                 ok &= np.abs(zc) * lam < 1
         if self._two_unstable:
+            # H(T -> inf) = 1/lam_b - 2 phi_b(t_1(inf)) - w_b, with phi_a(t_1(inf)) = (1/lam_a - w_a)/2
             wa, wb = side * za, side * zb
-            t1 = _phi_inv(self.lam_a, 0.5 * (1.0 / self.lam_a - wa))
-            h_inf = 1.0 / self.lam_b - 2.0 * _phi(self.lam_b, t1) - wb
+            h_inf = 1.0 / self.lam_b - 2.0 * self._phi_b_of_phi_a_inv(0.5 * (1.0 / self.lam_a - wa)) - wb
             ok &= self.orient * h_inf > 0
         return ok
 
@@ -189,13 +193,14 @@ class MinMaxFeedback:
         la, lb, orient = self.lam_a, self.lam_b, self.orient
 
         def t1_of(T):
-            y = 0.5 * (_phi(la, T) - wa)
-            return np.clip(_phi_inv(la, np.clip(y, 0.0, None)), 0.0, T)
+            y = np.maximum(0.5 * (_phi(la, T) - wa), 0.0)
+            return np.minimum(np.maximum(_phi_inv(la, y), 0.0), T)
 
-        def H(T):
-            return orient * (_phi(lb, T) - 2.0 * _phi(lb, t1_of(T)) - wb)
+        def H(T, t1=None):
+            t1 = t1_of(T) if t1 is None else t1
+            return orient * (_phi(lb, T) - 2.0 * _phi(lb, t1) - wb)
 
-        with np.errstate(invalid="ignore", over="ignore"):
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             lo = np.where(inside, _phi_inv(la, np.abs(wa)), 0.0)
             lo = np.where(np.isfinite(lo), lo, 0.0)
             h_lo = H(lo)
@@ -218,22 +223,23 @@ class MinMaxFeedback:
             for _ in range(max_iter):
                 if not todo.any():
                     break
-                h = H(T)
                 t1 = t1_of(T)
+                h = H(T, t1)
                 dh = orient * np.exp(-la * T) * (np.exp((la - lb) * T) - np.exp((la - lb) * t1))
                 lo = np.where(todo & (h < 0), T, lo)
                 hi = np.where(todo & (h >= 0), T, hi)
-                newton = T - h / np.where(dh > 0, dh, np.nan)
-                ok = (newton > lo) & (newton < hi)
+                step = h / np.where(dh > 0, dh, np.nan)
+                newton = T - step
+                ok = (newton >= lo) & (newton <= hi)
                 T_new = np.where(ok, newton, 0.5 * (lo + hi))
-                done = np.abs(T_new - T) <= 4e-16 * np.maximum(T, 1e-300) + 1e-300
+                done = (ok & (np.abs(step) <= 1e-14 * np.maximum(T, 1e-300))) | (h == 0)
                 T = np.where(todo, T_new, T)
-                todo &= ~done & (hi - lo > 2e-16 * np.maximum(T, 1e-300))
-        # States on the curve (h_lo == 0) are already on the last arc.
-        on_curve = inside & (sign != 0) & (h_lo >= 0)
-        t_go = np.where(bracketed, T, np.where(on_curve, lo, np.where(sign == 0, 0.0, np.inf)))
-        t_go = np.where(inside, t_go, np.inf)
-        t_switch = np.where(bracketed, t1_of(np.where(bracketed, T, 0.0)), 0.0)
+                todo &= ~done & (hi - lo > 4e-16 * np.maximum(T, 1e-300))
+            # States on the curve (h_lo == 0) are already on the last arc.
+            on_curve = inside & (sign != 0) & (h_lo >= 0)
+            t_go = np.where(bracketed, T, np.where(on_curve, lo, np.where(sign == 0, 0.0, np.inf)))
+            t_go = np.where(inside, t_go, np.inf)
+            t_switch = np.where(bracketed, t1_of(np.where(bracketed, T, 0.0)), 0.0)
         t_switch = np.where(on_curve & (wa < 0), t_go, t_switch)  # curve of the first arc
         return Plan(sign.reshape(shape), np.minimum(t_switch, t_go).reshape(shape), t_go.reshape(shape))
 

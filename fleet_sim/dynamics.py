@@ -1,0 +1,97 @@
+"""Exact zero-order-hold dynamics of every axis of every drone, in one batch.
+
+Each axis is kept in its eigen-coordinates ``xi = P^-1 x`` (``P^-1 B = 1``, see
+:mod:`policies.model`), where it is diagonal: every mode obeys
+``xi_i' = lam_i xi_i + w`` with the scalar input ``w = u + d``. Over a stretch of
+length ``tau`` with constant ``w`` the exact solution is
+
+    xi(tau) = e^{lam tau} xi(0) + psi(lam, tau) w,     psi(lam, tau) = (e^{lam tau} - 1) / lam,
+
+which is the matrix-exponential ZOH discretisation of the axis, mode by mode.
+Arrays have shape ``(N, n)`` for ``N`` axes (all axes of all drones, flattened).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["psi", "AxisBatch"]
+
+
+def psi(lam: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """``int_0^tau e^{lam s} ds = (e^{lam tau} - 1) / lam`` (``tau`` at ``lam = 0``), elementwise."""
+    lam, tau = np.broadcast_arrays(np.asarray(lam, dtype=float), np.asarray(tau, dtype=float))
+    out = np.array(tau, dtype=float, copy=True)
+    nz = lam != 0
+    out[nz] = np.expm1(lam[nz] * tau[nz]) / lam[nz]
+    return out
+
+
+@dataclass(eq=False)
+class AxisBatch:
+    """Eigen-basis data of ``N`` axes (shape ``(N, n)`` / ``(N, n, n)``) and a step ``dt``.
+
+    Attributes
+    ----------
+    lam : ndarray (N, n)
+        Eigenvalues (1/s).
+    P, P_inv : ndarray (N, n, n)
+        ``x = P xi``, ``xi = P_inv x``.
+    dt : float
+        Simulation step (s).
+    """
+
+    lam: np.ndarray
+    P: np.ndarray
+    P_inv: np.ndarray
+    dt: float
+
+    def __post_init__(self):
+        self.E = np.exp(self.lam * self.dt)  # e^{lam dt}
+        self.F = psi(self.lam, np.full_like(self.lam, self.dt))  # psi(lam, dt)
+
+    def to_eigen(self, x: np.ndarray) -> np.ndarray:
+        """``xi = P^-1 x``, (N, n) -> (N, n)."""
+        return np.einsum("kij,kj->ki", self.P_inv, x)
+
+    def to_state(self, xi: np.ndarray, rows=None) -> np.ndarray:
+        """``x = P xi`` for all axes (or the axes ``rows``), (N, n) -> (N, n)."""
+        P = self.P if rows is None else self.P[rows]
+        return np.einsum("kij,kj->ki", P, xi)
+
+    def step(self, xi: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Advance all axes one step with constant input ``w`` (N,); returns new ``xi``."""
+        return self.E * xi + self.F * w[:, None]
+
+    def advance(self, xi: np.ndarray, rows: np.ndarray, breaks: np.ndarray, inputs: np.ndarray,
+                span: float | np.ndarray) -> np.ndarray:
+        """Advance the axes ``rows`` over ``[0, span]`` with a piecewise-constant input.
+
+        Parameters
+        ----------
+        xi : ndarray (k, n)
+            Start states (eigen-coordinates) of the ``k`` axes ``rows``.
+        rows : ndarray of int (k,)
+        breaks : ndarray (k, m)
+            Instants in ``[0, span]`` (s, from the start), sorted per row, where the
+            input changes.
+        inputs : ndarray (k, m + 1)
+            Input on each of the ``m + 1`` pieces.
+        span : float or ndarray (k,)
+            Length of the stretch (s).
+
+        Returns
+        -------
+        ndarray (k, n)
+        """
+        lam = self.lam[rows]  # (k, n)
+        span = np.broadcast_to(np.asarray(span, dtype=float), (rows.shape[0],))
+        edges = np.concatenate([np.zeros((rows.shape[0], 1)), breaks, span[:, None]], axis=1)
+        out = np.exp(lam * span[:, None]) * xi
+        for p in range(inputs.shape[1]):
+            a, b = edges[:, p, None], edges[:, p + 1, None]
+            # int_a^b e^{lam (span - s)} ds = e^{lam (span - b)} psi(lam, b - a)
+            out += inputs[:, p, None] * np.exp(lam * (span[:, None] - b)) * psi(lam, b - a)
+        return out

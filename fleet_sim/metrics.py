@@ -1,0 +1,142 @@
+"""Turning a :class:`~fleet_sim.engine.RunResult` into tables and the summary.
+
+Plain data only (dicts and pandas frames); drawing lives in :mod:`fleet_sim.plots`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["intervals_frame", "axes_frame", "drones_frame", "summary"]
+
+
+def intervals_frame(result) -> pd.DataFrame:
+    """``drone, axis, phase, start, end`` (s), one row per on/off phase, in time order."""
+    df = pd.DataFrame(result.intervals, columns=["drone", "axis", "phase", "start", "end"])
+    df = df[df["end"] > df["start"]].sort_values(["drone", "axis", "start"], kind="stable")
+    return df.reset_index(drop=True)
+
+
+def _phase_stats(intervals: pd.DataFrame, duration: float) -> pd.DataFrame:
+    """Mean on/off lengths per (drone, axis), counting only complete phases.
+
+    A phase that runs into the end of the simulation is left out of the means.
+    """
+    complete = intervals[intervals["end"] < duration - 1e-12]
+    g = complete.assign(length=complete["end"] - complete["start"]).groupby(["drone", "axis", "phase"])
+    stats = g["length"].agg(["mean", "count", "min", "max"]).unstack("phase")
+    stats.columns = [f"{a}_{b}" for a, b in stats.columns]
+    return stats
+
+
+def axes_frame(result) -> pd.DataFrame:
+    """One row per (drone, axis): phases, safety and effort figures."""
+    pa = result.per_axis
+    df = pd.DataFrame({
+        "drone": result.drone_of,
+        "axis": [result.axis_names[s] for s in result.slot_of],
+        "entered_S_star": pa["entered_S_star"],
+        "violations": pa["excursions"],
+        "violation_time_s": pa["time_outside"],
+        "worst_excess": pa["worst_excess"],
+        "max_gauge": pa["max_gauge"],
+        "control_effort": pa["control_effort"],
+        "wind_clipped_fraction": pa["clipped_steps"] / max(result.scenario.steps, 1),
+    })
+    iv = intervals_frame(result)
+    on_time = iv[iv.phase == "on"].assign(L=lambda d: d.end - d.start).groupby(["drone", "axis"])["L"].sum()
+    stats = _phase_stats(iv, result.totals["duration"])
+    df = df.join(on_time.rename("on_time_s"), on=["drone", "axis"]).join(stats, on=["drone", "axis"])
+    df["on_time_s"] = df["on_time_s"].fillna(0.0)
+    return df
+
+
+def drones_frame(result) -> pd.DataFrame:
+    """One row per drone: link time, frames, bytes, energy, violations."""
+    pd_ = result.per_drone
+    axes = axes_frame(result)
+    per = axes.groupby("drone").agg(violations=("violations", "sum"),
+                                    violation_time_s=("violation_time_s", "sum"),
+                                    control_effort=("control_effort", "sum"))
+    df = pd.DataFrame({
+        "drone": np.arange(result.scenario.fleet.drones),
+        "comm_time_s": pd_["comm_time"],
+        "link_duty": pd_["comm_time"] / result.totals["duration"],
+        "samples": pd_["samples"],
+        "messages": pd_["messages"],
+        "bytes": pd_["bytes"],
+        "radio_energy_j": pd_["energy"],
+    })
+    return df.join(per, on="drone")
+
+
+def summary(result) -> dict:
+    """The ``summary.json`` contract (DESIGN.md section 3) plus context."""
+    sc = result.scenario
+    iv = intervals_frame(result)
+    dur = result.totals["duration"]
+    complete = iv[iv["end"] < dur - 1e-12]
+    lengths = complete["end"] - complete["start"]
+    on_l, off_l = lengths[complete.phase == "on"], lengths[complete.phase == "off"]
+    pa = result.per_axis
+    steps = max(sc.steps, 1)
+    axis_entries = {}
+    for slot, name in enumerate(result.axis_names):
+        spec = sc.axes[name]
+        rows = result.slot_of == slot
+        d = spec.design
+        sel = complete[complete.axis == name]
+        sl = sel["end"] - sel["start"]
+        axis_entries[name] = {
+            "t_max": d.t_max, "t_off_ideal": d.t_off_ideal, "t_max_used": d.t_max_used, "t_off_used": d.t_off,
+            "mean_on_time_s": _mean(sl[sel.phase == "on"]),
+            "mean_off_time_s": _mean(sl[sel.phase == "off"]),
+            "min_off_time_s": _min(sl[sel.phase == "off"]),
+            "violations": int(pa["excursions"][rows].sum()),
+            "max_gauge": float(pa["max_gauge"][rows].max()),
+            "wind_clipped_fraction": float(pa["clipped_steps"][rows].sum() / (steps * rows.sum())),
+        }
+    comm = float(result.per_drone["comm_time"].sum())
+    bitrate = sc.channel.bitrate
+    total_bytes = int(sum(result.frame_bytes.values()))
+    return {
+        "scenario": sc.name,
+        "seed": result.seed,
+        "drones": sc.fleet.drones,
+        "axes_per_drone": len(result.axis_names),
+        "duration_s": dur,
+        "policy": sc.policy.kind,
+        "wind": sc.wind.get("model", "none"),
+        "channel": "unconstrained" if bitrate is None else f"{bitrate:g} bit/s",
+        "sample_rate_hz": sc.channel.sample_rate,
+        "safety_violations": int(pa["excursions"].sum()),
+        "violation_time_s": float(pa["time_outside"].sum()),
+        "worst_excess": float(pa["worst_excess"].max(initial=0.0)),
+        "max_gauge": float(pa["max_gauge"].max(initial=0.0)),
+        "axes_never_in_S_star": int((~pa["entered_S_star"]).sum()),
+        "axes_outside_X0": len(result.totals.get("outside_X0", [])),
+        "deadline_misses": 0,
+        "comm_time_s": comm,
+        "link_duty": comm / (dur * sc.fleet.drones),
+        "airtime_s": None if bitrate is None else total_bytes * 8.0 / bitrate,
+        "bytes": total_bytes,
+        "messages": int(sum(result.frames.values())),
+        "messages_by_type": dict(result.frames),
+        "bytes_by_type": dict(result.frame_bytes),
+        "offered_load_bps": total_bytes * 8.0 / dur,
+        "energy_j": float(result.per_drone["energy"].sum()),
+        "control_effort": float(pa["control_effort"].sum()),
+        "mean_on_time_s": _mean(on_l),
+        "mean_off_time_s": _mean(off_l),
+        "wind_clipped_fraction": float(pa["clipped_steps"].sum() / (steps * pa["clipped_steps"].size)),
+        "axes": axis_entries,
+    }
+
+
+def _mean(s) -> float | None:
+    return float(np.mean(s)) if len(s) else None
+
+
+def _min(s) -> float | None:
+    return float(np.min(s)) if len(s) else None

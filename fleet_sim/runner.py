@@ -1,0 +1,115 @@
+"""``fleet-sim run``: simulate a scenario and write its outputs.
+
+Writes into the output folder:
+
+``summary.json``   the summary (DESIGN.md section 3)
+``intervals.csv``  ``drone, axis, phase, start, end``: every on/off phase (s)
+``axes.csv``       one row per drone and axis: phases, violations, effort
+``drones.csv``     one row per drone: link time, frames, bytes, energy
+``trajectory.png`` the paper's Fig. 2 for the first drone: state path with ``W`` and ``S*``
+``timeline.png``   on/off timeline per drone
+``gauge.png``      distribution of ``||x||/alpha`` (the ``W``-gauge)
+``report.md``      a readable report with the figures
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from .errors import InputError
+from .metrics import axes_frame, drones_frame, intervals_frame, summary
+
+__all__ = ["run_scenario", "simulate", "write_outputs"]
+
+
+def simulate(scenario, seed=None, tlog_path=None, progress: bool = False):
+    """Run the engine; returns the :class:`RunResult`."""
+    from .engine import Engine
+
+    bar = None
+    callback = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=scenario.steps, unit="step", delay=2.0, leave=False, desc=scenario.name)
+
+        def callback(k, total):
+            bar.update(k - bar.n)
+
+    try:
+        if tlog_path is not None:
+            from .mavlink import TlogWriter
+
+            if scenario.fleet.drones > 254:
+                raise InputError("--tlog needs at most 254 drones (MAVLink system ids)", file=scenario.file,
+                                 key="fleet.drones")
+            with TlogWriter(tlog_path) as tlog:
+                result = Engine(scenario, seed=seed, tlog=tlog).run(callback)
+        else:
+            result = Engine(scenario, seed=seed).run(callback)
+    finally:
+        if bar is not None:
+            bar.close()
+    return result
+
+
+def write_outputs(result, out: Path, elapsed: float | None = None) -> dict:
+    """Write every output file of a run into ``out``; returns the summary."""
+    from . import plots
+    from .report import run_report
+
+    out.mkdir(parents=True, exist_ok=True)
+    summ = summary(result)
+    if elapsed is not None:
+        summ["wall_time_s"] = elapsed
+        summ["axis_steps_per_s"] = result.scenario.steps * len(result.drone_of) / max(elapsed, 1e-9)
+    intervals_frame(result).to_csv(out / "intervals.csv", index=False)
+    axes_frame(result).to_csv(out / "axes.csv", index=False)
+    drones_frame(result).to_csv(out / "drones.csv", index=False)
+    plots.plot_trajectory(result, out / "trajectory.png")
+    plots.plot_timeline(result, out / "timeline.png")
+    plots.plot_gauge(result, out / "gauge.png")
+    (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
+    (out / "report.md").write_text(run_report(result, summ))
+    return summ
+
+
+def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True) -> int:
+    """The ``run`` command."""
+    from .scenario import load_scenario
+
+    scenario = load_scenario(path)
+    out = Path(out) if out is not None else Path("out") / scenario.name
+    started = time.perf_counter()
+    result = simulate(scenario, seed=seed, tlog_path=tlog, progress=progress)
+    elapsed = time.perf_counter() - started
+    summ = write_outputs(result, out, elapsed)
+    print(terminal_summary(summ, out))
+    return 0
+
+
+def terminal_summary(s: dict, out: Path) -> str:
+    """A short table for the terminal."""
+    def f(v, unit="", fmt="{:.4g}"):
+        return "-" if v is None else fmt.format(v) + unit
+
+    rows = [
+        ("scenario", f"{s['scenario']} (seed {s['seed']}), {s['drones']} drones x {s['axes_per_drone']} axes, "
+                     f"{s['duration_s']:g} s"),
+        ("policy / wind", f"{s['policy']} / {s['wind']}, channel {s['channel']} at {s['sample_rate_hz']:g} Hz"),
+        ("safety violations", f"{s['safety_violations']} (time outside W {f(s['violation_time_s'], ' s')}, "
+                              f"worst excess {f(s['worst_excess'])}, max ||x||/alpha {f(s['max_gauge'])})"),
+        ("link on", f"{f(s['comm_time_s'], ' s')} in all, duty {f(100 * s['link_duty'], ' %', '{:.1f}')}"),
+        ("mean on / off phase", f"{f(s['mean_on_time_s'], ' s')} / {f(s['mean_off_time_s'], ' s')}"),
+        ("traffic", f"{s['messages']} MAVLink frames, {s['bytes']} bytes, offered load "
+                    f"{f(s['offered_load_bps'] / 1000, ' kbit/s')}"),
+        ("radio energy / effort", f"{f(s['energy_j'], ' J')} / {f(s['control_effort'], ' (units of u) s')}"),
+    ]
+    if "axis_steps_per_s" in s:
+        rows.append(("speed", f"{s['wall_time_s']:.2f} s wall, {s['axis_steps_per_s']:.3g} axis-steps/s"))
+    width = max(len(r[0]) for r in rows)
+    lines = [f"{k.ljust(width)}  {v}" for k, v in rows]
+    lines.append(f"{'outputs'.ljust(width)}  {out}/ (report.md, summary.json, intervals.csv, plots)")
+    return "\n".join(lines)

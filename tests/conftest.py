@@ -1,0 +1,256 @@
+"""Shared reference numerics and hypothesis strategies for the policies tests.
+
+Everything here is computed from the definitions in DESIGN.md section 1 with tools
+that do not share code with ``policies`` (``scipy.linalg.expm``, ``scipy.integrate.quad``,
+an eigen-decomposition the test itself chose), so the tests compare two independent
+computations. The test modules import these helpers with ``from conftest import ...``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from hypothesis import assume
+from hypothesis import strategies as st
+from scipy.integrate import quad
+from scipy.linalg import expm
+from scipy.optimize import brentq, minimize_scalar
+
+from policies.model import AxisModel, ModelError
+
+# ----------------------------------------------------------------------------
+# Exact integration with the matrix exponential
+# ----------------------------------------------------------------------------
+
+
+def arc_integral(A, B, a: float, b: float) -> np.ndarray:
+    """``int_a^b e^{-A tau} B dtau`` (shape (n,)) from the augmented matrix exponential.
+
+    ``expm([[-A, B], [0, 0]] w)`` holds ``int_0^w e^{-A s} B ds`` in its last column;
+    the shift to ``[a, b]`` is a left factor ``e^{-A a}``.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = -A
+    M[:n, n] = B
+    E = expm(M * (b - a))
+    return expm(-A * a) @ E[:n, n]
+
+
+def propagate(A, B, x, w: float, t: float) -> np.ndarray:
+    """Exact state after ``t`` s of ``x' = A x + B w`` with constant ``w`` from ``x``."""
+    A = np.asarray(A, float)
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n] = np.asarray(B, float) * w
+    return (expm(M * t) @ np.append(np.asarray(x, float), 1.0))[:n]
+
+
+def propagate_piecewise(A, B, x, breaks, values) -> np.ndarray:
+    """Exact state after piecewise-constant input ``values[k]`` on ``[breaks[k], breaks[k+1]]``."""
+    for k, w in enumerate(values):
+        x = propagate(A, B, x, w, breaks[k + 1] - breaks[k])
+    return x
+
+
+def plan_state(A, B, v_max: float, sign: float, t_switch: float, t_go: float) -> np.ndarray:
+    """The state that the plan ``(sign, t_switch, t_go)`` brings exactly to the origin.
+
+    From ``0 = e^{AT} x + int_0^T e^{A(T-tau)} B v dtau``:
+    ``x = -v_max sign (int_0^{t_switch} e^{-A tau} B dtau - int_{t_switch}^{t_go} e^{-A tau} B dtau)``.
+    This integrates backwards from the origin, which is well conditioned.
+    """
+    return -v_max * sign * (arc_integral(A, B, 0.0, t_switch) - arc_integral(A, B, t_switch, t_go))
+
+
+# ----------------------------------------------------------------------------
+# Quadrature of switching functions
+# ----------------------------------------------------------------------------
+
+
+def sign_changes(g, t0: float, t1: float, num: int = 4001) -> list[float]:
+    """Zeros of a scalar function ``g`` in ``(t0, t1)``: dense scan refined by brentq."""
+    if not np.isfinite(t1):
+        raise ValueError("finite horizon needed")
+    grid = np.linspace(t0, t1, num)
+    vals = np.array([g(s) for s in grid])
+    out = []
+    for k in np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0):
+        out.append(brentq(g, grid[k], grid[k + 1], xtol=1e-15, rtol=1e-15))
+    return out
+
+
+def quad_abs(g, t: float, tail: float | None = None) -> float:
+    """``int_0^t |g(tau)| dtau`` by adaptive quadrature with the zeros of ``g`` as breakpoints.
+
+    For ``t = inf`` pass ``tail``: zeros are searched on ``[0, tail]`` and the rest is
+    integrated on ``[last, inf)``.
+    """
+    horizon = t if np.isfinite(t) else tail
+    zs = sign_changes(g, 0.0, horizon)
+    edges = [0.0, *zs, t]
+    total = 0.0
+    for a, b in zip(edges[:-1], edges[1:]):
+        val, _ = quad(lambda s: abs(g(s)), a, b, epsabs=0.0, epsrel=1e-13, limit=200)
+        total += val
+    return total
+
+
+# ----------------------------------------------------------------------------
+# Search over unit directions (independent of policies.sets.max_over_directions)
+# ----------------------------------------------------------------------------
+
+
+def unit(theta) -> np.ndarray:
+    theta = np.asarray(theta, float)
+    return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+
+
+def max_over_angles(F, count: int = 1440, refine: int = 6) -> tuple[float, float]:
+    """Max of a vectorised even function ``F(eta)`` over unit ``eta`` in the plane.
+
+    Dense grid (including the coordinate axes) plus bounded refinement of the best
+    local peaks. Returns ``(value, theta)``.
+    """
+    theta = np.linspace(0.0, np.pi, count, endpoint=False)  # contains 0 and pi/2
+    vals = np.asarray(F(unit(theta)), float)
+    best_k = int(np.argmax(vals))
+    best = (float(vals[best_k]), float(theta[best_k]))
+    step = theta[1] - theta[0]
+    peaks = np.flatnonzero((vals >= np.roll(vals, 1)) & (vals >= np.roll(vals, -1)))
+    for k in peaks[np.argsort(vals[peaks])[::-1][:refine]]:
+        res = minimize_scalar(lambda th: -float(F(unit(th))), bounds=(theta[k] - step, theta[k] + step),
+                              method="bounded", options={"xatol": 1e-14})
+        if -res.fun > best[0]:
+            best = (float(-res.fun), float(res.x))
+    return best
+
+
+# ----------------------------------------------------------------------------
+# Random systems
+# ----------------------------------------------------------------------------
+
+
+@dataclass
+class System:
+    """A test system built as ``A = V diag(lam) V^-1``, ``B = V b_tilde``."""
+
+    lam: np.ndarray
+    V: np.ndarray
+    b_tilde: np.ndarray
+    umax: float
+    dmax: float
+    region: dict
+    model: AxisModel
+
+    @property
+    def A(self):
+        return self.model.A
+
+    @property
+    def B(self):
+        return self.model.B
+
+    @property
+    def v_max(self):
+        return self.umax - self.dmax
+
+    def g(self, eta):
+        """Switching function ``tau -> eta' e^{-A tau} B`` from the test's own eigen-basis."""
+        c = (np.asarray(eta, float) @ self.V) * self.b_tilde
+        lam = self.lam
+        return lambda tau: float(np.sum(c * np.exp(-lam * tau)))
+
+    def g_forward(self, eta):
+        """``s -> eta' e^{A s} B``: the switching function of the disturbance's sets."""
+        c = (np.asarray(eta, float) @ self.V) * self.b_tilde
+        lam = self.lam
+        return lambda s: float(np.sum(c * np.exp(lam * s)))
+
+    def left_eigvec(self, i: int) -> np.ndarray:
+        """``w`` with ``w' A = lam_i w'`` (row ``i`` of ``V^-1``)."""
+        return np.linalg.inv(self.V)[i]
+
+    def __repr__(self):  # what hypothesis prints for a failing example
+        return (f"System(lam={self.lam.tolist()}, V={self.V.tolist()}, b_tilde={self.b_tilde.tolist()}, "
+                f"umax={self.umax}, dmax={self.dmax}, region={self.region})")
+
+
+def x0_inradius(lam, V, b_tilde, v_max: float) -> float:
+    """Inradius of ``X_0 = R(inf)`` (both modes unstable): ``min_eta h_R(inf)(eta)``.
+
+    Vectorised trapezoid rule on a fine grid; accurate to ~1e-6, which is plenty for
+    choosing a safe region well inside ``X_0``.
+    """
+    tau = np.linspace(0.0, 40.0 / np.min(lam), 200001)
+    eta = unit(np.linspace(0.0, np.pi, 360, endpoint=False))
+    c = (eta @ V) * b_tilde  # (k, 2)
+    g = np.abs(c @ np.exp(-np.outer(lam, tau)))  # (k, len(tau))
+    return float(v_max * np.min(np.trapezoid(g, tau, axis=-1)))
+
+
+KINDS = ("stable", "zero-stable", "zero-unstable", "saddle", "unstable", "any")
+
+
+def _eigenvalues(draw, kind: str) -> np.ndarray:
+    mag = st.floats(0.05, 5.0)
+    gap = 0.05
+    if kind == "stable":
+        a, b = -draw(mag), -draw(mag)
+    elif kind == "zero-stable":
+        a, b = 0.0, -draw(mag)
+    elif kind == "zero-unstable":
+        a, b = 0.0, draw(mag)
+    elif kind == "saddle":
+        a, b = -draw(mag), draw(mag)
+    elif kind == "unstable":
+        a, b = draw(mag), draw(mag)
+    else:
+        a, b = draw(st.floats(-5.0, 5.0)), draw(st.floats(-5.0, 5.0))
+    assume(abs(a - b) >= gap)
+    return np.sort([a, b])
+
+
+@st.composite
+def systems(draw, kinds=KINDS, regions=("ball", "weighted-ball", "box")) -> System:
+    """Random controllable 2-state axes with distinct real eigenvalues.
+
+    ``V`` has unit columns at an angle in [0.1 pi, 0.9 pi] (condition number < 7),
+    ``b_tilde = V^-1 B`` has components of magnitude in [0.3, 3] (controllable),
+    ``umax`` in [0.5, 3], ``dmax`` in [0.05, 0.9] umax. For two unstable modes the
+    safe region is scaled to fit inside the bounded ``X_0`` (else no finite t_max).
+    """
+    kind = draw(st.sampled_from(kinds))
+    lam = _eigenvalues(draw, kind)
+    th = draw(st.floats(0.0, np.pi))
+    delta = draw(st.floats(0.1 * np.pi, 0.9 * np.pi))
+    V = np.column_stack([unit(th), unit(th + delta)])
+    V[np.abs(V) < 1e-12] = 0.0  # no subnormal entries: they would make subnormal eigenvalues
+    assert np.linalg.cond(V) < 50
+    signs = draw(st.tuples(st.sampled_from([-1.0, 1.0]), st.sampled_from([-1.0, 1.0])))
+    b_tilde = np.array(signs) * np.array([draw(st.floats(0.3, 3.0)), draw(st.floats(0.3, 3.0))])
+    A = V @ np.diag(lam) @ np.linalg.inv(V)
+    B = V @ b_tilde
+    umax = draw(st.floats(0.5, 3.0))
+    dmax = draw(st.floats(0.05, 0.9)) * umax
+    alpha = draw(st.floats(0.05, 2.0))
+    region_kind = draw(st.sampled_from(regions))
+    factors = np.array([draw(st.floats(0.5, 2.0)), draw(st.floats(0.5, 2.0))])
+    if np.all(lam > 0):
+        # X_0 is bounded: keep W strictly inside it (W lies in the ball of radius 2*sqrt(2)*alpha).
+        alpha = draw(st.floats(0.05, 0.8)) * x0_inradius(lam, V, b_tilde, umax - dmax) / (2 * np.sqrt(2))
+    if region_kind == "ball":
+        region = {"alpha": alpha}
+    elif region_kind == "weighted-ball":
+        region = {"scales": (alpha * factors).tolist()}
+    else:
+        region = {"limits": (alpha * factors).tolist()}
+    try:
+        model = AxisModel.build(A, B, umax, dmax, **region)
+    except ModelError as err:  # pragma: no cover - the strategy is meant to avoid this
+        raise AssertionError(f"strategy built a refused model: {err.key}: {err}") from err
+    return System(lam, V, b_tilde, umax, dmax, region, model)
