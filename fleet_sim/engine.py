@@ -141,6 +141,7 @@ class Engine:
         self.tlog = tlog
         self.mav = mavlink.MavlinkFleet(D) if tlog is not None else None
         self.record_drones = min(record_drones, D)
+        self.rec_rows = np.flatnonzero(self.drone_of < self.record_drones)
 
     # ------------------------------------------------------------------ setup
     def _region_setup(self, specs) -> None:
@@ -248,234 +249,199 @@ class Engine:
 
     # ------------------------------------------------------------------- run
     def run(self, progress=None) -> RunResult:
+        """Simulate the whole scenario; ``progress(k, steps)`` is called now and then."""
         sc, N, D, S, dt = self.sc, self.N, self.D, self.S, self.dt
-        steps = sc.steps
-        worst = sc.wind.get("model") == "worst-case"
-        wind = None
-        if not worst:
+        steps, m = sc.steps, self.period_steps
+        self.worst = sc.wind.get("model") == "worst-case"
+        self.wind = None
+        if not self.worst:
             from .wind import make_wind
 
-            wind = make_wind(sc.wind, drones=D, dt=dt, rng=self.rng_wind)
-        comp_index = np.array([_NED.get(c, -1) for c in self.component])[self.slot_of]
-        wind_driven = comp_index >= 0
+            self.wind = make_wind(sc.wind, drones=D, dt=dt, rng=self.rng_wind)
+        comp = np.array([_NED.get(c, -1) for c in self.component])[self.slot_of]
+        self.wind_comp = np.maximum(comp, 0)
+        self.wind_gain = np.where(comp >= 0, self.drag, 0.0)  # d = drag * wind component
 
         x0 = self._initial_states()
-        xi = self.batch.to_eigen(x0)
-        # plan state (absolute times); u = umax * control_sign
+        self.xi = self.batch.to_eigen(x0)
         self.plan_sign = np.zeros(N)
         self.plan_ts = np.zeros(N)
         self.plan_te = np.zeros(N)
-        final = np.zeros(N, dtype=bool)
         on = np.ones(N, dtype=bool)  # every axis starts with its link on
         phase_start = np.zeros(N)
         off_until = np.full(N, np.inf)
-        entered = self._plan(np.arange(N), x0)[2] <= self.t_max_used * (1 + 1e-12)
-        drone_on = np.zeros(D, dtype=bool)
+        self.trigger = np.full(N, np.inf)  # event-triggered: when the onboard test fired
+        self.entered = self._plan(np.arange(N), x0)[2] <= self.t_max_used * (1 + 1e-12)
+        self.gauge = self._gauge(x0)
+        acc = _Accumulators(N, D, steps)
+        self.acc = acc
+        acc.record(0.0, x0[self.rec_rows])
+        link_on = np.zeros(D, dtype=bool)
         link_start = np.zeros(D)
-        # metrics
-        outside_prev = np.zeros(N, dtype=bool)
-        excursions = np.zeros(N, dtype=np.int64)
-        time_outside = np.zeros(N)
-        worst_excess = np.zeros(N)
-        max_gauge = np.zeros(N)
-        effort = np.zeros(N)
-        clipped = np.zeros(N, dtype=np.int64)
-        samples = np.zeros(D, dtype=np.int64)
-        switch_cmds = np.zeros(D, dtype=np.int64)
-        link_ons = np.zeros(D, dtype=np.int64)
-        link_offs = np.zeros(D, dtype=np.int64)
-        heartbeats = 0
-        telemetry_bytes = np.zeros(D, dtype=np.int64)
-        intervals: list[tuple[int, str, str, float, float]] = []
-        link_intervals: list[tuple[int, float, float]] = []
-        edges = np.linspace(0.0, 1.5, 151)
-        hist = np.zeros(edges.size, dtype=np.int64)  # last bin: >= 1.5
-        hist_every = max(1, steps // 4000)
-        rec_rows = np.flatnonzero(self.drone_of < self.record_drones)
-        rec_every = max(1, steps // 20000)
-        rec_t, rec_x = [0.0], [x0[rec_rows].copy()]
-        gauge = self._gauge(x0)
-        tlog_frames: list[tuple[float, bytes]] = []
+        off_time = self.policy.off_time()
+        wake_together = sc.policy.wake_together
+        frames = _FrameLog(self) if self.mav is not None else None
 
-        def close_phase(rows, t_end, phase):
-            for r, te in zip(rows.tolist(), np.broadcast_to(t_end, rows.shape).tolist()):
-                intervals.append((int(self.drone_of[r]), self.names[self.slot_of[r]], phase,
-                                  float(phase_start[r]), float(te)))
+        def close(rows, t_end, phase):
+            ends = np.broadcast_to(t_end, rows.shape)
+            for r, a, b in zip(rows.tolist(), phase_start[rows].tolist(), ends.tolist()):
+                acc.intervals.append((r, phase, a, b))
 
-        def update_links(t_now, t_change):
-            """Recompute drone links; start/stop samples; record link intervals."""
-            nonlocal drone_on
+        def update_links(link_on, t0):
+            """A drone's link is on while any of its axes is: record starts and stops."""
             want = np.zeros(D, dtype=bool)
-            np.logical_or.at(want, self.drone_of, on)
-            started = want & ~drone_on
-            stopped = drone_on & ~want
-            if started.any():
+            want[self.drone_of[on]] = True
+            started = want & ~link_on
+            if started.any():  # at the earliest switch-on of its axes
+                first = np.full(D, t0)
+                np.minimum.at(first, self.drone_of[on], phase_start[on])
                 ids = np.flatnonzero(started)
-                link_start[ids] = t_now
-                link_ons[ids] += 1
-                if self.mav is not None:
-                    for dr in ids.tolist():
-                        for fr in self.mav.link_on(dr, t_now, sc.channel.sample_rate):
-                            tlog_frames.append((t_now, fr))
-            if stopped.any():
+                link_start[ids] = first[ids]
+                acc.link_ons[ids] += 1
+                if frames is not None:
+                    frames.link_on(ids, first[ids])
+            stopped = link_on & ~want
+            if stopped.any():  # at the latest switch-off of its axes
+                last = np.full(D, -np.inf)
+                np.maximum.at(last, self.drone_of[~on], phase_start[~on])
                 ids = np.flatnonzero(stopped)
-                ends = t_change[ids] if np.ndim(t_change) else np.full(ids.size, t_change)
-                for dr, te in zip(ids.tolist(), ends.tolist()):
-                    link_intervals.append((dr, float(link_start[dr]), float(te)))
-                    if self.mav is not None:
-                        for fr in self.mav.link_off(dr, te):
-                            tlog_frames.append((te, fr))
-                link_offs[ids] += 1
-            drone_on = want
+                for d_, a, b in zip(ids.tolist(), link_start[ids].tolist(), last[ids].tolist()):
+                    acc.link_intervals.append((d_, a, b))
+                acc.link_offs[ids] += 1
+                if frames is not None:
+                    frames.link_off(ids, last[ids])
+            return want
 
-        update_links(0.0, 0.0)
-        last_hb = -1
-        for k in range(steps):
-            t = k * dt
-            # -- 1. link policy: off -> on, forced on -> off
-            wake = ~on & ((off_until < t + dt) | self.policy.turn_on(t, gauge))
-            force_off = on & self.policy.turn_off(t)
-            if wake.any() or force_off.any():
+        for k0 in range(0, steps, m):
+            t0 = k0 * dt
+            n_steps = min(m, steps - k0)
+            # -- 1. link policy: wake-ups (timer, onboard trigger, policy window)
+            wake_at = np.minimum(off_until, self.trigger)
+            wake = ~on & ((wake_at <= t0 + 1e-12) | self.policy.turn_on(t0, self.gauge))
+            if wake_together:  # a drone whose link starts brings all its axes along
+                starting = np.zeros(D, dtype=bool)
+                starting[self.drone_of[wake]] = True
+                starting &= ~link_on
+                wake |= ~on & starting[self.drone_of]
+            if wake.any():
                 rows = np.flatnonzero(wake)
-                close_phase(rows, t, "off")
+                at = np.clip(wake_at[rows], phase_start[rows], t0)
+                close(rows, at, "off")
                 on[rows] = True
-                phase_start[rows] = t
+                phase_start[rows] = at
                 off_until[rows] = np.inf
-                self.plan_te[rows] = np.minimum(self.plan_te[rows], t)
-                rows = np.flatnonzero(force_off)
-                if rows.size:
-                    close_phase(rows, t, "on")
-                    on[rows] = False
-                    phase_start[rows] = t
-                    off_until[rows] = np.inf
-                    self.plan_te[rows] = np.minimum(self.plan_te[rows], t)
-                    final[rows] = False
-                per_drone_time = np.full(D, t)
-                update_links(t, per_drone_time)
-            # -- heartbeats (1 Hz per system) go into the tlog
-            if math.floor(t + 1e-9) > last_hb:
-                last_hb = math.floor(t + 1e-9)
-                heartbeats += 1
-                if self.mav is not None:
-                    for dr in range(D):
-                        tlog_frames.append((t, self.mav.heartbeat(dr, t)))
-                    tlog_frames.append((t, self.mav.heartbeat(None, t)))
-            # -- 2. samples and plans (unconstrained channel: every due drone is served)
-            due = drone_on if k % self.period_steps == 0 else None
-            if due is not None and due.any():
-                ids = np.flatnonzero(due)
-                samples[ids] += 1
+                self.trigger[rows] = np.inf
+            force = on & self.policy.turn_off(t0)
+            if force.any():
+                rows = np.flatnonzero(force)
+                close(rows, t0, "on")
+                on[rows] = False
+                phase_start[rows] = t0
+                off_until[rows] = np.inf
+                np.minimum(self.plan_te, t0, out=self.plan_te, where=force)
+            link_on = update_links(link_on, t0)
+            # -- 2. samples and plans (unconstrained channel: every drone that wants one)
+            ids = np.flatnonzero(link_on)
+            if ids.size:
+                acc.samples[ids] += 1
                 rows = (ids[:, None] * S + np.arange(S)).ravel()
-                x_rows = self.batch.to_state(xi[rows], rows)
-                tb = mavlink.telemetry_lengths(*self._frame_fields(x_rows, ids.size))
-                telemetry_bytes[ids] += tb
+                x_rows = self.batch.to_state(self.xi[rows], rows)
+                acc.telemetry_bytes[ids] += mavlink.telemetry_lengths(*self._frame_fields(x_rows, ids.size))
                 plan_rows = rows[on[rows]]
-                if plan_rows.size:
-                    x_plan = self.batch.to_state(xi[plan_rows], plan_rows)
-                    t_apply = t + self.delay_steps * dt
-                    if self.delay_steps:
-                        x_plan = self._predict(xi[plan_rows], plan_rows, t, t_apply)
-                    sg, tsw, tgo = self._plan(plan_rows, x_plan)
-                    if np.any(~np.isfinite(tgo)):
-                        bad = plan_rows[~np.isfinite(tgo)]
-                        # outside X_0: no plan can bring it back (Lemma 12); u = 0
-                        sg[~np.isfinite(tgo)] = 0.0
-                        tgo[~np.isfinite(tgo)] = 0.0
-                        self.outside_X0 = getattr(self, "outside_X0", set()) | set(bad.tolist())
-                    self.plan_sign[plan_rows] = sg
-                    self.plan_ts[plan_rows] = t_apply + tsw
-                    self.plan_te[plan_rows] = t_apply + tgo
-                    final[plan_rows] = tgo <= self.Ts * (1 + 1e-9)
-                    entered[plan_rows] |= tgo <= self.t_max_used[plan_rows] * (1 + 1e-12)
-                if self.mav is not None:
-                    self._tlog_sample(tlog_frames, ids, rows, x_rows, t)
-            # -- 3. disturbance
-            if worst:
-                d = self._adversary(np.full(N, t))
+                t_apply = t0 + self.delay_steps * dt
+                x_plan = self.batch.to_state(self.xi[plan_rows], plan_rows)
+                if self.delay_steps:
+                    x_plan = self._predict(self.xi[plan_rows], plan_rows, t0, t_apply)
+                sg, tsw, tgo = self._plan(plan_rows, x_plan)
+                lost = ~np.isfinite(tgo)
+                if lost.any():  # outside X_0: nothing brings it back (Lemma 12); u = 0
+                    acc.outside_X0.update(plan_rows[lost].tolist())
+                    sg[lost], tsw[lost], tgo[lost] = 0.0, 0.0, 0.0
+                self.plan_sign[plan_rows] = sg
+                self.plan_ts[plan_rows] = t_apply + tsw
+                self.plan_te[plan_rows] = t_apply + tgo
+                self.entered[plan_rows] |= tgo <= self.t_max_used[plan_rows] * (1 + 1e-12)
+                if frames is not None:
+                    frames.sample(ids, rows, x_rows, t0)
+                # extra commands: a switch or an arrival (u -> 0) before the next sample
+                t_next = t0 + n_steps * dt
+                switch = (self.plan_ts[plan_rows] > t_apply) & (self.plan_ts[plan_rows] < t_next) & (tsw < tgo)
+                final = tgo <= self.Ts * (1 + 1e-9)
+                arrive = final & (tgo > 0)
+                np.add.at(acc.commands, self.drone_of[plan_rows[switch]], 1)
+                np.add.at(acc.commands, self.drone_of[plan_rows[arrive]], 1)
+                if frames is not None:
+                    frames.commands(plan_rows[switch], self.plan_ts[plan_rows[switch]])
+                    frames.commands(plan_rows[arrive], self.plan_te[plan_rows[arrive]])
+                # -- 3. on-phases whose plan reaches the origin before the next sample end there
+                ends = plan_rows[final & (off_time[plan_rows] > 0)]
+                if ends.size:
+                    te = self.plan_te[ends]
+                    self.entered[ends] = True
+                    close(ends, te, "on")
+                    on[ends] = False
+                    phase_start[ends] = te
+                    off_until[ends] = te + off_time[ends]
+            link_on = update_links(link_on, t0)
+            # -- 4. integrate the steps up to the next sample
+            self._integrate(k0, n_steps, on)
+            acc.heartbeats += _heartbeats_in(t0, t0 + n_steps * dt)
+            if frames is not None:
+                frames.heartbeats(t0, t0 + n_steps * dt)
+                frames.flush()
+            if progress is not None:
+                progress(k0 + n_steps, steps)
+        t_end = steps * dt
+        close(np.flatnonzero(on), t_end, "on")
+        close(np.flatnonzero(~on), t_end, "off")
+        for d_ in np.flatnonzero(link_on).tolist():
+            acc.link_intervals.append((d_, float(link_start[d_]), t_end))
+        return self._result()
+
+    def _integrate(self, k0: int, n_steps: int, on: np.ndarray) -> None:
+        """Advance every axis ``n_steps`` steps from step ``k0``, with metrics."""
+        dt, acc = self.dt, self.acc
+        block = None if self.worst else self.wind.sample_block(k0 * dt, n_steps)
+        event_triggered = isinstance(self.policy, EventTriggered)
+        for j in range(n_steps):
+            k = k0 + j
+            t = k * dt
+            if self.worst:
+                d = self._adversary(np.full(self.N, t))
             else:
-                v = wind.sample(t)[self.drone_of, np.maximum(comp_index, 0)]
-                d_raw = np.where(wind_driven, self.drag * v, 0.0)
+                d_raw = self.wind_gain * block[j][self.drone_of, self.wind_comp]
                 d = np.clip(d_raw, -self.dmax, self.dmax)
-                clipped += d != d_raw
-            # -- 4. dynamics with intra-step switching
+                acc.clipped += d != d_raw
             tau_s = self.plan_ts - t
             tau_e = self.plan_te - t
             ev = ((tau_s > 0) & (tau_s < dt)) | ((tau_e > 0) & (tau_e < dt))
-            if worst:
+            if self.worst:
                 tau_w = self.plan_te + self.wc_flip - t
                 ev |= (tau_w > 0) & (tau_w < dt)
-            c = self._control_sign(t)
-            w = self.umax * c + d
-            effort += self.umax * np.clip(tau_e, 0.0, dt)
-            xi_next = self.batch.step(xi, w)
+            w = self.umax * self._control_sign(t) + d
+            acc.effort += self.umax * np.clip(tau_e, 0.0, dt)
+            xi_next = self.batch.step(self.xi, w)
             if ev.any():
                 rows = np.flatnonzero(ev)
                 cuts = [np.clip(tau_s[rows], 0, dt), np.clip(tau_e[rows], 0, dt)]
-                if worst:
+                if self.worst:
                     cuts.append(np.clip(tau_w[rows], 0, dt))
                 breaks = np.sort(np.stack(cuts, axis=1), axis=1)
-                edges_t = np.concatenate([np.zeros((rows.size, 1)), breaks, np.full((rows.size, 1), dt)], 1)
-                mid = t + 0.5 * (edges_t[:, :-1] + edges_t[:, 1:])
+                edges = np.concatenate([np.zeros((rows.size, 1)), breaks, np.full((rows.size, 1), dt)], 1)
+                mid = t + 0.5 * (edges[:, :-1] + edges[:, 1:])
                 u_pieces = self.umax[rows, None] * self._piece_sign(mid, rows)
-                if worst:
+                if self.worst:
                     d_pieces = np.stack([self._adversary(mid[:, p], rows) for p in range(mid.shape[1])], 1)
                 else:
                     d_pieces = np.repeat(d[rows, None], mid.shape[1], axis=1)
-                xi_next[rows] = self.batch.advance(xi[rows], rows, breaks, u_pieces + d_pieces, dt)
-                sw_rows = rows[(tau_s[rows] > 0) & (tau_s[rows] < dt) & on[rows]]
-                if sw_rows.size:
-                    np.add.at(switch_cmds, np.unique(self.drone_of[sw_rows]), 1)
-            xi = xi_next
-            # -- 5. arrivals: on-phases whose final plan ends inside this step
-            arrived = on & final & (tau_e < dt)
-            if arrived.any():
-                rows = np.flatnonzero(arrived)
-                te = np.maximum(self.plan_te[rows], t)
-                entered[rows] = True
-                final[rows] = False
-                off_len = self.policy.off_time()[rows]
-                go_off = off_len > 0
-                if go_off.any():
-                    r_off, te_off = rows[go_off], te[go_off]
-                    close_phase(r_off, te_off, "on")
-                    on[r_off] = False
-                    phase_start[r_off] = te_off
-                    off_until[r_off] = te_off + off_len[go_off]
-                    t_change = np.full(D, t)
-                    np.maximum.at(t_change, self.drone_of[r_off], te_off)  # the drone's last arrival
-                    update_links(t + dt, t_change)
-            # -- 6. metrics at t + dt
-            x = self.batch.to_state(xi)
-            gauge = self._gauge(x)
-            np.maximum(max_gauge, np.where(entered, gauge, 0.0), out=max_gauge)
-            outside = entered & (gauge > 1.0 + _GAUGE_TOL)
-            if outside.any():
-                excursions += outside & ~outside_prev
-                time_outside += outside * dt
-                np.maximum(worst_excess, np.where(outside, gauge - 1.0, 0.0), out=worst_excess)
-            outside_prev = outside
-            if k % hist_every == 0:
-                hist += np.bincount(np.minimum((gauge[entered] / 0.01).astype(np.int64), edges.size - 1),
-                                    minlength=edges.size)
-            if k % rec_every == 0 or k == steps - 1:
-                rec_t.append(t + dt)
-                rec_x.append(x[rec_rows].copy())
-            if self.tlog is not None and tlog_frames:
-                tlog_frames.sort(key=lambda f: f[0])
-                for ts_, fr in tlog_frames:
-                    self.tlog.write(ts_, fr)
-                tlog_frames.clear()
-            if progress is not None and k % 1000 == 0:
-                progress(k, steps)
-        t_end = steps * dt
-        # close open phases and links
-        close_phase(np.flatnonzero(on), t_end, "on")
-        close_phase(np.flatnonzero(~on), t_end, "off")
-        for dr in np.flatnonzero(drone_on).tolist():
-            link_intervals.append((dr, float(link_start[dr]), t_end))
-        if progress is not None:
-            progress(steps, steps)
-        return self._result(locals())
+                xi_next[rows] = self.batch.advance(self.xi[rows], rows, breaks, u_pieces + d_pieces, dt)
+            self.xi = xi_next
+            x = self.batch.to_state(self.xi)
+            self.gauge = g = self._gauge(x)
+            acc.step_metrics(k, t + dt, g, self.entered, dt, x[self.rec_rows])
+            if event_triggered:
+                fire = ~on & (self.plan_te <= t + dt) & np.isinf(self.trigger) & self.policy.turn_on(t + dt, g)
+                self.trigger[fire] = t + dt
 
     # ------------------------------------------------------------- details
     def _piece_sign(self, t_mid: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -507,62 +473,161 @@ class Engine:
                 vel[:, f] = xs[:, slot, 1]
         return pos.astype(np.float32).astype(float), vel.astype(np.float32).astype(float)
 
-    def _tlog_sample(self, frames, ids, rows, x_rows, t):
-        pos, vel = self._frame_fields(x_rows, ids.size)
-        u = self.umax[rows] * self._control_sign(t + 1e-12, rows)
-        acc = np.zeros((ids.size, 3))
-        us = u.reshape(ids.size, self.S)
-        for slot, f in enumerate(self._ned_slots):
-            if f >= 0:
-                acc[:, f] = us[:, slot]
-        lat = self.sc.channel.latency
-        for i, dr in enumerate(ids.tolist()):
-            frames.append((t, self.mav.telemetry(dr, t, pos[i], vel[i])))
-            frames.append((t + lat, self.mav.command(dr, t + lat, acc[i])))
-
-    def _result(self, v: dict) -> RunResult:
-        sc, D, S = self.sc, self.D, self.S
+    def _result(self) -> RunResult:
+        sc, D, acc = self.sc, self.D, self.acc
         dur = sc.steps * sc.dt
         link_time = np.zeros(D)
-        for dr, a, b in v["link_intervals"]:
+        for dr, a, b in acc.link_intervals:
             link_time[dr] += b - a
-        samples = v["samples"]
-        n_cmd = samples + v["switch_cmds"]
-        link_msgs = v["link_ons"] + v["link_offs"]  # one COMMAND_LONG and one COMMAND_ACK each
-        hb = v["heartbeats"]
-        cmd_bytes = n_cmd * mavlink.COMMAND_LEN
-        link_bytes = link_msgs * (mavlink.COMMAND_LONG_LEN + mavlink.COMMAND_ACK_LEN)
-        per_drone_bytes = v["telemetry_bytes"] + cmd_bytes + link_bytes + hb * mavlink.HEARTBEAT_LEN
-        per_drone_msgs = samples + n_cmd + 2 * link_msgs + hb
+        n_cmd = acc.samples + acc.commands
+        links = acc.link_ons + acc.link_offs  # one COMMAND_LONG and one COMMAND_ACK each
+        hb = acc.heartbeats
         frames = {
-            "LOCAL_POSITION_NED": int(samples.sum()),
+            "LOCAL_POSITION_NED": int(acc.samples.sum()),
             "SET_POSITION_TARGET_LOCAL_NED": int(n_cmd.sum()),
-            "COMMAND_LONG": int(link_msgs.sum()),
-            "COMMAND_ACK": int(link_msgs.sum()),
+            "COMMAND_LONG": int(links.sum()),
+            "COMMAND_ACK": int(links.sum()),
             "HEARTBEAT": int(hb * (D + 1)),
         }
         frame_bytes = {
-            "LOCAL_POSITION_NED": int(v["telemetry_bytes"].sum()),
-            "SET_POSITION_TARGET_LOCAL_NED": int(cmd_bytes.sum()),
-            "COMMAND_LONG": int(link_msgs.sum() * mavlink.COMMAND_LONG_LEN),
-            "COMMAND_ACK": int(link_msgs.sum() * mavlink.COMMAND_ACK_LEN),
-            "HEARTBEAT": int(hb * (D + 1) * mavlink.HEARTBEAT_LEN),
+            "LOCAL_POSITION_NED": int(acc.telemetry_bytes.sum()),
+            "SET_POSITION_TARGET_LOCAL_NED": int(n_cmd.sum()) * mavlink.COMMAND_LEN,
+            "COMMAND_LONG": int(links.sum()) * mavlink.COMMAND_LONG_LEN,
+            "COMMAND_ACK": int(links.sum()) * mavlink.COMMAND_ACK_LEN,
+            "HEARTBEAT": int(hb * (D + 1)) * mavlink.HEARTBEAT_LEN,
         }
-        energy = link_time * sc.energy.tx_power
+        per_drone_bytes = (acc.telemetry_bytes + n_cmd * mavlink.COMMAND_LEN
+                           + links * (mavlink.COMMAND_LONG_LEN + mavlink.COMMAND_ACK_LEN)
+                           + hb * mavlink.HEARTBEAT_LEN)
+        per_drone = {"comm_time": link_time, "samples": acc.samples.copy(),
+                     "messages": acc.samples + n_cmd + 2 * links + hb, "bytes": per_drone_bytes,
+                     "energy": link_time * sc.energy.tx_power}
         per_axis = {
-            "excursions": v["excursions"], "time_outside": v["time_outside"],
-            "worst_excess": v["worst_excess"], "max_gauge": v["max_gauge"],
-            "control_effort": v["effort"], "clipped_steps": v["clipped"],
-            "entered_S_star": v["entered"],
+            "excursions": acc.excursions, "time_outside": acc.time_outside,
+            "worst_excess": acc.worst_excess, "max_gauge": acc.max_gauge,
+            "control_effort": acc.effort, "clipped_steps": acc.clipped,
+            "entered_S_star": self.entered.copy(),
         }
-        per_drone = {"comm_time": link_time, "samples": samples, "messages": per_drone_msgs,
-                     "bytes": per_drone_bytes, "energy": energy}
-        totals = {"duration": dur, "outside_X0": sorted(getattr(self, "outside_X0", set()))}
+        intervals = [(int(self.drone_of[r]), self.names[self.slot_of[r]], ph, a, b)
+                     for r, ph, a, b in acc.intervals]
+        rec = np.array(acc.rec_x)
         return RunResult(
             scenario=sc, seed=self.seed, axis_names=self.names, drone_of=self.drone_of,
-            slot_of=self.slot_of, intervals=v["intervals"], link_intervals=v["link_intervals"],
-            per_axis=per_axis, per_drone=per_drone, totals=totals,
-            trajectories={int(r): np.array([xx[i] for xx in v["rec_x"]]) for i, r in enumerate(v["rec_rows"])},
-            trajectory_time=np.array(v["rec_t"]), gauge_hist=v["hist"], gauge_edges=v["edges"],
+            slot_of=self.slot_of, intervals=intervals, link_intervals=acc.link_intervals,
+            per_axis=per_axis, per_drone=per_drone,
+            totals={"duration": dur, "outside_X0": sorted(acc.outside_X0)},
+            trajectories={int(r): rec[:, i] for i, r in enumerate(self.rec_rows)},
+            trajectory_time=np.array(acc.rec_t), gauge_hist=acc.hist, gauge_edges=acc.edges,
             frames=frames, frame_bytes=frame_bytes,
         )
+
+
+def _heartbeats_in(t0: float, t1: float) -> int:
+    """Number of whole seconds in ``[t0, t1)``: 1 Hz heartbeats per system."""
+    return max(0, math.ceil(t1 - 1e-9) - math.ceil(t0 - 1e-9))
+
+
+class _Accumulators:
+    """Running metrics of a run (arrays over axes ``N`` or drones ``D``)."""
+
+    def __init__(self, N: int, D: int, steps: int):
+        self.excursions = np.zeros(N, dtype=np.int64)
+        self.time_outside = np.zeros(N)
+        self.worst_excess = np.zeros(N)
+        self.max_gauge = np.zeros(N)
+        self.effort = np.zeros(N)
+        self.clipped = np.zeros(N, dtype=np.int64)
+        self.outside_prev = np.zeros(N, dtype=bool)
+        self.samples = np.zeros(D, dtype=np.int64)
+        self.commands = np.zeros(D, dtype=np.int64)
+        self.link_ons = np.zeros(D, dtype=np.int64)
+        self.link_offs = np.zeros(D, dtype=np.int64)
+        self.telemetry_bytes = np.zeros(D, dtype=np.int64)
+        self.heartbeats = 0
+        self.outside_X0: set[int] = set()
+        self.intervals: list[tuple[int, str, float, float]] = []
+        self.link_intervals: list[tuple[int, float, float]] = []
+        self.edges = np.linspace(0.0, 1.5, 151)  # W-gauge bins; the last one holds >= 1.5
+        self.hist = np.zeros(self.edges.size, dtype=np.int64)
+        self.hist_every = max(1, steps // 4000)
+        self.rec_every = max(1, steps // 20000)
+        self.steps = steps
+        self.rec_t: list[float] = []
+        self.rec_x: list[np.ndarray] = []
+
+    def record(self, t: float, x: np.ndarray) -> None:
+        self.rec_t.append(t)
+        self.rec_x.append(x.copy())
+
+    def step_metrics(self, k: int, t: float, gauge: np.ndarray, entered: np.ndarray, dt: float,
+                     x_rec: np.ndarray) -> None:
+        """Safety metrics after step ``k`` (state at time ``t``)."""
+        np.maximum(self.max_gauge, np.where(entered, gauge, 0.0), out=self.max_gauge)
+        outside = entered & (gauge > 1.0 + _GAUGE_TOL)
+        if outside.any():
+            self.excursions += outside & ~self.outside_prev
+            self.time_outside += outside * dt
+            np.maximum(self.worst_excess, np.where(outside, gauge - 1.0, 0.0), out=self.worst_excess)
+        self.outside_prev = outside
+        if k % self.hist_every == 0:
+            bins = np.minimum((gauge[entered] / 0.01).astype(np.int64), self.edges.size - 1)
+            self.hist += np.bincount(bins, minlength=self.edges.size)
+        if k % self.rec_every == 0 or k == self.steps - 1:
+            self.record(t, x_rec)
+
+
+class _FrameLog:
+    """Encodes the frames of a run into the tlog, in time order, tick by tick."""
+
+    def __init__(self, engine: "Engine"):
+        self.e = engine
+        self.mav = engine.mav
+        self.pending: list[tuple[float, bytes]] = []
+
+    def link_on(self, ids, times) -> None:
+        for d, t in zip(ids.tolist(), np.asarray(times).tolist()):
+            self.pending += [(t, f) for f in self.mav.link_on(d, t, self.e.sc.channel.sample_rate)]
+
+    def link_off(self, ids, times) -> None:
+        for d, t in zip(ids.tolist(), np.asarray(times).tolist()):
+            self.pending += [(t, f) for f in self.mav.link_off(d, t)]
+
+    def sample(self, ids, rows, x_rows, t) -> None:
+        e = self.e
+        pos, vel = e._frame_fields(x_rows, ids.size)
+        lat = e.sc.channel.latency
+        acc = self._accel(rows, t + e.delay_steps * e.dt)
+        for i, d in enumerate(ids.tolist()):
+            self.pending.append((t, self.mav.telemetry(d, t, pos[i], vel[i])))
+            self.pending.append((t + lat, self.mav.command(d, t + lat, acc[i])))
+
+    def commands(self, axis_rows, times) -> None:
+        """A command frame per plan switch or arrival (the new acceleration)."""
+        e = self.e
+        for r, t in zip(axis_rows.tolist(), np.asarray(times).tolist()):
+            d = int(e.drone_of[r])
+            rows = d * e.S + np.arange(e.S)
+            self.pending.append((t, self.mav.command(d, t, self._accel(rows, t + 1e-12)[0])))
+
+    def _accel(self, rows, t) -> np.ndarray:
+        e = self.e
+        u = (e.umax[rows] * e._control_sign(t, rows)).reshape(-1, e.S)
+        acc = np.zeros((u.shape[0], 3))
+        for slot, f in enumerate(e._ned_slots):
+            if f >= 0:
+                acc[:, f] = u[:, slot]
+        return acc
+
+    def heartbeats(self, t0: float, t1: float) -> None:
+        for s in range(math.ceil(t0 - 1e-9), math.ceil(t1 - 1e-9)):
+            t = float(s)
+            for d in range(self.e.D):
+                self.pending.append((t, self.mav.heartbeat(d, t)))
+            self.pending.append((t, self.mav.heartbeat(None, t)))
+
+    def flush(self) -> None:
+        """Write what is due before the next tick (frames are sorted by time)."""
+        self.pending.sort(key=lambda f: f[0])
+        for t, frame in self.pending:
+            self.e.tlog.write(t, frame)
+        self.pending.clear()

@@ -38,6 +38,9 @@ __all__ = [
     "settling_time",
     "switching_branches",
     "worst_off_trajectory",
+    "plot_trajectory",
+    "plot_timeline",
+    "plot_gauge",
     "SafeSets",
     "design_title",
     "draw_safe_sets",
@@ -208,7 +211,8 @@ def switching_branches(feedback: MinMaxFeedback, window: Window,
 def worst_off_trajectory(design: Design, num: int = 2000) -> tuple[np.ndarray, np.ndarray]:
     """The worst-case off phase: from the origin, ``u = 0``, ``d = worst_off_disturbance``.
 
-    Runs for ``t_contact`` (s) and ends on ``∂S*_used`` at the contact point. The
+    Runs for ``t_contact`` (s) and ends on ``∂R(t_reach)`` (``∂S*`` for ideal
+    feedback) at the contact point. The
     disturbance is bang-bang; its switch instants are located (bisection on
     :meth:`Design.worst_off_disturbance`) and inserted into a grid of ``num``
     steps, and each mode ``xi_i' = lam_i xi_i + d`` (``P^-1 B = 1``) is integrated
@@ -518,4 +522,98 @@ def plot_design(axes: Sequence, path: str | Path) -> None:
         fig, panels = _new_figure(widths)
         for ax, spec, pic, w in zip(panels, axes, pictures, widths):
             _draw_design_panel(ax, spec, pic, ncol=2 if w >= 0.95 else 1)
+        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+
+
+# ----------------------------------------------------------------------------
+# Run figures
+# ----------------------------------------------------------------------------
+def plot_trajectory(result, path: str | Path, drone: int = 0) -> None:
+    """The paper's Fig. 2 for one drone: each 2-state axis's path in its phase
+    plane, over ``W`` and ``S*``, on-phases and off-phases in two colours."""
+    from matplotlib import rc_context
+
+    slots = [s for s, name in enumerate(result.axis_names)]
+    rows = [int(np.flatnonzero((result.drone_of == drone) & (result.slot_of == s))[0]) for s in slots]
+    t = result.trajectory_time
+    with rc_context(STYLE):
+        designs = [result.scenario.axes[result.axis_names[s]].design for s in slots]
+        sets = [SafeSets.of(d) for d in designs]
+        fig, panels = _new_figure([_panel_width(s.window) for s in sets])
+        for ax, slot, row, design, ss in zip(panels, slots, rows, designs, sets):
+            draw_safe_sets(ax, design, ss)
+            x = result.trajectories.get(row)
+            if x is None:
+                continue
+            on = _phase_mask(result, drone, result.axis_names[slot], t)
+            for mask, color, label in ((on, "#c0392b", "feedback on"),
+                                       (~on, "#2e8b57", "feedback off")):
+                xs = np.where(mask[:, None], x, np.nan)
+                ax.plot(xs[:, 0], xs[:, 1], color=color, lw=1.1, label=label, zorder=5)
+            ax.plot(*x[0], "o", color="black", ms=4, label="start", zorder=6)
+            lim = np.max(np.abs(x), axis=0) * 1.08
+            half = np.maximum(ss.window.half, lim)
+            ax.set_xlim(-half[0], half[0])
+            ax.set_ylim(-half[1], half[1])
+            ax.set_title(f"drone {drone}, axis {result.axis_names[slot]}")
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
+        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+
+
+def _phase_mask(result, drone: int, axis: str, t: np.ndarray) -> np.ndarray:
+    """Whether the link of ``(drone, axis)`` was on at each time of ``t``."""
+    on = np.zeros(t.shape, dtype=bool)
+    for d, a, phase, start, end in result.intervals:
+        if d == drone and a == axis and phase == "on":
+            on |= (t >= start) & (t <= end)
+    return on
+
+
+def plot_timeline(result, path: str | Path, max_drones: int = 40) -> None:
+    """Feedback link on/off per drone (the first ``max_drones``) over time."""
+    from matplotlib import rc_context
+
+    n = min(result.scenario.fleet.drones, max_drones)
+    by_drone: dict[int, list[tuple[float, float]]] = {}
+    for d, a, b in result.link_intervals:
+        if d < n and b > a:
+            by_drone.setdefault(d, []).append((a, b - a))
+    with rc_context(STYLE):
+        fig, (ax,) = _new_figure([1.0], width=9.0, height=max(2.2, 0.9 + 0.22 * n))
+        for d, bars in by_drone.items():
+            ax.broken_barh(bars, (d - 0.35, 0.7), facecolors=COLORS.get("S", "#1f77b4"))
+        ax.set_ylim(-0.7, n - 0.3)
+        ax.set_xlim(0, result.totals["duration"])
+        ax.invert_yaxis()
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("drone")
+        shown = "" if n == result.scenario.fleet.drones else f" (first {n} of {result.scenario.fleet.drones})"
+        ax.set_title(f"feedback link on{shown}")
+        ax.grid(True, axis="x", color="#b0b0b0", lw=0.5, alpha=0.5)
+        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+
+
+def plot_gauge(result, path: str | Path) -> None:
+    """Distribution of ``||x||/alpha`` (the ``W``-gauge) over all axis-steps after
+    entering ``S*``; ``1`` is the boundary of ``W``."""
+    from matplotlib import rc_context
+
+    counts = result.gauge_hist.astype(float)
+    edges = result.gauge_edges
+    with rc_context(STYLE):
+        fig, (ax,) = _new_figure([1.0], width=7.0, height=3.6)
+        total = counts.sum()
+        if total > 0:
+            widths = np.diff(edges)
+            ax.bar(edges[:-1], counts[:-1] / total, width=widths, align="edge",
+                   color=COLORS.get("S", "#1f77b4"), alpha=0.8, label="share of axis-steps")
+            if counts[-1] > 0:
+                ax.bar(edges[-1], counts[-1] / total, width=widths[-1], align="edge", color="#c0392b",
+                       label=f">= {edges[-1]:g}")
+        ax.axvline(1.0, color="black", lw=1.2, ls="--", label=r"$\partial W$")
+        ax.set_xlabel(r"$\|x\|/\alpha$  (W-gauge: 1 on the boundary of W)")
+        ax.set_ylabel("share of samples")
+        ax.set_xlim(0, edges[-1] + np.diff(edges)[-1])
+        ax.legend(frameon=False)
+        ax.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
         fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)

@@ -120,6 +120,10 @@ class PolicySpec:
     threshold : float
         ``event-triggered``: the drone asks for feedback when its state estimate
         leaves ``threshold * W`` (fraction of the safe region's gauge).
+    wake_together : bool
+        ``intermittent``: when a drone's link switches on for one axis, its other
+        axes switch on too (early wake-up, safe since they are inside ``S*``), so
+        the axes of a drone share their on-phases and the link is on less.
     """
 
     kind: str = "intermittent"
@@ -128,6 +132,7 @@ class PolicySpec:
     on_time: float | None = None
     off_time: float | None = None
     threshold: float = 0.5
+    wake_together: bool = True
 
 
 @dataclass(frozen=True)
@@ -272,6 +277,7 @@ def _policy(t: Table) -> PolicySpec:
         on_time=t.number("on_time", None, unit="s", positive=True) if kind == "periodic" else None,
         off_time=t.number("off_time", None, unit="s", positive=True) if kind == "periodic" else None,
         threshold=t.number("threshold", 0.5, positive=True, maximum=1.0) if kind == "event-triggered" else 0.5,
+        wake_together=t.boolean("wake_together", True) if kind == "intermittent" else False,
     )
     t.finish(f"for policy '{kind}'")
     return spec

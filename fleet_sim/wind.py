@@ -2,9 +2,18 @@
 
 Every model returns the wind velocity at every drone as an array of shape
 ``(drones, 3)`` in m/s, NED frame (north, east, down). The engine owns the clock
-and calls :meth:`WindModel.sample` once per step at ``t = k*dt``; the random models
-hold their state between calls and draw from the ``numpy.random.Generator`` they
-were given (never from the global random state).
+and asks either for one step, :meth:`WindModel.sample` at ``t = k*dt``, or for a
+block of steps, :meth:`WindModel.sample_block` at ``t = k*dt`` for the steps
+``k, k+1, ..., k+steps-1`` (shape ``(steps, drones, 3)``), typically one block per
+feedback sample period. The random models hold their state between calls and draw
+from the ``numpy.random.Generator`` they were given (never from the global random
+state).
+
+Blocks and single steps are interchangeable: ``sample_block(k*dt, n)[j]`` is
+bitwise equal to ``sample((k+j)*dt)``, and any mix of blocks and single samples
+over the same steps gives identical numbers, because the random numbers are drawn
+in the same order (one step after the other) and every step is computed by the
+same element-wise arithmetic whatever the block size.
 
 Build a model from the scenario's ``[wind]`` table with :func:`make_wind`; read its
 validated parameters back from ``model.config`` (a frozen dataclass). The model
@@ -85,8 +94,23 @@ class WindModel(Protocol):
     def sample(self, t: float) -> np.ndarray:
         """Wind velocity at time t (s) at every drone, m/s, NED frame, shape (drones, 3).
 
-        The engine owns the clock and calls this once per step at t = k*dt,
-        k = 0, 1, 2, ... in order.
+        The engine owns the clock and calls this at t = k*dt, k = 0, 1, 2, ... in
+        order. Calling again at the same step returns the same value; for the
+        stateful (random) models an earlier step raises ValueError.
+        """
+        ...
+
+    def sample_block(self, t: float, steps: int) -> np.ndarray:
+        """Wind at t, t + dt, ..., t + (steps-1)*dt (s): m/s, NED, shape (steps, drones, 3).
+
+        The block covers the steps k, k+1, ..., k+steps-1 with k = round(t/dt), i.e.
+        row j is the wind at (k+j)*dt and is bitwise equal to ``sample((k+j)*dt)``
+        from the same state. ``steps`` is an integer >= 1. The first step k may be
+        the current step (the last one returned, repeated) or any later one (steps
+        in between are advanced through). Afterwards the model stands at the step
+        k+steps-1: the next call continues from there, normally with the next block
+        at t + steps*dt. An earlier step raises ValueError (stateful models).
+        The returned array is fresh: the caller may write to it.
         """
         ...
 
@@ -400,6 +424,26 @@ def _check_run(drones: int, dt: float) -> None:
         raise ValueError(f"dt must be a finite number > 0 (s), got {dt!r}")
 
 
+def _check_steps(steps: int) -> int:
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    return int(steps)
+
+
+def _block_times(t: float, steps: int, dt: float) -> np.ndarray:
+    """Times (k+j)*dt (s), j = 0..steps-1, k = round(t/dt): shape (steps,).
+
+    Computed as the engine computes a step's time, so that row j of a block is
+    bitwise the same as a single sample at t = (k+j)*dt.
+    """
+    return (round(t / dt) + np.arange(_check_steps(steps))) * dt
+
+
+_CHUNK = 1 << 16
+"""Numbers per drone-step array the random models work on at once (bounds the memory
+and keeps the working set in cache; the results do not depend on it)."""
+
+
 class NoWind:
     """Zero wind at every drone (m/s, shape (drones, 3))."""
 
@@ -412,6 +456,10 @@ class NoWind:
     def sample(self, t: float) -> np.ndarray:
         """Zero wind, m/s, NED, shape (drones, 3)."""
         return np.zeros((self.drones, 3))
+
+    def sample_block(self, t: float, steps: int) -> np.ndarray:
+        """Zero wind for ``steps`` steps, m/s, NED, shape (steps, drones, 3)."""
+        return np.zeros((_check_steps(steps), self.drones, 3))
 
 
 class ConstantWind:
@@ -428,13 +476,19 @@ class ConstantWind:
         """Wind velocity, m/s, NED, shape (drones, 3) (a fresh array each call)."""
         return np.tile(self._velocity, (self.drones, 1))
 
+    def sample_block(self, t: float, steps: int) -> np.ndarray:
+        """Wind velocity for ``steps`` steps, m/s, NED, shape (steps, drones, 3) (fresh)."""
+        return np.tile(self._velocity, (_check_steps(steps), self.drones, 1))
+
 
 class UniformWind:
     """Bounded random wind, independent per drone, held for ``config.hold`` seconds.
 
     The value on ``[j*hold, (j+1)*hold)`` is ``mean + U(-bound, bound)`` per component,
-    drawn from ``rng`` in order of j; the value at a time does not depend on which
-    earlier times were sampled. Times must not decrease.
+    drawn from ``rng`` in order of j (every interval is drawn, sampled or not, one
+    ``(drones, 3)`` draw after the other), so the value at a time does not depend on
+    which earlier times were sampled, nor on how they were grouped into blocks.
+    Times must not decrease.
     """
 
     def __init__(self, config: UniformWindConfig, *, drones: int, dt: float,
@@ -442,25 +496,54 @@ class UniformWind:
         _check_run(drones, dt)
         self.config = config
         self.drones = drones
+        self.dt = dt
         self._rng = rng
         self._mean = np.asarray(config.mean, dtype=float)
         self._bound = np.asarray(config.bound, dtype=float)
         self._j = 0
-        self._value = self._draw()
+        self._value = self._draw(1)[0]
 
-    def _draw(self) -> np.ndarray:
-        return self._mean + self._rng.uniform(-self._bound, self._bound, size=(self.drones, 3))
+    def _draw(self, n: int) -> np.ndarray:
+        """The values of the next n hold intervals, m/s, shape (n, drones, 3)."""
+        return self._mean + self._rng.uniform(-self._bound, self._bound,
+                                              size=(n, self.drones, 3))
+
+    def _interval(self, t: np.ndarray) -> np.ndarray:
+        """Index j of the hold interval containing each time t (s), as int64."""
+        return np.floor(t / self.config.hold + 1e-9).astype(np.int64)  # tolerate k*dt rounding
+
+    def _at(self, t: np.ndarray) -> np.ndarray:
+        """Wind at the non-decreasing times t (s), shape (n,): m/s, shape (n, drones, 3)."""
+        j = self._interval(t)
+        first, last = int(j[0]), int(j[-1])
+        if first < self._j:
+            raise ValueError(f"sample times must not decrease: t = {t[0]} s is before the "
+                             f"current hold interval starting at {self._j * self.config.hold} s")
+        if first == self._j:
+            values = self._value[None]
+            if last > first:
+                values = np.concatenate([values, self._draw(last - first)])
+        else:
+            skipped = first - self._j - 1  # intervals nobody samples: drawn all the same
+            per_chunk = max(1, _CHUNK // (3 * self.drones))
+            while skipped > 0:
+                self._draw(min(skipped, per_chunk))
+                skipped -= per_chunk
+            values = self._draw(last - first + 1)
+        self._j, self._value = last, values[-1].copy()
+        return values[j - first]
 
     def sample(self, t: float) -> np.ndarray:
         """Wind velocity at time t (s), m/s, NED, shape (drones, 3)."""
-        j = math.floor(t / self.config.hold + 1e-9)  # tolerate t = k*dt rounding
-        if j < self._j:
-            raise ValueError(f"sample times must not decrease: t = {t} s is before the "
-                             f"current hold interval starting at {self._j * self.config.hold} s")
-        while self._j < j:
-            self._j += 1
-            self._value = self._draw()
-        return self._value.copy()
+        return self._at(np.array([t], dtype=float))[0]
+
+    def sample_block(self, t: float, steps: int) -> np.ndarray:
+        """Wind at the steps k..k+steps-1, k = round(t/dt): m/s, NED, shape (steps, drones, 3).
+
+        See :meth:`WindModel.sample_block`; the model is left in the hold interval of
+        the block's last step.
+        """
+        return self._at(_block_times(t, steps, self.dt))
 
 
 def _low_altitude_scales(altitude_m: float, w20: float) -> tuple[np.ndarray, np.ndarray, float]:
@@ -541,6 +624,19 @@ class DrydenWind:
     component is its sigma at every step. Each drone gets independent turbulence:
     drones are assumed far apart compared with the length scales.
 
+    Each step draws ``standard_normal((drones, 5))`` (columns: u, two for v, two for
+    w); a block of n steps draws ``(n, drones, 5)`` at once, the same numbers. The
+    filter of v (likewise w), x' = A x + B eta with a double pole at -1/T, T = L/V,
+    runs in the Jordan coordinates p = x_1, q = x_2 + x_1/T, where the exact
+    transition expm(A dt) becomes lam [[1, dt], [0, 1]], lam = exp(-dt/T):
+
+        q_k = lam q_{k-1} + f_q,k        p_k = lam p_{k-1} + lam dt q_{k-1} + f_p,k
+
+    with (f_p, f_q) = S^-1 G_d xi_k (G_d G_d^T = Q_d). With u_k = a u_{k-1} + g xi_k
+    a step is a few element-wise array operations on the (5, drones) state, the
+    same whatever the block size, hence bitwise equal results for any grouping of
+    steps into blocks.
+
     Attributes
     ----------
     sigma : ndarray, shape (3,)
@@ -568,51 +664,126 @@ class DrydenWind:
         self.V = max(float(np.linalg.norm(self._mean)), config.advection_speed)
         self.axes = _wind_axes(self._mean)
 
+        # State rows: u, q_v, q_w, p_v, p_w; per step s_k = lam * s_{k-1} + noise,
+        # plus lam dt q_{k-1} into p.
         # u: Ornstein-Uhlenbeck, exact.
         r = self.V * dt / self.length_scale[0]
-        self._a_u = math.exp(-r)
-        self._g_u = self.sigma[0] * math.sqrt(-math.expm1(-2.0 * r))
-        # v, w: second-order filters, exact.
-        self._Ad, self._Gd, self._C = [], [], []
-        P0 = []
+        a_u = math.exp(-r)
+        # v, w: second-order filters, exact, in Jordan coordinates z = (p, q) = S^-1 x.
+        lam, G_z, P0_z, c_z = [], [], [], []
         for sigma, L in zip(self.sigma[1:], self.length_scale[1:]):
             A, B, C = _dryden_second_order(sigma, L, self.V)
-            A_d, G_d, P = _discretise(A, math.pi * (B @ B.T), dt)
-            self._Ad.append(A_d)
-            self._Gd.append(G_d)
-            self._C.append(C)
-            P0.append(np.linalg.cholesky(P))
+            _, G_d, P = _discretise(A, math.pi * (B @ B.T), dt)
+            T = L / self.V
+            S_inv = np.array([[1.0, 0.0], [1.0 / T, 1.0]])
+            lam.append(math.exp(-self.V * dt / L))
+            G_z.append(S_inv @ G_d)
+            P0_z.append(S_inv @ np.linalg.cholesky(P))
+            c_z.append(np.array([C[0] - C[1] / T, C[1]]))  # y = C S z
+        self._lam = np.array([a_u, lam[0], lam[1], lam[0], lam[1]])[:, None]
+        self._lam_dt = np.array([lam[0] * dt, lam[1] * dt])[:, None]
+        self._c_z = np.array(c_z)  # (v|w, p|q): output coefficients
+        # Noise of state row r: c1[r] xi[:, i1[r]] + c2[r] xi[:, i2[r]] (xi columns: u,
+        # then two for v, two for w).
+        (Gv, Gw), g_u = G_z, self.sigma[0] * math.sqrt(-math.expm1(-2.0 * r))
+        self._noise_cols = (np.array([0, 1, 3, 1, 3]), np.array([0, 2, 4, 2, 4]))
+        self._noise_coef = (np.array([g_u, Gv[1, 0], Gw[1, 0], Gv[0, 0], Gw[0, 0]])[:, None],
+                            np.array([0.0, Gv[1, 1], Gw[1, 1], Gv[0, 1], Gw[0, 1]])[:, None])
+        # Wind (NED) = mean + sum over state rows r of s[r] * ned[r].
+        (cp_v, cq_v), (cp_w, cq_w) = c_z
+        ax = self.axes
+        self._ned = [c[:, None] for c in (ax[:, 0], cq_v * ax[:, 1], cq_w * ax[:, 2],
+                                          cp_v * ax[:, 1], cp_w * ax[:, 2])]
 
         xi = rng.standard_normal((drones, 5))
-        self._u = self.sigma[0] * xi[:, 0]
-        self._x = [xi[:, 1:3] @ P0[0].T, xi[:, 3:5] @ P0[1].T]  # shape (drones, 2) each
+        s = np.empty((5, drones))
+        s[0] = self.sigma[0] * xi[:, 0]
+        for i, P0 in enumerate(P0_z):
+            a, b = xi[:, 1 + 2 * i], xi[:, 2 + 2 * i]
+            s[3 + i] = P0[0, 0] * a + P0[0, 1] * b
+            s[1 + i] = P0[1, 0] * a + P0[1, 1] * b
+        self._s = s
         self._k = 0
+        self._now = np.empty((drones, 3))
+        self._to_ned(s[None], self._now[None])
 
-    def _step(self) -> None:
-        xi = self._rng.standard_normal((self.drones, 5))
-        self._u = self._a_u * self._u + self._g_u * xi[:, 0]
-        for i, cols in enumerate((slice(1, 3), slice(3, 5))):
-            self._x[i] = self._x[i] @ self._Ad[i].T + xi[:, cols] @ self._Gd[i].T
-        self._k += 1
+    def _recur(self, xi: np.ndarray) -> np.ndarray:
+        """Advance len(xi) steps driven by xi (shape (n, drones, 5)); return the states,
+        shape (n, 5, drones), and keep the last one."""
+        xi = xi.transpose(0, 2, 1)
+        (i1, i2), (c1, c2) = self._noise_cols, self._noise_coef
+        s = c1 * xi[:, i1]
+        s += c2 * xi[:, i2]
+        lam, lam_dt = self._lam, self._lam_dt
+        tmp, tmp_pq = np.empty((5, self.drones)), np.empty((2, self.drones))
+        prev = self._s
+        for row in s:  # the only loop over time: four small array operations a step
+            np.multiply(prev, lam, out=tmp)
+            row += tmp
+            np.multiply(prev[1:3], lam_dt, out=tmp_pq)
+            row[3:] += tmp_pq
+            prev = row
+        self._s = prev.copy()
+        return s
+
+    def _to_ned(self, s: np.ndarray, out: np.ndarray) -> None:
+        """Wind (m/s, NED) from the states s, shape (n, 5, drones), into out (n, drones, 3)."""
+        ned = self._ned
+        wind = s[:, 0:1] * ned[0]  # shape (n, 3, drones)
+        for r in range(1, 5):
+            wind += s[:, r:r + 1] * ned[r]
+        wind += self._mean[:, None]
+        out[...] = wind.transpose(0, 2, 1)
+
+    def _advance(self, n: int, out: np.ndarray | None) -> None:
+        """Advance n steps; write their wind (m/s, NED) into out (n, drones, 3) if given."""
+        per_chunk = max(1, _CHUNK // (5 * self.drones))
+        for start in range(0, n, per_chunk):
+            m = min(per_chunk, n - start)
+            s = self._recur(self._rng.standard_normal((m, self.drones, 5)))
+            if out is not None:
+                self._to_ned(s, out[start:start + m])
+        self._k += n
+        if out is not None and n:
+            self._now = out[-1].copy()
 
     def turbulence(self) -> np.ndarray:
         """Current turbulence in wind axes (u, v, w), m/s, shape (drones, 3)."""
-        return np.column_stack([self._u, self._x[0] @ self._C[0], self._x[1] @ self._C[1]])
+        (cp_v, cq_v), (cp_w, cq_w) = self._c_z
+        s = self._s
+        return np.column_stack([s[0], cp_v * s[3] + cq_v * s[1], cp_w * s[4] + cq_w * s[2]])
 
     def sample(self, t: float) -> np.ndarray:
         """Wind velocity at t = k*dt (s), m/s, NED, shape (drones, 3).
 
         Repeated calls at the same step return the same value; a later step
         advances the filters through every step in between; earlier times raise
-        ValueError.
+        ValueError. Same as ``sample_block(t, 1)[0]``.
         """
+        return self.sample_block(t, 1)[0]
+
+    def sample_block(self, t: float, steps: int) -> np.ndarray:
+        """Wind at the steps k..k+steps-1, k = round(t/dt): m/s, NED, shape (steps, drones, 3).
+
+        k may be the current step (its value is repeated in row 0) or later (the
+        filters advance through the steps in between, drawing their random
+        numbers); an earlier k raises ValueError. Afterwards the model stands at the
+        step k+steps-1, so the next block starts at t + steps*dt. See
+        :meth:`WindModel.sample_block`.
+        """
+        steps = _check_steps(steps)
         k = round(t / self.dt)
         if k < self._k:
             raise ValueError(f"sample times must not decrease: t = {t} s is before the "
                              f"current step t = {self._k * self.dt} s")
-        while self._k < k:
-            self._step()
-        return self._mean + self.turbulence() @ self.axes.T
+        out = np.empty((steps, self.drones, 3))
+        if k == self._k:
+            out[0] = self._now
+            self._advance(steps - 1, out[1:])
+        else:
+            self._advance(k - self._k - 1, None)
+            self._advance(steps, out)
+        return out
 
     def psd(self, f: np.ndarray | float) -> np.ndarray:
         """Analytic one-sided temporal PSD of u, v, w at frequency f (Hz).
@@ -665,15 +836,19 @@ class GustWind:
         _check_run(drones, dt)
         self.config = config
         self.drones = drones
+        self.dt = dt
         self._mean = np.asarray(config.mean, dtype=float)
         self._amplitude = np.asarray(config.amplitude, dtype=float)
         self.t0 = config.start + config.stagger * np.arange(drones)
         """Start of each drone's first gust, s, shape (drones,)."""
 
-    def shape(self, t: float) -> np.ndarray:
-        """Gust level at time t (s) as a fraction of the amplitude, shape (drones,)."""
+    def shape(self, t: float | np.ndarray) -> np.ndarray:
+        """Gust level at time(s) t (s) as a fraction of the amplitude.
+
+        Shape (drones,) for a scalar t; t.shape + (drones,) for an array of times.
+        """
         c = self.config
-        s = t - self.t0
+        s = np.asarray(t, dtype=float)[..., None] - self.t0
         if c.period is None:
             g = _one_cosine(c.speed * s, c.length)
         else:
@@ -682,9 +857,18 @@ class GustWind:
             g = np.minimum(_one_cosine(x, c.length), _one_cosine(x_left, c.length))
         return np.where(s >= 0, g, 0.0)
 
+    def _at(self, t: np.ndarray) -> np.ndarray:
+        """Wind at the times t (s), shape (n,): m/s, NED, shape (n, drones, 3)."""
+        return self._mean + self.shape(t)[..., None] * self._amplitude
+
     def sample(self, t: float) -> np.ndarray:
         """Wind velocity at time t (s), m/s, NED, shape (drones, 3)."""
-        return self._mean + self.shape(t)[:, None] * self._amplitude
+        return self._at(np.array([t], dtype=float))[0]
+
+    def sample_block(self, t: float, steps: int) -> np.ndarray:
+        """Wind at the times (k+j)*dt, j = 0..steps-1, k = round(t/dt): m/s, NED,
+        shape (steps, drones, 3). See :meth:`WindModel.sample_block`."""
+        return self._at(_block_times(t, steps, self.dt))
 
 
 _MODELS: dict[str, type] = {"none": NoWind, "constant": ConstantWind, "uniform": UniformWind,

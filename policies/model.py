@@ -360,7 +360,7 @@ def _distinct_real_eigen(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if n == 2 and np.allclose(lam, 0):
             hint = (
                 "; a double integrator has the repeated eigenvalue 0: add linear drag, "
-                "A = [[0, 1], [0, -k]] with k > 0 (1/s), e.g. k = 0.3"
+                "A[1][1] = -k with k > 0 (1/s), e.g. A = [[0, 1], [0, -0.3]]"
             )
         raise ModelError(
             f"A has repeated eigenvalues {np.round(lam, 9).tolist()}; the policy needs distinct "

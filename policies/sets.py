@@ -306,10 +306,15 @@ class Design:
         ``E = 2 A_D(horizon) ⊕ ball(arrival_tolerance)`` the state stays inside
         ``S*_used`` for ``t_off + reaction``. ``None`` if never needed.
     t_contact, eta_contact :
-        Time and direction at which the worst off-phase disturbance from the
-        origin reaches ``∂S*_used`` under the used design (``t_off + reaction``).
+        Length ``t_off + reaction`` (s) of the worst off-phase, from the link
+        switching off at the origin to the first command acting, and the
+        direction in which ``A_D(t_contact)`` touches ``∂R(t_reach)``.
     arrival_radius : float
         Radius of the smallest ball around the origin holding ``E``.
+    t_reach : float or None
+        Min-max time (s) of the state the worst off-phase reaches: the longest
+        on-phase that follows it. ``t_max`` for ideal feedback; below
+        ``t_max_used`` with margins.
     """
 
     model: AxisModel
@@ -322,6 +327,7 @@ class Design:
     t_contact: float | None
     eta_contact: np.ndarray | None
     arrival_radius: float
+    t_reach: float | None
 
     @property
     def feedback_needed(self) -> bool:
@@ -348,8 +354,8 @@ class Design:
     def worst_off_disturbance(self, s: np.ndarray) -> np.ndarray:
         """The tight off-phase disturbance ``d(s) = dmax sign(eta' e^{A (t_c - s)} B)``.
 
-        Starting at the origin with ``u = 0`` it drives the state onto ``∂S*_used`` at
-        ``s = t_contact``. ``s`` in s, any shape; returns the same shape
+        Starting at the origin with ``u = 0`` it drives the state onto ``∂R(t_reach)``
+        (``∂S*`` for ideal feedback) at ``s = t_contact``. ``s`` in s, any shape; returns the same shape
         (disturbance units). Zero when feedback is never needed.
         """
         s = np.asarray(s, dtype=float)
@@ -378,6 +384,7 @@ class Design:
                 "arrival_radius": self.arrival_radius,
                 "t_max_used": self.t_max_used,
                 "t_off_used": self.t_off,
+                "worst_on_after_off": self.t_reach,
                 "t_off_ratio": (self.t_off / self.t_off_ideal) if self.t_off is not None else None,
             },
         }
@@ -447,7 +454,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     # ---- feedback needed at all? (Section II-C)
     if model.hurwitz and worst_ratio(lambda e: support_AD(model, e, np.inf)) <= 0:
         arrival = _arrival_radius(model, sampling)
-        return Design(model, sampling, t_max, None, None, t_max, None, None, None, arrival)
+        return Design(model, sampling, t_max, None, None, t_max, None, None, None, arrival, None)
 
     # ---- t_off*(0), eq. (14)
     def off_margin(t_star: float, t: float, lift=None) -> tuple[float, np.ndarray]:
@@ -464,7 +471,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
 
     if sampling.ideal:
         return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max, t_off_ideal,
-                      t_off_ideal, eta_star, 0.0)
+                      t_off_ideal, eta_star, 0.0, t_max)
 
     # ---- margins for a sampled implementation
     horizon = sampling.horizon
@@ -516,10 +523,13 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
             f"twice the latency) exceeds the robust off-time {t_robust:g} s; raise the sample rate",
             "sample_rate",
         )
-    t_contact = _first_crossing(lambda t: off_margin(t_max_used, t)[0], 0.0, t_off, limit)
-    eta_contact = off_margin(t_max_used, t_contact)[1]
+    # The worst off-phase runs until the first command acts, t_off + reaction; it
+    # ends on ∂R(t_reach), the farthest level set of the min-max time it can reach.
+    t_contact = t_off + sampling.reaction
+    t_reach = brentq(lambda t: off_margin(t, t_contact)[0], 1e-9 * t_max_used, t_max_used, xtol=1e-14)
+    eta_contact = off_margin(t_reach, t_contact)[1]
     return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max_used, t_off,
-                  t_contact, eta_contact, _arrival_radius(model, sampling))
+                  t_contact, eta_contact, _arrival_radius(model, sampling), t_reach)
 
 
 def _expAT(model: AxisModel, s: float, eta: np.ndarray) -> np.ndarray:

@@ -205,20 +205,30 @@ class MinMaxFeedback:
             lo = np.where(np.isfinite(lo), lo, 0.0)
             h_lo = H(lo)
             active = inside & (sign != 0) & (h_lo < 0)
-            # Bracket: expand hi until H(hi) >= 0.
-            step = np.maximum(lo, 1.0 / max(abs(la), abs(lb)))
-            hi = lo + step
-            for _ in range(80):
-                h_hi = H(hi)
-                need = active & ~(h_hi >= 0) & (hi < self._span)
+            # Start near the root. With w_a < 0, t_1(T_lo) = T_lo and dH/dT = 0 there:
+            # H ~ h_lo + c (T - T_lo)^2 with c = |lam_a - lam_b| e^{-lam_b T_lo} / 4.
+            # Otherwise use the small-time estimate phi_i(T) ~ T - lam_i T^2/2, where
+            # s = T - 2 t_1 ~ (w_a + w_b)/2 and T^2 - 2 t_1^2 ~ 2 (w_b - w_a)/(lam_a - lam_b).
+            c = abs(la - lb) * np.exp(-lb * lo) / 4.0
+            near_curve = lo + np.sqrt(np.maximum(-h_lo, 0.0) / c)
+            m = 0.5 * (wa + wb)
+            q = 2.0 * (wb - wa) / (la - lb)
+            small = -m + np.sqrt(np.maximum(2.0 * m * m + 2.0 * q, 0.0))
+            T0 = np.where(wa < 0, near_curve, small)
+            T0 = np.where(np.isfinite(T0) & (T0 > lo), T0, 2.0 * lo + 1e-12)
+            T0 = np.minimum(T0, self._span)
+            h0 = H(T0)
+            hi = np.where(h0 >= 0, T0, 2.0 * T0)
+            lo = np.where(h0 >= 0, lo, T0)
+            for _ in range(80):  # expand geometrically until H(hi) >= 0
+                need = active & ~(H(hi) >= 0) & (hi < self._span)
                 if not need.any():
                     break
                 lo = np.where(need, hi, lo)
-                step = np.where(need, 2.0 * step, step)
-                hi = np.where(need, np.minimum(lo + step, self._span), hi)
+                hi = np.where(need, np.minimum(2.0 * hi, self._span), hi)
             bracketed = active & (H(hi) >= 0)
-            T = np.where(bracketed, 0.5 * (lo + hi), lo)
             # Safeguarded Newton on the monotone H.
+            T = np.where(bracketed, np.clip(T0, lo, hi), lo)
             todo = bracketed.copy()
             for _ in range(max_iter):
                 if not todo.any():
@@ -232,7 +242,7 @@ class MinMaxFeedback:
                 newton = T - step
                 ok = (newton >= lo) & (newton <= hi)
                 T_new = np.where(ok, newton, 0.5 * (lo + hi))
-                done = (ok & (np.abs(step) <= 1e-14 * np.maximum(T, 1e-300))) | (h == 0)
+                done = (ok & (np.abs(step) <= 1e-9 * np.maximum(T, 1e-300))) | (h == 0)  # next error ~1e-18
                 T = np.where(todo, T_new, T)
                 todo &= ~done & (hi - lo > 4e-16 * np.maximum(T, 1e-300))
             # States on the curve (h_lo == 0) are already on the last arc.

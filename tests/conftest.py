@@ -77,10 +77,10 @@ def sign_changes(g, t0: float, t1: float, num: int = 4001) -> list[float]:
     if not np.isfinite(t1):
         raise ValueError("finite horizon needed")
     grid = np.linspace(t0, t1, num)
-    vals = np.array([g(s) for s in grid])
+    vals = np.asarray(g(grid), float)  # g is vectorised
     out = []
     for k in np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0):
-        out.append(brentq(g, grid[k], grid[k + 1], xtol=1e-15, rtol=1e-15))
+        out.append(brentq(lambda s: float(g(s)), grid[k], grid[k + 1], xtol=1e-15, rtol=1e-15))
     return out
 
 
@@ -95,7 +95,7 @@ def quad_abs(g, t: float, tail: float | None = None) -> float:
     edges = [0.0, *zs, t]
     total = 0.0
     for a, b in zip(edges[:-1], edges[1:]):
-        val, _ = quad(lambda s: abs(g(s)), a, b, epsabs=0.0, epsrel=1e-13, limit=200)
+        val, _ = quad(lambda s: abs(float(g(s))), a, b, epsabs=0.0, epsrel=1e-13, limit=200)
         total += val
     return total
 
@@ -160,16 +160,19 @@ class System:
         return self.umax - self.dmax
 
     def g(self, eta):
-        """Switching function ``tau -> eta' e^{-A tau} B`` from the test's own eigen-basis."""
+        """Switching function ``tau -> eta' e^{-A tau} B`` from the test's own eigen-basis.
+
+        Vectorised in ``tau``.
+        """
         c = (np.asarray(eta, float) @ self.V) * self.b_tilde
         lam = self.lam
-        return lambda tau: float(np.sum(c * np.exp(-lam * tau)))
+        return lambda tau: np.exp(-np.multiply.outer(tau, lam)) @ c
 
     def g_forward(self, eta):
         """``s -> eta' e^{A s} B``: the switching function of the disturbance's sets."""
         c = (np.asarray(eta, float) @ self.V) * self.b_tilde
         lam = self.lam
-        return lambda s: float(np.sum(c * np.exp(lam * s)))
+        return lambda s: np.exp(np.multiply.outer(s, lam)) @ c
 
     def left_eigvec(self, i: int) -> np.ndarray:
         """``w`` with ``w' A = lam_i w'`` (row ``i`` of ``V^-1``)."""
@@ -183,14 +186,23 @@ class System:
 def x0_inradius(lam, V, b_tilde, v_max: float) -> float:
     """Inradius of ``X_0 = R(inf)`` (both modes unstable): ``min_eta h_R(inf)(eta)``.
 
-    Vectorised trapezoid rule on a fine grid; accurate to ~1e-6, which is plenty for
-    choosing a safe region well inside ``X_0``.
+    Trapezoid rule on a log-spaced grid, accurate to ~1e-5 relative: plenty for choosing
+    a safe region well inside ``X_0``.
     """
-    tau = np.linspace(0.0, 40.0 / np.min(lam), 200001)
-    eta = unit(np.linspace(0.0, np.pi, 360, endpoint=False))
+    span = 40.0 / np.min(lam)
+    tau = np.concatenate([[0.0], np.geomspace(1e-7 * span, span, 4000)])
+    eta = unit(np.linspace(0.0, np.pi, 180, endpoint=False))
     c = (eta @ V) * b_tilde  # (k, 2)
     g = np.abs(c @ np.exp(-np.outer(lam, tau)))  # (k, len(tau))
     return float(v_max * np.min(np.trapezoid(g, tau, axis=-1)))
+
+
+def make_system(lam, V, b_tilde, umax: float, dmax: float, region: dict) -> System:
+    """A :class:`System` from explicit parts (for hand-written cases and @example)."""
+    lam, V, b_tilde = (np.asarray(a, float) for a in (lam, V, b_tilde))
+    A = V @ np.diag(lam) @ np.linalg.inv(V)
+    model = AxisModel.build(A, V @ b_tilde, umax, dmax, **region)
+    return System(lam, V, b_tilde, umax, dmax, region, model)
 
 
 KINDS = ("stable", "zero-stable", "zero-unstable", "saddle", "unstable", "any")
@@ -210,7 +222,8 @@ def _eigenvalues(draw, kind: str) -> np.ndarray:
     elif kind == "unstable":
         a, b = draw(mag), draw(mag)
     else:
-        a, b = draw(st.floats(-5.0, 5.0)), draw(st.floats(-5.0, 5.0))
+        any_lam = st.one_of(st.just(0.0), mag, mag.map(lambda v: -v))
+        a, b = draw(any_lam), draw(any_lam)
     assume(abs(a - b) >= gap)
     return np.sort([a, b])
 
@@ -242,7 +255,8 @@ def systems(draw, kinds=KINDS, regions=("ball", "weighted-ball", "box")) -> Syst
     factors = np.array([draw(st.floats(0.5, 2.0)), draw(st.floats(0.5, 2.0))])
     if np.all(lam > 0):
         # X_0 is bounded: keep W strictly inside it (W lies in the ball of radius 2*sqrt(2)*alpha).
-        alpha = draw(st.floats(0.05, 0.8)) * x0_inradius(lam, V, b_tilde, umax - dmax) / (2 * np.sqrt(2))
+        inside = x0_inradius(lam, V, b_tilde, umax - dmax) / (2 * np.sqrt(2))
+        alpha = min(draw(st.floats(0.05, 0.8)) * inside, alpha)
     if region_kind == "ball":
         region = {"alpha": alpha}
     elif region_kind == "weighted-ball":
@@ -254,3 +268,4 @@ def systems(draw, kinds=KINDS, regions=("ball", "weighted-ball", "box")) -> Syst
     except ModelError as err:  # pragma: no cover - the strategy is meant to avoid this
         raise AssertionError(f"strategy built a refused model: {err.key}: {err}") from err
     return System(lam, V, b_tilde, umax, dmax, region, model)
+

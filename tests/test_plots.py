@@ -182,8 +182,9 @@ def test_worst_off_phase_ends_at_the_contact_point(specs, name):
     contact = boundary_point_AD(d.model, d.eta_contact, d.t_contact)
     np.testing.assert_allclose(x[-1], contact, rtol=1e-9, atol=1e-12)
     fb = MinMaxFeedback(d.model)
-    assert fb.min_time(x[-1]) == pytest.approx(d.t_max_used, abs=1e-6)  # on ∂S*_used
-    assert np.all(fb.min_time(x[:-1]) <= d.t_max_used * (1 + 1e-9))  # inside before
+    assert fb.min_time(x[-1]) == pytest.approx(d.t_reach, abs=1e-6)  # on ∂R(t_reach)
+    assert d.t_reach <= d.t_max_used * (1 + 1e-12)  # inside S*_used
+    assert np.all(fb.min_time(x[:-1]) <= d.t_reach * (1 + 1e-9))  # inside before
 
 
 def test_trajectory_is_exact_for_piecewise_constant_disturbance(specs):
@@ -205,9 +206,10 @@ def test_A_D_of_t_off_inside_S_star_used(specs, name):
     d = specs[name].design
     t = MinMaxFeedback(d.model).min_time(attainable_boundary(d.model, d.t_off))
     assert t.max() <= d.t_max_used * (1 + 1e-9)
-    # ... and A_D(t_contact) touches it.
+    # ... and A_D(t_contact) touches ∂R(t_reach), inside it.
     t = MinMaxFeedback(d.model).min_time(attainable_boundary(d.model, d.t_contact))
-    assert t.max() == pytest.approx(d.t_max_used, abs=1e-5)
+    assert t.max() == pytest.approx(d.t_reach, abs=1e-5)
+    assert d.t_reach <= d.t_max_used
 
 
 def test_A_D_infinity_inside_S_star_when_never_needed(specs):

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 from scipy import signal
 
 from fleet_sim.errors import InputError
@@ -36,6 +37,19 @@ RANDOM_MODELS = {"uniform", "dryden"}
 def run(model: WindModel, steps: int, dt: float) -> np.ndarray:
     """Samples at t = k*dt, k = 0..steps-1; shape (steps, drones, 3)."""
     return np.stack([model.sample(k * dt) for k in range(steps)])
+
+
+def run_blocks(model: WindModel, steps: int, dt: float, block: int) -> np.ndarray:
+    """Blocks of ``block`` steps (the last one shorter) at t = k*dt; shape (steps, drones, 3)."""
+    return np.concatenate([model.sample_block(k * dt, min(block, steps - k))
+                           for k in range(0, steps, block)])
+
+
+# A mix of blocks and single samples over steps 0..59: (first step, block size or None for
+# one sample() call). Covers a block starting at the step just returned (repeated), single
+# samples repeated, and gaps (steps 23-27, 48-49 never asked for).
+MIXED_PLAN = [(0, 3), (2, None), (2, None), (2, 20), (21, 1), (22, None), (28, 7), (34, 13),
+              (47, None), (50, 2), (51, 9)]
 
 
 def build(table, *, drones=4, dt=0.01, seed=0):
@@ -103,6 +117,31 @@ def test_conformance(name, drones):
     out[:] = np.nan
     np.testing.assert_array_equal(model.sample(steps * dt), kept)
 
+    # Blocks: the same numbers as single steps, bitwise, for any block size.
+    for block in (1, 7, 20, steps):
+        blocks = run_blocks(build(TABLES[name], drones=drones, dt=dt, seed=1), steps, dt, block)
+        assert blocks.shape == (steps, drones, 3) and blocks.dtype == np.float64
+        np.testing.assert_array_equal(blocks, a)
+    # ... and any mix of blocks and single samples, with repeats and gaps.
+    model = build(TABLES[name], drones=drones, dt=dt, seed=1)
+    for k, size in MIXED_PLAN:
+        got = model.sample(k * dt)[None] if size is None else model.sample_block(k * dt, size)
+        np.testing.assert_array_equal(got, a[k:k + (size or 1)], err_msg=f"step {k}, {size}")
+    # A block's array can be scribbled on too; the model stands at the block's last step.
+    out = model.sample_block(60 * dt, 5)
+    kept = out[-1].copy()
+    out[:] = np.nan
+    np.testing.assert_array_equal(model.sample(64 * dt), kept)
+    np.testing.assert_array_equal(model.sample_block(64 * dt, 2)[0], kept)
+    for bad in (0, -1, 2.0, True):
+        with pytest.raises(ValueError, match="steps"):
+            model.sample_block(70 * dt, bad)
+    if name in RANDOM_MODELS:  # stateful: no going back, by a block or a sample
+        with pytest.raises(ValueError, match="must not decrease"):
+            model.sample_block(50 * dt, 3)
+        with pytest.raises(ValueError, match="must not decrease"):
+            model.sample(50 * dt)
+
     # Parameters can be read back, and cannot be changed.
     assert dataclasses.is_dataclass(model.config)
     assert model.config.name == name
@@ -110,6 +149,18 @@ def test_conformance(name, drones):
     if field is not None:
         with pytest.raises(dataclasses.FrozenInstanceError):
             setattr(model.config, field.name, 0)
+
+
+@pytest.mark.parametrize("name", sorted(RANDOM_MODELS))
+def test_long_blocks_and_gaps_match_single_steps(name):
+    """Blocks and gaps longer than the models' internal chunks (65536 numbers) give the
+    same numbers as single steps."""
+    dt, drones, steps = 0.01, 7, 8000
+    table = {**TABLES[name], "hold": dt} if name == "uniform" else TABLES[name]
+    a = run(build(table, drones=drones, dt=dt, seed=5), steps, dt)
+    model = build(table, drones=drones, dt=dt, seed=5)
+    np.testing.assert_array_equal(model.sample_block(0.0, 3000), a[:3000])
+    np.testing.assert_array_equal(model.sample_block(7000 * dt, 1000), a[7000:])  # gap 4000
 
 
 def test_random_drones_are_independent():
@@ -238,6 +289,72 @@ def test_dryden_stationary_at_any_step(dt):
     for k in (0, steps - 1):
         np.testing.assert_allclose(np.sqrt(np.mean(a[k] ** 2, axis=0)) / sigma_ned, 1.0,
                                    atol=0.03)
+
+
+def dryden_state_space_reference(table, drones, dt, steps, seed):
+    """The textbook recurrence, drawing like the model: x_{k+1} = A_d x_k + G_d xi_k with
+    A_d = expm(A dt), G_d = chol(Q_d) (Van Loan), x_0 = chol(P) xi_0, for u (first order)
+    and v, w (H(s) = sigma sqrt(L/(pi V)) (1 + sqrt3 T s)/(1 + T s)^2 in controllable
+    canonical form, noise intensity pi); NED wind, shape (steps, drones, 3)."""
+    mean = np.array(table["mean"])
+    sigma, L = dryden_reference(table["altitude"], W20[table["intensity"]])
+    V = max(np.linalg.norm(mean), 1.0)
+    c, s = mean[:2] / np.linalg.norm(mean[:2])
+    axes = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    A, G, C, x = [], [], [], []
+    rng = np.random.default_rng(seed)
+    xi = rng.standard_normal((drones, 5))
+    for i, cols in enumerate([[0], [1, 2], [3, 4]]):
+        T, K = L[i] / V, sigma[i] * math.sqrt(L[i] / (math.pi * V))
+        if i == 0:  # u: x' = -x/T + white noise of intensity 1, y = sigma sqrt(2/T) x
+            a_c, b_c = np.array([[-1 / T]]), np.array([[1.0]])
+            c_c = np.array([sigma[0] * math.sqrt(2 / T)])
+        else:
+            a_c = np.array([[0.0, 1.0], [-1 / T**2, -2 / T]])
+            b_c = np.array([[0.0], [1.0]])
+            c_c = np.array([K / T**2, K * math.sqrt(3) / T])
+        n = a_c.shape[0]
+        BQB = (math.pi if i else 1.0) * b_c @ b_c.T
+        F = scipy.linalg.expm(np.block([[-a_c, BQB], [np.zeros((n, n)), a_c.T]]) * dt)
+        Q_d = F[n:, n:].T @ F[:n, n:]
+        P = scipy.linalg.solve_continuous_lyapunov(a_c, -BQB)
+        A.append(scipy.linalg.expm(a_c * dt))
+        G.append(np.linalg.cholesky(0.5 * (Q_d + Q_d.T)))
+        C.append(c_c)
+        x.append(xi[:, cols] @ np.linalg.cholesky(P).T)
+    out = []
+    for _ in range(steps):
+        turbulence = np.column_stack([x[i] @ C[i] for i in range(3)])
+        out.append(mean + turbulence @ axes.T)
+        xi = rng.standard_normal((drones, 5))
+        x = [x[i] @ A[i].T + xi[:, cols] @ G[i].T
+             for i, cols in enumerate([[0], [1, 2], [3, 4]])]
+    return np.stack(out)
+
+
+W20 = {"light": 15 * KT, "moderate": 30 * KT, "severe": 45 * KT}
+
+
+def test_dryden_matches_the_state_space_recurrence():
+    """Driven by the same normal numbers, the blocks follow the exact discretisation of the
+    MIL-F-8785C filters step by step (to rounding)."""
+    dt, drones, steps = 0.02, 5, 400
+    table = TABLES["dryden"]
+    expected = dryden_state_space_reference(table, drones, dt, steps, seed=9)
+    got = run_blocks(build(table, drones=drones, dt=dt, seed=9), steps, dt, 37)
+    scale = np.abs(expected - table["mean"]).max()
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * scale)
+
+
+def test_uniform_draw_order():
+    """The value of hold interval j is the j-th (drones, 3) uniform draw of the generator."""
+    dt, drones, hold = 0.01, 3, 0.05
+    bound, mean = np.array([1.0, 2.0, 0.5]), np.array([3.0, 0.0, 0.0])
+    model = build(TABLES["uniform"], drones=drones, dt=dt, seed=4)
+    rng = np.random.default_rng(4)
+    draws = np.stack([mean + rng.uniform(-bound, bound, (drones, 3)) for _ in range(12)])
+    got = model.sample_block(0.0, 60)
+    np.testing.assert_array_equal(got, draws[np.arange(60) // round(hold / dt)])
 
 
 def test_dryden_rejects_going_back_in_time():

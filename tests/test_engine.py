@@ -1,0 +1,175 @@
+"""The simulation engine against the paper and its guarantees."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet_sim.engine import Engine
+from fleet_sim.metrics import intervals_frame, summary
+from fleet_sim.runner import simulate, write_outputs
+from fleet_sim.scenario import load_scenario, parse_scenario, read_toml
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
+
+QUAD_AXES = {
+    "north": {"A": [[0.0, 1.0], [0.0, -0.4]], "B": [0.0, 1.0], "umax": 4.0, "dmax": 1.5,
+              "scales": [1.0, 1.5], "component": "north"},
+    "east": {"A": [[0.0, 1.0], [0.0, -0.4]], "B": [0.0, 1.0], "umax": 4.0, "dmax": 1.5,
+             "scales": [1.0, 1.5], "component": "east"},
+    "down": {"A": [[0.0, 1.0], [0.0, -0.5]], "B": [0.0, 1.0], "umax": 4.0, "dmax": 1.0,
+             "scales": [0.5, 1.0], "component": "down"},
+}
+
+
+def fleet(drones=20, duration=5.0, dt=1e-3, rate=500.0, wind=None, policy=None, init="random", seed=3):
+    return parse_scenario({
+        "name": "test-fleet", "duration": duration, "dt": dt, "seed": seed,
+        "axes": copy.deepcopy(QUAD_AXES),
+        "fleet": {"drones": drones, "axes": ["north", "east", "down"],
+                  "initial_state": {a: init for a in QUAD_AXES}},
+        "wind": wind or {"model": "worst-case"},
+        "channel": {"sample_rate": rate},
+        "policy": policy or {"kind": "intermittent", "wake_together": False},
+    }, file="test-fleet")
+
+
+def phases(result, axis=None):
+    iv = intervals_frame(result)
+    iv = iv[iv["end"] < result.totals["duration"] - 1e-12]
+    if axis is not None:
+        iv = iv[iv.axis == axis]
+    return iv.assign(length=iv.end - iv.start)
+
+
+def test_paper_example_intervals():
+    """Section VI: on/off intervals 0.4003, 0.0749, 0.1114, 0.0749 s within 1 %."""
+    sc = load_scenario(ROOT / "scenarios" / "paper-example.toml")
+    result = Engine(sc).run()
+    iv = intervals_frame(result)
+    lengths = (iv.end - iv.start).to_numpy()[:4]
+    assert list(iv.phase[:4]) == ["on", "off", "on", "off"]
+    np.testing.assert_allclose(lengths, [0.4003, 0.0749, 0.1114, 0.0749], rtol=0.01)
+    assert summary(result)["safety_violations"] == 0
+    assert result.per_axis["max_gauge"].max() <= 1.0
+
+
+def test_worst_case_fleet_many_cycles():
+    """Worst-case disturbance: no violation, off-phases >= 95 % of t_off*, on-phases ~ t_max."""
+    sc = fleet()
+    result = Engine(sc).run()
+    s = summary(result)
+    assert s["safety_violations"] == 0
+    for name, spec in sc.axes.items():
+        p = phases(result, name)
+        off = p[p.phase == "off"].length
+        on = p[(p.phase == "on") & (p.start > 0)].length  # after the first cycle
+        assert len(off) >= 3 * sc.fleet.drones  # many cycles
+        assert off.min() >= 0.95 * spec.design.t_off_ideal
+        # The worst off-phase ends on ∂R(t_reach) (t_reach <= t_max_used) when the first
+        # command acts one sample period Ts after the link switched on; the wait for
+        # the first sample tick is 0..Ts, so on-phases last t_reach - 2 Ts .. t_reach + Ts.
+        Ts = 1.0 / sc.channel.sample_rate
+        assert on.min() >= spec.design.t_reach - 2 * Ts
+        assert on.max() <= spec.design.t_reach + Ts + 1e-9
+        assert spec.design.t_reach >= 0.97 * spec.design.t_max
+
+
+@pytest.mark.parametrize("wind", [
+    {"model": "dryden", "intensity": "moderate", "mean": [2.0, 1.0, 0.0]},
+    {"model": "gust", "amplitude": [3.5, -3.0, 1.5], "length": 10.0, "speed": 5.0, "period": 6.0,
+     "stagger": 0.05},
+    {"model": "uniform", "bound": 4.0, "hold": 0.05},
+])
+def test_no_violation_in_wind_from_random_states_in_S_star(wind):
+    """Dryden, gust and bounded random wind: zero violations from random states in S*."""
+    sc = fleet(drones=15, duration=4.0, dt=2e-3, rate=100.0, wind=wind, policy={"kind": "intermittent"})
+    result = Engine(sc).run()
+    s = summary(result)
+    assert s["axes_never_in_S_star"] == 0
+    assert s["safety_violations"] == 0
+    assert s["max_gauge"] <= 1.0
+    assert s["comm_time_s"] < sc.duration * sc.fleet.drones  # the link was off some of the time
+
+
+def test_same_seed_same_summary(tmp_path):
+    """Same scenario and seed: identical summary.json; another seed differs."""
+    sc = fleet(drones=5, duration=1.0, dt=2e-3, rate=100.0,
+               wind={"model": "dryden", "intensity": "light"}, policy={"kind": "intermittent"})
+    texts = []
+    for i, seed in enumerate([11, 11, 12]):
+        out = tmp_path / f"run{i}"
+        write_outputs(simulate(sc, seed=seed), out)
+        texts.append((out / "summary.json").read_text())
+    assert texts[0] == texts[1]
+    assert texts[0] != texts[2]
+
+
+def test_continuous_uses_more_link_time_than_intermittent():
+    """The same min-max feedback with the link always on costs more airtime."""
+    kw = dict(drones=5, duration=3.0, dt=2e-3, rate=100.0, wind={"model": "dryden", "intensity": "light"})
+    inter = summary(Engine(fleet(**kw, policy={"kind": "intermittent"})).run())
+    cont = summary(Engine(fleet(**kw, policy={"kind": "continuous"})).run())
+    assert cont["safety_violations"] == 0 and inter["safety_violations"] == 0
+    assert cont["link_duty"] == pytest.approx(1.0)
+    assert inter["comm_time_s"] < 0.8 * cont["comm_time_s"]
+    assert inter["messages"] < cont["messages"]
+
+
+def test_periodic_and_event_triggered_run():
+    """The baselines switch the link as they say."""
+    kw = dict(drones=4, duration=2.0, dt=2e-3, rate=100.0, wind={"model": "dryden", "intensity": "light"})
+    per = Engine(fleet(**kw, policy={"kind": "periodic", "on_time": 0.2, "off_time": 0.3})).run()
+    duty = summary(per)["link_duty"]
+    assert 0.3 < duty < 0.5  # 0.2 s on of every 0.5 s, windows on sample ticks
+    ev = Engine(fleet(**kw, policy={"kind": "event-triggered", "threshold": 0.3})).run()
+    p = phases(ev)
+    assert (p.phase == "off").sum() > 0 and summary(ev)["link_duty"] < 1.0
+
+
+def test_wake_together_shares_on_phases():
+    """Waking all axes of a drone together cuts its link-on time."""
+    kw = dict(drones=6, duration=3.0, dt=2e-3, rate=100.0, wind={"model": "dryden", "intensity": "light"})
+    apart = summary(Engine(fleet(**kw, policy={"kind": "intermittent", "wake_together": False})).run())
+    together = summary(Engine(fleet(**kw, policy={"kind": "intermittent", "wake_together": True})).run())
+    assert together["safety_violations"] == 0
+    assert together["comm_time_s"] < apart["comm_time_s"]
+
+
+def test_wind_is_clipped_and_reported():
+    """Wind beyond dmax is clipped, and the report says how often."""
+    sc = fleet(drones=3, duration=1.0, dt=2e-3, rate=100.0,
+               wind={"model": "constant", "velocity": [10.0, 0.0, 0.0]}, policy={"kind": "intermittent"})
+    s = summary(Engine(sc).run())
+    assert s["axes"]["north"]["wind_clipped_fraction"] == pytest.approx(1.0)
+    assert s["axes"]["east"]["wind_clipped_fraction"] == 0.0
+
+
+def test_frame_counts_add_up():
+    """Each sample is one telemetry and one command frame; bytes follow the frames."""
+    sc = fleet(drones=3, duration=2.0, dt=2e-3, rate=100.0, wind={"model": "none"},
+               policy={"kind": "continuous"}, init="origin")
+    r = Engine(sc).run()
+    samples = int(r.per_drone["samples"].sum())
+    assert r.frames["LOCAL_POSITION_NED"] == samples == 3 * 200
+    assert r.frames["HEARTBEAT"] == 2 * 4  # 1 Hz, 3 drones + ground station, t = 0 and 1 s
+    assert r.frame_bytes["LOCAL_POSITION_NED"] == 13 * samples  # all-zero state: 13-byte frames
+    s = summary(r)
+    assert s["messages"] == sum(r.frames.values()) and s["bytes"] == sum(r.frame_bytes.values())
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_every_example_scenario_runs(path, tmp_path):
+    """Each shipped scenario runs (shortened) and writes its outputs."""
+    raw = read_toml(path)
+    sc = load_scenario(path, {"duration": min(raw["duration"], 0.3 if raw["fleet"]["drones"] > 100 else 1.0)})
+    s = write_outputs(simulate(sc), tmp_path)
+    for f in ("summary.json", "intervals.csv", "axes.csv", "drones.csv", "trajectory.png", "timeline.png",
+              "gauge.png", "report.md"):
+        assert (tmp_path / f).stat().st_size > 0
+    assert json.loads((tmp_path / "summary.json").read_text())["safety_violations"] == s["safety_violations"] == 0
