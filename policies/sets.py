@@ -222,14 +222,16 @@ def max_over_directions(
         peaks = np.flatnonzero(is_peak)
         peaks = peaks[np.argsort(vals[peaks])[::-1][:4]]
         for k in peaks:
+            # optimise the offset from the grid point, so that the optimiser's
+            # relative tolerance applies to a small number, not to the angle
             res = minimize_scalar(
-                lambda th: -float(F(np.array([np.cos(th), np.sin(th)]))),
-                bounds=(theta[k] - step, theta[k] + step),
+                lambda dth, th0=theta[k]: -float(F(np.array([np.cos(th0 + dth), np.sin(th0 + dth)]))),
+                bounds=(-step, step),
                 method="bounded",
-                options={"xatol": 1e-13},
+                options={"xatol": 1e-15},
             )
             if -res.fun > best[0]:
-                best = (float(-res.fun), float(res.x))
+                best = (float(-res.fun), float(theta[k] + res.x))
         return best[0], np.array([np.cos(best[1]), np.sin(best[1])])
     cand = _unit_directions(n, 4000)
     vals = F(cand)

@@ -297,9 +297,7 @@ def _off_gap(model, d, t):
 @given(systems())
 def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     """Eq. 14: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 2e-8 * size of S*) and > 0 for 1.01 t_off;
-    eta_star is the touching direction.
-
-    (1e-9 * size fails on very elongated S*, see the xfail test below.)
+    eta_star is the touching direction (the elongated case below checks 1e-9).
     """
     d = design(s.model)
     if d.t_off is None:
@@ -318,10 +316,6 @@ _ELONGATED = dict(lam=[0.0, 5.0], V=[[0.5403023058681398, -0.8011436155469337],
                   b_tilde=[-1.0, -1.0], umax=1.0, dmax=0.875, region={"alpha": 1.0})
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (minor accuracy): t_off_ideal is a little too long, A_D(t_off) leaves S* by 2.8e-9 (alpha = 1) near "
-    "theta = 2.57079633 rad; max_over_directions refines with minimize_scalar(method='bounded') on the "
-    "absolute angle, whose x-tolerance sqrt(eps)*|theta| ~ 4e-8 rad misses peaks ~1e-7 rad wide"))
 def test_A_D_t_off_touches_S_star_to_1e_9_on_an_elongated_S_star():
     """The _ELONGATED case: max_eta (h_A_D(t_off) - h_S*)(eta) <= 1e-9 * size of S* (checked by quadrature)."""
     s = make_system(**_ELONGATED)

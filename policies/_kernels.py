@@ -1,0 +1,204 @@
+"""Compiled (numba) kernels of the n = 2 min-max feedback; see :mod:`policies.time_optimal`.
+
+The mathematics is documented in :mod:`policies.time_optimal`; here it is written
+once, per state, and compiled, because the engine calls it for thousands of
+states at every sample tick and numpy's per-call overhead dominated there
+(``benchmarks/policies_bench.py``). All times in s, states in normalised
+eigen-coordinates ``zeta = P^-1 x / v_max`` (coordinate ``a`` has ``lam_a != 0``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit as _njit
+
+
+def njit(fn):
+    """Compile with numpy's floating-point semantics (no Python division checks)."""
+    return _njit(cache=True, error_model="numpy")(fn)
+
+
+__all__ = ["sign_array", "inside_array", "plan_array"]
+
+
+@njit
+def _phi(lam, s):
+    """(1 - e^{-lam s}) / lam, s at lam = 0."""
+    if lam == 0.0:
+        return s
+    return -math.expm1(-lam * s) / lam
+
+
+@njit
+def _phi_inv(lam, y):
+    """Inverse of phi for lam != 0 (nan past its range)."""
+    arg = -lam * y
+    if arg <= -1.0:
+        return math.nan
+    return -math.log1p(arg) / lam
+
+
+@njit
+def _phi_b_of_phi_a_inv(la, lb, y):
+    """phi_b(phi_a^-1(y)) for y >= 0 (nan past the range of phi_a)."""
+    arg = -la * y
+    if arg <= -1.0:
+        return math.nan
+    u = math.log1p(arg)
+    if lb == 0.0:
+        return -u / la
+    return -math.expm1((lb / la) * u) / lb
+
+
+@njit
+def _side(za, zb, la, lb, orient):
+    """First-arc sign: +1, -1, 0 at the origin; nan past X_0 in coordinate a."""
+    g = _phi_b_of_phi_a_inv(la, lb, abs(za))
+    if math.isnan(g):
+        return math.nan
+    off = orient * (zb - math.copysign(g, za))
+    if off > 0:
+        return 1.0
+    if off < 0:
+        return -1.0
+    if za > 0:  # on the curve: the arc's own sign
+        return -1.0
+    if za < 0:
+        return 1.0
+    return 0.0
+
+
+@njit
+def _inside(za, zb, side, la, lb, orient):
+    """Membership in X_0 (Hu & Lin: unstable modes bounded, stable ones free)."""
+    if la > 0 and not abs(za) * la < 1.0:
+        return False
+    if lb > 0 and not abs(zb) * lb < 1.0:
+        return False
+    if la > 0 and lb > 0:
+        wa, wb = side * za, side * zb
+        h_inf = 1.0 / lb - 2.0 * _phi_b_of_phi_a_inv(la, lb, 0.5 * (1.0 / la - wa)) - wb
+        if not orient * h_inf > 0:
+            return False
+    return True
+
+
+@njit
+def _t1(T, wa, la):
+    y = 0.5 * (_phi(la, T) - wa)
+    if y < 0.0:
+        y = 0.0
+    t1 = _phi_inv(la, y)
+    if not t1 > 0.0:  # also nan
+        t1 = 0.0
+    return min(t1, T)
+
+
+@njit
+def _H(T, t1, wb, lb, orient):
+    return orient * (_phi(lb, T) - 2.0 * _phi(lb, t1) - wb)
+
+
+@njit
+def _plan_one(za, zb, la, lb, orient, span):
+    """(sign, t_switch, t_go) of one state; t_go = inf outside X_0."""
+    side = _side(za, zb, la, lb, orient)
+    if math.isnan(side) or not _inside(za, zb, side, la, lb, orient):
+        return 0.0, 0.0, math.inf
+    if side == 0.0:
+        return 0.0, 0.0, 0.0
+    wa, wb = side * za, side * zb
+    lo = _phi_inv(la, abs(wa))
+    if not math.isfinite(lo):
+        lo = 0.0
+    h_lo = _H(lo, _t1(lo, wa, la), wb, lb, orient)
+    if h_lo >= 0.0:  # on the curve: a single arc
+        return side, (lo if wa < 0 else 0.0), lo
+    # Start near the root. With w_a < 0, t_1(T_lo) = T_lo and dH/dT = 0 there:
+    # H ~ h_lo + c (T - T_lo)^2, c = |lam_a - lam_b| e^{-lam_b T_lo} / 4. Otherwise
+    # the small-time estimate phi_i(T) ~ T - lam_i T^2 / 2.
+    if wa < 0:
+        c = abs(la - lb) * math.exp(-lb * lo) / 4.0
+        T0 = lo + math.sqrt(-h_lo / c)
+    else:
+        m = 0.5 * (wa + wb)
+        q = 2.0 * (wb - wa) / (la - lb)
+        T0 = -m + math.sqrt(max(2.0 * m * m + 2.0 * q, 0.0))
+    if not (math.isfinite(T0) and T0 > lo):
+        T0 = 2.0 * lo + 1e-12
+    T0 = min(T0, span)
+    if _H(T0, _t1(T0, wa, la), wb, lb, orient) >= 0.0:
+        hi = T0
+    else:
+        lo = T0
+        hi = min(2.0 * T0, span)
+        for _ in range(200):
+            if _H(hi, _t1(hi, wa, la), wb, lb, orient) >= 0.0 or hi >= span:
+                break
+            lo = hi
+            hi = min(2.0 * hi, span)
+        if _H(hi, _t1(hi, wa, la), wb, lb, orient) < 0.0:
+            return side, 0.0, math.inf  # beyond the horizon the exponentials allow
+    # Safeguarded Newton on the monotone H.
+    T = min(max(T0, lo), hi)
+    for _ in range(100):
+        t1 = _t1(T, wa, la)
+        h = _H(T, t1, wb, lb, orient)
+        if h == 0.0:
+            break
+        if h < 0.0:
+            lo = T
+        else:
+            hi = T
+        dh = orient * math.exp(-la * T) * (math.exp((la - lb) * T) - math.exp((la - lb) * t1))
+        newton = T - h / dh if dh > 0 else math.nan
+        if lo <= newton <= hi:
+            step = T - newton
+            T = newton
+            if abs(step) <= 1e-9 * T:  # quadratic convergence: the next error is ~1e-18
+                break
+        else:
+            T = 0.5 * (lo + hi)
+        if hi - lo <= 4e-16 * T:
+            break
+    return side, min(_t1(T, wa, la), T), T
+
+
+# Array entry points: ``x`` has shape (k, 2) (states), ``Z`` (2, 2) maps a state to
+# (zeta_a, zeta_b).
+@njit
+def sign_array(x, Z, la, lb, orient, bounded, out):
+    """First-arc sign per state into ``out`` (0 outside X_0)."""
+    for i in range(x.shape[0]):
+        za = Z[0, 0] * x[i, 0] + Z[0, 1] * x[i, 1]
+        zb = Z[1, 0] * x[i, 0] + Z[1, 1] * x[i, 1]
+        s = _side(za, zb, la, lb, orient)
+        if math.isnan(s) or (bounded and not _inside(za, zb, s, la, lb, orient)):
+            s = 0.0
+        out[i] = s
+
+
+@njit
+def inside_array(x, Z, la, lb, orient, out):
+    """X_0 membership per state into ``out``."""
+    for i in range(x.shape[0]):
+        za = Z[0, 0] * x[i, 0] + Z[0, 1] * x[i, 1]
+        zb = Z[1, 0] * x[i, 0] + Z[1, 1] * x[i, 1]
+        s = _side(za, zb, la, lb, orient)
+        out[i] = (not math.isnan(s)) and _inside(za, zb, s, la, lb, orient)
+
+
+@njit
+def plan_array(x, Z, la, lb, orient, span, sign, t_switch, t_go):
+    """Plans of many states into ``sign``, ``t_switch``, ``t_go``."""
+    for i in range(x.shape[0]):
+        za = Z[0, 0] * x[i, 0] + Z[0, 1] * x[i, 1]
+        zb = Z[1, 0] * x[i, 0] + Z[1, 1] * x[i, 1]
+        sign[i], t_switch[i], t_go[i] = _plan_one(za, zb, la, lb, orient, span)
+
+
+def as_states(x: np.ndarray) -> np.ndarray:
+    """States as a contiguous float64 array of shape (k, 2)."""
+    return np.ascontiguousarray(np.asarray(x, dtype=np.float64).reshape(-1, 2))
