@@ -24,6 +24,7 @@ scenario's sample rate. Step 2 is the seam for a shared-channel scheduler.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,13 +38,13 @@ from policies.time_optimal import MinMaxFeedback
 
 from . import mavlink
 from .dynamics import AxisBatch
+from .kernels import integrate_tick
 from .errors import InputError
 from .scenario import COMPONENTS, Scenario
 
 __all__ = ["Engine", "RunResult", "make_policy"]
 
 _NED = {"north": 0, "east": 1, "down": 2}
-_GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
 
 
 def make_policy(scenario: Scenario, t_off: np.ndarray, drone_of: np.ndarray) -> LinkPolicy:
@@ -238,18 +239,14 @@ class Engine:
         te = self.plan_te if rows is None else self.plan_te[rows]
         return np.where(t < ts, sg, -sg) * (t < te)
 
-    def _adversary(self, t: np.ndarray, rows=None) -> np.ndarray:
-        """Worst-case disturbance at time(s) ``t``: ``f_d*`` along the plan, the tight
-        off-phase signal once the plan has ended (``u = 0``)."""
-        sl = slice(None) if rows is None else rows
-        c = self._control_sign(t, rows)
-        s = t - self.plan_te[sl]
-        off = np.where(s < self.wc_flip[sl], self.wc_sign0[sl], -self.wc_sign0[sl])
-        return self.dmax[sl] * np.where(c != 0, -c, off)
-
     # ------------------------------------------------------------------- run
     def run(self, progress=None) -> RunResult:
-        """Simulate the whole scenario; ``progress(k, steps)`` is called now and then."""
+        """Simulate the whole scenario; ``progress(k, steps)`` is called now and then.
+
+        ``self.timing`` gets the wall time (s) spent planning, making wind and
+        advancing the dynamics (the rest is bookkeeping).
+        """
+        self.timing = {"plan": 0.0, "wind": 0.0, "dynamics": 0.0}
         sc, N, D, S, dt = self.sc, self.N, self.D, self.S, self.dt
         steps, m = sc.steps, self.period_steps
         self.worst = sc.wind.get("model") == "worst-case"
@@ -273,7 +270,9 @@ class Engine:
         self.trigger = np.full(N, np.inf)  # event-triggered: when the onboard test fired
         self.entered = self._plan(np.arange(N), x0)[2] <= self.t_max_used * (1 + 1e-12)
         self.gauge = self._gauge(x0)
-        acc = _Accumulators(N, D, steps)
+        self.threshold = np.broadcast_to(
+            self.policy.threshold if isinstance(self.policy, EventTriggered) else np.inf, (N,)).astype(float)
+        acc = _Accumulators(N, D, steps, self.rec_rows.size)
         self.acc = acc
         acc.record(0.0, x0[self.rec_rows])
         link_on = np.zeros(D, dtype=bool)
@@ -283,9 +282,9 @@ class Engine:
         frames = _FrameLog(self) if self.mav is not None else None
 
         def close(rows, t_end, phase):
-            ends = np.broadcast_to(t_end, rows.shape)
-            for r, a, b in zip(rows.tolist(), phase_start[rows].tolist(), ends.tolist()):
-                acc.intervals.append((r, phase, a, b))
+            if rows.size:
+                acc.intervals.append((rows.copy(), phase, phase_start[rows].copy(),
+                                      np.broadcast_to(t_end, rows.shape).astype(float)))
 
         def update_links(link_on, t0):
             """A drone's link is on while any of its axes is: record starts and stops."""
@@ -352,7 +351,9 @@ class Engine:
                 x_plan = self.batch.to_state(self.xi[plan_rows], plan_rows)
                 if self.delay_steps:
                     x_plan = self._predict(self.xi[plan_rows], plan_rows, t0, t_apply)
+                started = time.perf_counter()
                 sg, tsw, tgo = self._plan(plan_rows, x_plan)
+                self.timing["plan"] += time.perf_counter() - started
                 lost = ~np.isfinite(tgo)
                 if lost.any():  # outside X_0: nothing brings it back (Lemma 12); u = 0
                     acc.outside_X0.update(plan_rows[lost].tolist())
@@ -388,7 +389,7 @@ class Engine:
             acc.heartbeats += _heartbeats_in(t0, t0 + n_steps * dt)
             if frames is not None:
                 frames.heartbeats(t0, t0 + n_steps * dt)
-                frames.flush()
+                frames.flush(until=t0 - self.Ts)
             if progress is not None:
                 progress(k0 + n_steps, steps)
         t_end = steps * dt
@@ -396,52 +397,32 @@ class Engine:
         close(np.flatnonzero(~on), t_end, "off")
         for d_ in np.flatnonzero(link_on).tolist():
             acc.link_intervals.append((d_, float(link_start[d_]), t_end))
+        if frames is not None:
+            frames.flush()
         return self._result()
 
     def _integrate(self, k0: int, n_steps: int, on: np.ndarray) -> None:
         """Advance every axis ``n_steps`` steps from step ``k0``, with metrics."""
         dt, acc = self.dt, self.acc
-        block = None if self.worst else self.wind.sample_block(k0 * dt, n_steps)
-        event_triggered = isinstance(self.policy, EventTriggered)
-        for j in range(n_steps):
-            k = k0 + j
-            t = k * dt
-            if self.worst:
-                d = self._adversary(np.full(self.N, t))
-            else:
-                d_raw = self.wind_gain * block[j][self.drone_of, self.wind_comp]
-                d = np.clip(d_raw, -self.dmax, self.dmax)
-                acc.clipped += d != d_raw
-            tau_s = self.plan_ts - t
-            tau_e = self.plan_te - t
-            ev = ((tau_s > 0) & (tau_s < dt)) | ((tau_e > 0) & (tau_e < dt))
-            if self.worst:
-                tau_w = self.plan_te + self.wc_flip - t
-                ev |= (tau_w > 0) & (tau_w < dt)
-            w = self.umax * self._control_sign(t) + d
-            acc.effort += self.umax * np.clip(tau_e, 0.0, dt)
-            xi_next = self.batch.step(self.xi, w)
-            if ev.any():
-                rows = np.flatnonzero(ev)
-                cuts = [np.clip(tau_s[rows], 0, dt), np.clip(tau_e[rows], 0, dt)]
-                if self.worst:
-                    cuts.append(np.clip(tau_w[rows], 0, dt))
-                breaks = np.sort(np.stack(cuts, axis=1), axis=1)
-                edges = np.concatenate([np.zeros((rows.size, 1)), breaks, np.full((rows.size, 1), dt)], 1)
-                mid = t + 0.5 * (edges[:, :-1] + edges[:, 1:])
-                u_pieces = self.umax[rows, None] * self._piece_sign(mid, rows)
-                if self.worst:
-                    d_pieces = np.stack([self._adversary(mid[:, p], rows) for p in range(mid.shape[1])], 1)
-                else:
-                    d_pieces = np.repeat(d[rows, None], mid.shape[1], axis=1)
-                xi_next[rows] = self.batch.advance(self.xi[rows], rows, breaks, u_pieces + d_pieces, dt)
-            self.xi = xi_next
-            x = self.batch.to_state(self.xi)
-            self.gauge = g = self._gauge(x)
-            acc.step_metrics(k, t + dt, g, self.entered, dt, x[self.rec_rows])
-            if event_triggered:
-                fire = ~on & (self.plan_te <= t + dt) & np.isinf(self.trigger) & self.policy.turn_on(t + dt, g)
-                self.trigger[fire] = t + dt
+        started = time.perf_counter()
+        if self.worst:
+            d_block = np.zeros((1, 1))
+        else:
+            wind = self.wind.sample_block(k0 * dt, n_steps)  # (steps, drones, 3) m/s
+            d_raw = self.wind_gain * wind[:, self.drone_of, self.wind_comp]
+            d_block = np.clip(d_raw, -self.dmax, self.dmax)
+            acc.clipped += np.count_nonzero(d_block != d_raw, axis=0)
+        b = self.batch
+        self.timing["wind"] += time.perf_counter() - started
+        started = time.perf_counter()
+        integrate_tick(
+            self.xi, b.lam, b.E, b.F, b.P, self.umax, self.dmax, self.plan_sign, self.plan_ts, self.plan_te,
+            k0, n_steps, dt, self.worst, d_block, self.wc_flip, self.wc_sign0,
+            self.inv_scale, self.box_axis, self.entered, on, self.trigger, self.threshold,
+            self.gauge, acc.max_gauge, acc.excursions, acc.time_outside, acc.worst_excess, acc.effort,
+            acc.outside_prev, acc.hist, acc.hist_every, self.rec_rows, acc.rec_every, acc.steps - 1,
+            acc.rec_x, acc.rec_t, acc.rec_count)
+        self.timing["dynamics"] += time.perf_counter() - started
 
     # ------------------------------------------------------------- details
     def _piece_sign(self, t_mid: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -508,16 +489,20 @@ class Engine:
             "control_effort": acc.effort, "clipped_steps": acc.clipped,
             "entered_S_star": self.entered.copy(),
         }
-        intervals = [(int(self.drone_of[r]), self.names[self.slot_of[r]], ph, a, b)
-                     for r, ph, a, b in acc.intervals]
-        rec = np.array(acc.rec_x)
+        intervals = []
+        for rows, ph, starts, ends in acc.intervals:
+            drones, slots = self.drone_of[rows].tolist(), self.slot_of[rows].tolist()
+            intervals += [(d, self.names[s], ph, a, b)
+                          for d, s, a, b in zip(drones, slots, starts.tolist(), ends.tolist())]
+        n_rec = int(acc.rec_count[0])
+        rec = acc.rec_x[:n_rec]
         return RunResult(
             scenario=sc, seed=self.seed, axis_names=self.names, drone_of=self.drone_of,
             slot_of=self.slot_of, intervals=intervals, link_intervals=acc.link_intervals,
             per_axis=per_axis, per_drone=per_drone,
             totals={"duration": dur, "outside_X0": sorted(acc.outside_X0)},
             trajectories={int(r): rec[:, i] for i, r in enumerate(self.rec_rows)},
-            trajectory_time=np.array(acc.rec_t), gauge_hist=acc.hist, gauge_edges=acc.edges,
+            trajectory_time=acc.rec_t[:n_rec].copy(), gauge_hist=acc.hist, gauge_edges=acc.edges,
             frames=frames, frame_bytes=frame_bytes,
         )
 
@@ -530,7 +515,7 @@ def _heartbeats_in(t0: float, t1: float) -> int:
 class _Accumulators:
     """Running metrics of a run (arrays over axes ``N`` or drones ``D``)."""
 
-    def __init__(self, N: int, D: int, steps: int):
+    def __init__(self, N: int, D: int, steps: int, n_rec: int):
         self.excursions = np.zeros(N, dtype=np.int64)
         self.time_outside = np.zeros(N)
         self.worst_excess = np.zeros(N)
@@ -545,52 +530,50 @@ class _Accumulators:
         self.telemetry_bytes = np.zeros(D, dtype=np.int64)
         self.heartbeats = 0
         self.outside_X0: set[int] = set()
-        self.intervals: list[tuple[int, str, float, float]] = []
+        self.intervals: list[tuple[np.ndarray, str, np.ndarray, np.ndarray]] = []  # rows, phase, start, end
         self.link_intervals: list[tuple[int, float, float]] = []
         self.edges = np.linspace(0.0, 1.5, 151)  # W-gauge bins; the last one holds >= 1.5
         self.hist = np.zeros(self.edges.size, dtype=np.int64)
         self.hist_every = max(1, steps // 4000)
         self.rec_every = max(1, steps // 20000)
         self.steps = steps
-        self.rec_t: list[float] = []
-        self.rec_x: list[np.ndarray] = []
+        self.rec_count = np.zeros(1, dtype=np.int64)
+        capacity = steps // self.rec_every + 3
+        self.rec_t = np.zeros(capacity)
+        self.rec_x = np.zeros((capacity, n_rec, 2))
 
     def record(self, t: float, x: np.ndarray) -> None:
-        self.rec_t.append(t)
-        self.rec_x.append(x.copy())
-
-    def step_metrics(self, k: int, t: float, gauge: np.ndarray, entered: np.ndarray, dt: float,
-                     x_rec: np.ndarray) -> None:
-        """Safety metrics after step ``k`` (state at time ``t``)."""
-        np.maximum(self.max_gauge, np.where(entered, gauge, 0.0), out=self.max_gauge)
-        outside = entered & (gauge > 1.0 + _GAUGE_TOL)
-        if outside.any():
-            self.excursions += outside & ~self.outside_prev
-            self.time_outside += outside * dt
-            np.maximum(self.worst_excess, np.where(outside, gauge - 1.0, 0.0), out=self.worst_excess)
-        self.outside_prev = outside
-        if k % self.hist_every == 0:
-            bins = np.minimum((gauge[entered] / 0.01).astype(np.int64), self.edges.size - 1)
-            self.hist += np.bincount(bins, minlength=self.edges.size)
-        if k % self.rec_every == 0 or k == self.steps - 1:
-            self.record(t, x_rec)
+        r = self.rec_count[0]
+        self.rec_t[r] = t
+        self.rec_x[r] = x
+        self.rec_count[0] = r + 1
 
 
 class _FrameLog:
-    """Encodes the frames of a run into the tlog, in time order, tick by tick."""
+    """The frames of a run for the tlog, encoded in time order.
+
+    Frames are queued as (time, how to encode) and encoded when written, so each
+    system's sequence numbers advance in the order its frames go on air.
+    """
 
     def __init__(self, engine: "Engine"):
         self.e = engine
         self.mav = engine.mav
-        self.pending: list[tuple[float, bytes]] = []
+        self.pending: list[tuple[float, int, object]] = []
+        self._order = 0
+
+    def _add(self, t: float, encode) -> None:
+        self.pending.append((float(t), self._order, encode))
+        self._order += 1
 
     def link_on(self, ids, times) -> None:
+        rate = self.e.sc.channel.sample_rate
         for d, t in zip(ids.tolist(), np.asarray(times).tolist()):
-            self.pending += [(t, f) for f in self.mav.link_on(d, t, self.e.sc.channel.sample_rate)]
+            self._add(t, lambda d=d, t=t: self.mav.link_on(d, t, rate))
 
     def link_off(self, ids, times) -> None:
         for d, t in zip(ids.tolist(), np.asarray(times).tolist()):
-            self.pending += [(t, f) for f in self.mav.link_off(d, t)]
+            self._add(t, lambda d=d, t=t: self.mav.link_off(d, t))
 
     def sample(self, ids, rows, x_rows, t) -> None:
         e = self.e
@@ -598,16 +581,16 @@ class _FrameLog:
         lat = e.sc.channel.latency
         acc = self._accel(rows, t + e.delay_steps * e.dt)
         for i, d in enumerate(ids.tolist()):
-            self.pending.append((t, self.mav.telemetry(d, t, pos[i], vel[i])))
-            self.pending.append((t + lat, self.mav.command(d, t + lat, acc[i])))
+            self._add(t, lambda d=d, p=pos[i], v=vel[i]: [self.mav.telemetry(d, t, p, v)])
+            self._add(t + lat, lambda d=d, a=acc[i]: [self.mav.command(d, t + lat, a)])
 
     def commands(self, axis_rows, times) -> None:
         """A command frame per plan switch or arrival (the new acceleration)."""
         e = self.e
         for r, t in zip(axis_rows.tolist(), np.asarray(times).tolist()):
             d = int(e.drone_of[r])
-            rows = d * e.S + np.arange(e.S)
-            self.pending.append((t, self.mav.command(d, t, self._accel(rows, t + 1e-12)[0])))
+            a = self._accel(d * e.S + np.arange(e.S), t + 1e-12)[0]
+            self._add(t, lambda d=d, t=t, a=a: [self.mav.command(d, t, a)])
 
     def _accel(self, rows, t) -> np.ndarray:
         e = self.e
@@ -622,12 +605,22 @@ class _FrameLog:
         for s in range(math.ceil(t0 - 1e-9), math.ceil(t1 - 1e-9)):
             t = float(s)
             for d in range(self.e.D):
-                self.pending.append((t, self.mav.heartbeat(d, t)))
-            self.pending.append((t, self.mav.heartbeat(None, t)))
+                self._add(t, lambda d=d, t=t: [self.mav.heartbeat(d, t)])
+            self._add(t, lambda t=t: [self.mav.heartbeat(None, t)])
 
-    def flush(self) -> None:
-        """Write what is due before the next tick (frames are sorted by time)."""
-        self.pending.sort(key=lambda f: f[0])
-        for t, frame in self.pending:
-            self.e.tlog.write(t, frame)
-        self.pending.clear()
+    def flush(self, until: float = math.inf) -> None:
+        """Encode and write, in time order, the frames stamped before ``until`` (s).
+
+        A tick can still add frames up to one sample period in the past (a link
+        that switched on between ticks), so the engine flushes up to the previous
+        tick, and everything at the end.
+        """
+        self.pending.sort(key=lambda f: (f[0], f[1]))
+        n = 0
+        for t, _, encode in self.pending:
+            if t >= until:
+                break
+            for frame in encode():
+                self.e.tlog.write(t, frame)
+            n += 1
+        del self.pending[:n]

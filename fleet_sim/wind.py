@@ -440,8 +440,9 @@ def _block_times(t: float, steps: int, dt: float) -> np.ndarray:
 
 
 _CHUNK = 1 << 16
-"""Numbers per drone-step array the random models work on at once (bounds the memory
-and keeps the working set in cache; the results do not depend on it)."""
+"""Largest number of random numbers the random models draw and process at once: long
+blocks and gaps are cut into pieces of at most this many (drones x steps x columns),
+which bounds the memory; the results do not depend on it."""
 
 
 class NoWind:
@@ -508,7 +509,7 @@ class UniformWind:
         return self._mean + self._rng.uniform(-self._bound, self._bound,
                                               size=(n, self.drones, 3))
 
-    def _interval(self, t: np.ndarray) -> np.ndarray:
+    def _interval(self, t: float | np.ndarray) -> np.ndarray:
         """Index j of the hold interval containing each time t (s), as int64."""
         return np.floor(t / self.config.hold + 1e-9).astype(np.int64)  # tolerate k*dt rounding
 
@@ -535,6 +536,8 @@ class UniformWind:
 
     def sample(self, t: float) -> np.ndarray:
         """Wind velocity at time t (s), m/s, NED, shape (drones, 3)."""
+        if self._interval(t) == self._j:  # still the current interval: no new draw
+            return self._value.copy()
         return self._at(np.array([t], dtype=float))[0]
 
     def sample_block(self, t: float, steps: int) -> np.ndarray:
@@ -664,36 +667,35 @@ class DrydenWind:
         self.V = max(float(np.linalg.norm(self._mean)), config.advection_speed)
         self.axes = _wind_axes(self._mean)
 
-        # State rows: u, q_v, q_w, p_v, p_w; per step s_k = lam * s_{k-1} + noise,
-        # plus lam dt q_{k-1} into p.
+        # The state, shape (5, drones), has the rows u, q_v, q_w, p_v, p_w (see the class
+        # docstring); a step is s_k = lam * s_{k-1} + noise_k, plus lam dt q_{k-1} into p.
         # u: Ornstein-Uhlenbeck, exact.
         r = self.V * dt / self.length_scale[0]
         a_u = math.exp(-r)
-        # v, w: second-order filters, exact, in Jordan coordinates z = (p, q) = S^-1 x.
+        g_u = self.sigma[0] * math.sqrt(-math.expm1(-2.0 * r))
+        # v, w: second-order filters, exact, in the Jordan coordinates (p, q) = S^-1 x.
         lam, G_z, P0_z, c_z = [], [], [], []
         for sigma, L in zip(self.sigma[1:], self.length_scale[1:]):
             A, B, C = _dryden_second_order(sigma, L, self.V)
             _, G_d, P = _discretise(A, math.pi * (B @ B.T), dt)
             T = L / self.V
             S_inv = np.array([[1.0, 0.0], [1.0 / T, 1.0]])
-            lam.append(math.exp(-self.V * dt / L))
+            lam.append(math.exp(-self.V * dt / L))  # expm(A dt) = S lam [[1, dt], [0, 1]] S^-1
             G_z.append(S_inv @ G_d)
             P0_z.append(S_inv @ np.linalg.cholesky(P))
-            c_z.append(np.array([C[0] - C[1] / T, C[1]]))  # y = C S z
+            c_z.append(np.array([C[0] - C[1] / T, C[1]]))  # y = C x = C S (p, q)
         self._lam = np.array([a_u, lam[0], lam[1], lam[0], lam[1]])[:, None]
         self._lam_dt = np.array([lam[0] * dt, lam[1] * dt])[:, None]
-        self._c_z = np.array(c_z)  # (v|w, p|q): output coefficients
-        # Noise of state row r: c1[r] xi[:, i1[r]] + c2[r] xi[:, i2[r]] (xi columns: u,
-        # then two for v, two for w).
-        (Gv, Gw), g_u = G_z, self.sigma[0] * math.sqrt(-math.expm1(-2.0 * r))
-        self._noise_cols = (np.array([0, 1, 3, 1, 3]), np.array([0, 2, 4, 2, 4]))
-        self._noise_coef = (np.array([g_u, Gv[1, 0], Gw[1, 0], Gv[0, 0], Gw[0, 0]])[:, None],
-                            np.array([0.0, Gv[1, 1], Gw[1, 1], Gv[0, 1], Gw[0, 1]])[:, None])
-        # Wind (NED) = mean + sum over state rows r of s[r] * ned[r].
-        (cp_v, cq_v), (cp_w, cq_w) = c_z
-        ax = self.axes
-        self._ned = [c[:, None] for c in (ax[:, 0], cq_v * ax[:, 1], cq_w * ax[:, 2],
-                                          cp_v * ax[:, 1], cp_w * ax[:, 2])]
+        self._c_z = np.array(c_z)  # rows v, w; columns: coefficients of p, q
+        # Noise of state row r: the sum of c * xi[:, col] over its terms (col, c), xi
+        # columns u, then two for v, two for w; exact zeros (from the Cholesky factors)
+        # are left out, but every row keeps at least one term.
+        (Gv, Gw) = G_z
+        rows = [[(0, g_u)],
+                [(1, Gv[1, 0]), (2, Gv[1, 1])], [(3, Gw[1, 0]), (4, Gw[1, 1])],
+                [(1, Gv[0, 0]), (2, Gv[0, 1])], [(3, Gw[0, 0]), (4, Gw[0, 1])]]
+        self._noise = [[(col, float(c)) for col, c in terms if c != 0.0] or [(terms[0][0], 0.0)]
+                       for terms in rows]
 
         xi = rng.standard_normal((drones, 5))
         s = np.empty((5, drones))
@@ -710,10 +712,12 @@ class DrydenWind:
     def _recur(self, xi: np.ndarray) -> np.ndarray:
         """Advance len(xi) steps driven by xi (shape (n, drones, 5)); return the states,
         shape (n, 5, drones), and keep the last one."""
-        xi = xi.transpose(0, 2, 1)
-        (i1, i2), (c1, c2) = self._noise_cols, self._noise_coef
-        s = c1 * xi[:, i1]
-        s += c2 * xi[:, i2]
+        s = np.empty((xi.shape[0], 5, self.drones))
+        for r, terms in enumerate(self._noise):
+            (col, c), *more = terms
+            np.multiply(xi[..., col], c, out=s[:, r])
+            for col, c in more:
+                s[:, r] += c * xi[..., col]
         lam, lam_dt = self._lam, self._lam_dt
         tmp, tmp_pq = np.empty((5, self.drones)), np.empty((2, self.drones))
         prev = self._s
@@ -728,12 +732,14 @@ class DrydenWind:
 
     def _to_ned(self, s: np.ndarray, out: np.ndarray) -> None:
         """Wind (m/s, NED) from the states s, shape (n, 5, drones), into out (n, drones, 3)."""
-        ned = self._ned
-        wind = s[:, 0:1] * ned[0]  # shape (n, 3, drones)
-        for r in range(1, 5):
-            wind += s[:, r:r + 1] * ned[r]
-        wind += self._mean[:, None]
-        out[...] = wind.transpose(0, 2, 1)
+        (cp_v, cq_v), (cp_w, cq_w) = self._c_z
+        u = s[:, 0]
+        v = cp_v * s[:, 3] + cq_v * s[:, 1]
+        w = cp_w * s[:, 4] + cq_w * s[:, 2]
+        ax, mean = self.axes, self._mean
+        out[..., 0] = mean[0] + ax[0, 0] * u + ax[0, 1] * v
+        out[..., 1] = mean[1] + ax[1, 0] * u + ax[1, 1] * v
+        out[..., 2] = mean[2] + w  # axes[:, 2] is down
 
     def _advance(self, n: int, out: np.ndarray | None) -> None:
         """Advance n steps; write their wind (m/s, NED) into out (n, drones, 3) if given."""
@@ -854,7 +860,8 @@ class GustWind:
         else:
             x = c.speed * np.mod(s, c.period)
             x_left = 2 * c.length + c.speed * c.hold - x  # distance to the gust's end
-            g = np.minimum(_one_cosine(x, c.length), _one_cosine(x_left, c.length))
+            # min(ramp(x), ramp(x_left)) with one cosine: the ramp is non-decreasing
+            g = _one_cosine(np.minimum(x, x_left), c.length)
         return np.where(s >= 0, g, 0.0)
 
     def _at(self, t: np.ndarray) -> np.ndarray:

@@ -12,6 +12,8 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import signal
 
 from fleet_sim.errors import InputError
@@ -149,6 +151,42 @@ def test_conformance(name, drones):
     if field is not None:
         with pytest.raises(dataclasses.FrozenInstanceError):
             setattr(model.config, field.name, 0)
+
+
+PLAN_STEPS = 80
+
+
+@st.composite
+def plans(draw):
+    """Calls covering steps < PLAN_STEPS in order: (first step, block size or None for
+    one sample()), each starting at the step last returned (a repeat) or later."""
+    plan, k = [], 0
+    while k < PLAN_STEPS:
+        k += draw(st.sampled_from([0, 0, 1, 1, 1, 3]))  # repeat, continue, skip
+        if k >= PLAN_STEPS:
+            break
+        size = draw(st.one_of(st.none(), st.integers(1, PLAN_STEPS - k)))
+        plan.append((k, size))
+        k += (size or 1) - 1
+    return plan
+
+
+_PLAN_REFERENCE = {}
+
+
+@pytest.mark.parametrize("name", WIND_MODELS)
+@settings(max_examples=25, deadline=None)
+@given(plan=plans())
+def test_any_mix_of_blocks_and_samples_matches_single_steps(name, plan):
+    dt, drones = 0.01, 3
+    if name not in _PLAN_REFERENCE:
+        _PLAN_REFERENCE[name] = run(build(TABLES[name], drones=drones, dt=dt, seed=8),
+                                    PLAN_STEPS, dt)
+    a = _PLAN_REFERENCE[name]
+    model = build(TABLES[name], drones=drones, dt=dt, seed=8)
+    for k, size in plan:
+        got = model.sample(k * dt)[None] if size is None else model.sample_block(k * dt, size)
+        np.testing.assert_array_equal(got, a[k:k + (size or 1)], err_msg=f"step {k}, {size}")
 
 
 @pytest.mark.parametrize("name", sorted(RANDOM_MODELS))

@@ -1,0 +1,146 @@
+"""The compiled inner loop of the engine: every axis over the steps between two sample ticks.
+
+Between ticks nothing is decided: each axis follows its plan (first-arc sign until
+``plan_ts``, the opposite sign until ``plan_te``, ``u = 0`` after), the
+disturbance is given per step (or is the worst-case adversary), and the dynamics
+are exact. In eigen-coordinates (``P^-1 B = 1``) every mode obeys
+``xi' = lam xi + w`` with ``w = u + d``; a stretch of length ``h`` with constant
+``w`` maps ``xi -> e^{lam h} xi + psi(lam, h) w``, ``psi = (e^{lam h} - 1)/lam``.
+A step is split where the plan switches the control or the adversary switches.
+
+Written per axis and compiled with numba because it runs for every axis at every
+step (see ``benchmarks/engine_bench.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["integrate_tick"]
+
+GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
+
+
+@njit(cache=True, error_model="numpy")
+def _psi(lam, h):
+    if lam == 0.0:
+        return h
+    return math.expm1(lam * h) / lam
+
+
+@njit(cache=True, error_model="numpy")
+def _control(t, sign, ts, te):
+    """Planned control sign at absolute time ``t``."""
+    if t >= te:
+        return 0.0
+    return sign if t < ts else -sign
+
+
+@njit(cache=True, error_model="numpy")
+def _adversary(t, sign, ts, te, dmax, flip, sign0):
+    """Worst-case disturbance: f_d* along the plan, the tight off signal after it."""
+    c = _control(t, sign, ts, te)
+    if c != 0.0:
+        return -dmax * c
+    return dmax * (sign0 if t - te < flip else -sign0)
+
+
+@njit(cache=True, error_model="numpy")
+def integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
+                   k0, n_steps, dt, worst, d_block, wc_flip, wc_sign0,
+                   inv_scale, box, entered, on, trigger, threshold,
+                   gauge, max_gauge, excursions, time_outside, worst_excess, effort, outside_prev,
+                   hist, hist_every, rec_rows, rec_every, last_step, rec_x, rec_t, rec_count):
+    """Advance all ``N`` axes ``n_steps`` steps from step ``k0`` (in place).
+
+    Parameters (arrays over axes have leading dimension ``N``)
+    ----------
+    xi : (N, 2) eigen-coordinates, updated.
+    lam, E, F : (N, 2) eigenvalues (1/s), ``e^{lam dt}``, ``psi(lam, dt)``.
+    P : (N, 2, 2) ``x = P xi``.
+    umax, dmax : (N,) bounds.
+    plan_sign, plan_ts, plan_te : (N,) the plans (absolute times, s).
+    d_block : (n_steps, N) disturbance per step (unused when ``worst``).
+    wc_flip, wc_sign0 : (N,) the off-phase adversary (see ``Engine``).
+    inv_scale : (N, 2), box : (N,) the W-gauge (ellipse or box).
+    entered : (N,) bool, axis has entered S* (violations count from then).
+    on, trigger, threshold : (N,) event-triggered onboard test; ``threshold`` inf
+        disables it. ``trigger`` gets the first time the gauge reached it.
+    gauge ... outside_prev : metrics, updated.
+    hist : W-gauge histogram (bins of 0.01, last bin open), every ``hist_every`` steps.
+    rec_rows, rec_every, last_step, rec_x, rec_t, rec_count : trajectory recording.
+    """
+    N = xi.shape[0]
+    nbins = hist.shape[0]
+    for j in range(n_steps):
+        k = k0 + j
+        t = k * dt
+        t1 = t + dt
+        record_hist = k % hist_every == 0
+        for i in range(N):
+            s, ts, te = plan_sign[i], plan_ts[i], plan_te[i]
+            a0, a1 = xi[i, 0], xi[i, 1]
+            tau_s, tau_e = ts - t, te - t
+            tau_w = te + wc_flip[i] - t if worst else -1.0
+            split = (0.0 < tau_s < dt) or (0.0 < tau_e < dt) or (0.0 < tau_w < dt)
+            if not split:
+                c = _control(t, s, ts, te)
+                d = _adversary(t, s, ts, te, dmax[i], wc_flip[i], wc_sign0[i]) if worst else d_block[j, i]
+                w = umax[i] * c + d
+                a0 = E[i, 0] * a0 + F[i, 0] * w
+                a1 = E[i, 1] * a1 + F[i, 1] * w
+            else:
+                cuts = np.empty(5)
+                cuts[0] = 0.0
+                cuts[1] = min(max(tau_s, 0.0), dt)
+                cuts[2] = min(max(tau_e, 0.0), dt)
+                cuts[3] = min(max(tau_w, 0.0), dt) if worst else 0.0
+                cuts[4] = dt
+                cuts.sort()
+                for p in range(4):
+                    h = cuts[p + 1] - cuts[p]
+                    if h <= 0.0:
+                        continue
+                    mid = t + 0.5 * (cuts[p] + cuts[p + 1])
+                    c = _control(mid, s, ts, te)
+                    d = _adversary(mid, s, ts, te, dmax[i], wc_flip[i], wc_sign0[i]) if worst else d_block[j, i]
+                    w = umax[i] * c + d
+                    l0, l1 = lam[i, 0], lam[i, 1]
+                    a0 = math.exp(l0 * h) * a0 + _psi(l0, h) * w
+                    a1 = math.exp(l1 * h) * a1 + _psi(l1, h) * w
+            xi[i, 0], xi[i, 1] = a0, a1
+            effort[i] += umax[i] * min(max(tau_e, 0.0), dt)
+            # W-gauge of x = P xi
+            x0 = P[i, 0, 0] * a0 + P[i, 0, 1] * a1
+            x1 = P[i, 1, 0] * a0 + P[i, 1, 1] * a1
+            y0 = abs(x0 * inv_scale[i, 0])
+            y1 = abs(x1 * inv_scale[i, 1])
+            g = max(y0, y1) if box[i] else math.sqrt(y0 * y0 + y1 * y1)
+            gauge[i] = g
+            if entered[i]:
+                if g > max_gauge[i]:
+                    max_gauge[i] = g
+                out = g > 1.0 + GAUGE_TOL
+                if out:
+                    if not outside_prev[i]:
+                        excursions[i] += 1
+                    time_outside[i] += dt
+                    if g - 1.0 > worst_excess[i]:
+                        worst_excess[i] = g - 1.0
+                outside_prev[i] = out
+                if record_hist:
+                    b = int(g / 0.01)
+                    hist[min(b, nbins - 1)] += 1
+            if not on[i] and te <= t1 and trigger[i] == math.inf and g >= threshold[i]:
+                trigger[i] = t1
+        if k % rec_every == 0 or k == last_step:
+            r = rec_count[0]
+            rec_t[r] = t1
+            for q in range(rec_rows.shape[0]):
+                i = rec_rows[q]
+                rec_x[r, q, 0] = P[i, 0, 0] * xi[i, 0] + P[i, 0, 1] * xi[i, 1]
+                rec_x[r, q, 1] = P[i, 1, 0] * xi[i, 0] + P[i, 1, 1] * xi[i, 1]
+            rec_count[0] = r + 1
