@@ -143,6 +143,8 @@ class Engine:
         self.mav = mavlink.MavlinkFleet(D) if tlog is not None else None
         self.record_drones = min(record_drones, D)
         self.rec_rows = np.flatnonzero(self.drone_of < self.record_drones)
+        self.rec_slot = np.full(self.N, -1, dtype=np.int64)
+        self.rec_slot[self.rec_rows] = np.arange(self.rec_rows.size)
 
     # ------------------------------------------------------------------ setup
     def _region_setup(self, specs) -> None:
@@ -415,13 +417,14 @@ class Engine:
         b = self.batch
         self.timing["wind"] += time.perf_counter() - started
         started = time.perf_counter()
+        rec_index = acc.rec_rows_for(k0, n_steps, dt)
         integrate_tick(
             self.xi, b.lam, b.E, b.F, b.P, self.umax, self.dmax, self.plan_sign, self.plan_ts, self.plan_te,
             k0, n_steps, dt, self.worst, d_block, self.wc_flip, self.wc_sign0,
             self.inv_scale, self.box_axis, self.entered, on, self.trigger, self.threshold,
             self.gauge, acc.max_gauge, acc.excursions, acc.time_outside, acc.worst_excess, acc.effort,
-            acc.outside_prev, acc.hist, acc.hist_every, self.rec_rows, acc.rec_every, acc.steps - 1,
-            acc.rec_x, acc.rec_t, acc.rec_count)
+            acc.outside_prev, self.rec_slot, rec_index, acc.rec_x)
+        acc.add_gauges(self.gauge[self.entered])
         self.timing["dynamics"] += time.perf_counter() - started
 
     # ------------------------------------------------------------- details
@@ -494,7 +497,7 @@ class Engine:
             drones, slots = self.drone_of[rows].tolist(), self.slot_of[rows].tolist()
             intervals += [(d, self.names[s], ph, a, b)
                           for d, s, a, b in zip(drones, slots, starts.tolist(), ends.tolist())]
-        n_rec = int(acc.rec_count[0])
+        n_rec = acc.rec_count
         rec = acc.rec_x[:n_rec]
         return RunResult(
             scenario=sc, seed=self.seed, axis_names=self.names, drone_of=self.drone_of,
@@ -534,19 +537,32 @@ class _Accumulators:
         self.link_intervals: list[tuple[int, float, float]] = []
         self.edges = np.linspace(0.0, 1.5, 151)  # W-gauge bins; the last one holds >= 1.5
         self.hist = np.zeros(self.edges.size, dtype=np.int64)
-        self.hist_every = max(1, steps // 4000)
         self.rec_every = max(1, steps // 20000)
         self.steps = steps
-        self.rec_count = np.zeros(1, dtype=np.int64)
+        self.rec_count = 0
         capacity = steps // self.rec_every + 3
         self.rec_t = np.zeros(capacity)
         self.rec_x = np.zeros((capacity, n_rec, 2))
 
     def record(self, t: float, x: np.ndarray) -> None:
-        r = self.rec_count[0]
-        self.rec_t[r] = t
-        self.rec_x[r] = x
-        self.rec_count[0] = r + 1
+        self.rec_t[self.rec_count] = t
+        self.rec_x[self.rec_count] = x
+        self.rec_count += 1
+
+    def rec_rows_for(self, k0: int, n_steps: int, dt: float) -> np.ndarray:
+        """Row of the trajectory buffer for the state after each step of a tick (-1: none)."""
+        k = k0 + np.arange(n_steps)
+        keep = (k % self.rec_every == 0) | (k == self.steps - 1)
+        index = np.full(n_steps, -1, dtype=np.int64)
+        index[keep] = self.rec_count + np.arange(np.count_nonzero(keep))
+        self.rec_t[index[keep]] = (k[keep] + 1) * dt
+        self.rec_count += int(np.count_nonzero(keep))
+        return index
+
+    def add_gauges(self, gauge: np.ndarray) -> None:
+        """Add W-gauges (once per sample tick) to the histogram (bins of 0.01)."""
+        bins = np.minimum((gauge / 0.01).astype(np.int64), self.edges.size - 1)
+        self.hist += np.bincount(bins, minlength=self.edges.size)
 
 
 class _FrameLog:

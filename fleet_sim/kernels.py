@@ -17,9 +17,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-__all__ = ["integrate_tick"]
+__all__ = ["integrate_tick", "PARALLEL_WORK"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
 
@@ -48,13 +48,15 @@ def _adversary(t, sign, ts, te, dmax, flip, sign0):
     return dmax * (sign0 if t - te < flip else -sign0)
 
 
-@njit(cache=True, error_model="numpy")
-def integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
+def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
                    k0, n_steps, dt, worst, d_block, wc_flip, wc_sign0,
                    inv_scale, box, entered, on, trigger, threshold,
                    gauge, max_gauge, excursions, time_outside, worst_excess, effort, outside_prev,
-                   hist, hist_every, rec_rows, rec_every, last_step, rec_x, rec_t, rec_count):
+                   rec_slot, rec_index, rec_x):
     """Advance all ``N`` axes ``n_steps`` steps from step ``k0`` (in place).
+
+    Axes are independent between ticks, so they run in parallel threads, each
+    axis through all the steps; results do not depend on the number of threads.
 
     Parameters (arrays over axes have leading dimension ``N``)
     ----------
@@ -70,30 +72,31 @@ def integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
     on, trigger, threshold : (N,) event-triggered onboard test; ``threshold`` inf
         disables it. ``trigger`` gets the first time the gauge reached it.
     gauge ... outside_prev : metrics, updated.
-    hist : W-gauge histogram (bins of 0.01, last bin open), every ``hist_every`` steps.
-    rec_rows, rec_every, last_step, rec_x, rec_t, rec_count : trajectory recording.
+    rec_slot : (N,) column of the axis in ``rec_x`` (-1: not recorded);
+    rec_index : (n_steps,) row of ``rec_x`` for the state after each step (-1: none).
     """
     N = xi.shape[0]
-    nbins = hist.shape[0]
-    for j in range(n_steps):
-        k = k0 + j
-        t = k * dt
-        t1 = t + dt
-        record_hist = k % hist_every == 0
-        for i in range(N):
-            s, ts, te = plan_sign[i], plan_ts[i], plan_te[i]
-            a0, a1 = xi[i, 0], xi[i, 1]
+    for i in prange(N):
+        s, ts, te = plan_sign[i], plan_ts[i], plan_te[i]
+        a0, a1 = xi[i, 0], xi[i, 1]
+        l0, l1 = lam[i, 0], lam[i, 1]
+        E0, E1, F0, F1 = E[i, 0], E[i, 1], F[i, 0], F[i, 1]
+        p00, p01, p10, p11 = P[i, 0, 0], P[i, 0, 1], P[i, 1, 0], P[i, 1, 1]
+        s0, s1 = inv_scale[i, 0], inv_scale[i, 1]
+        um, dm, flip, sign0 = umax[i], dmax[i], wc_flip[i], wc_sign0[i]
+        g = gauge[i]
+        cuts = np.empty(5)
+        for j in range(n_steps):
+            t = (k0 + j) * dt
             tau_s, tau_e = ts - t, te - t
-            tau_w = te + wc_flip[i] - t if worst else -1.0
-            split = (0.0 < tau_s < dt) or (0.0 < tau_e < dt) or (0.0 < tau_w < dt)
-            if not split:
+            tau_w = te + flip - t if worst else -1.0
+            if not ((0.0 < tau_s < dt) or (0.0 < tau_e < dt) or (0.0 < tau_w < dt)):
                 c = _control(t, s, ts, te)
-                d = _adversary(t, s, ts, te, dmax[i], wc_flip[i], wc_sign0[i]) if worst else d_block[j, i]
-                w = umax[i] * c + d
-                a0 = E[i, 0] * a0 + F[i, 0] * w
-                a1 = E[i, 1] * a1 + F[i, 1] * w
-            else:
-                cuts = np.empty(5)
+                d = _adversary(t, s, ts, te, dm, flip, sign0) if worst else d_block[j, i]
+                w = um * c + d
+                a0 = E0 * a0 + F0 * w
+                a1 = E1 * a1 + F1 * w
+            else:  # split the step where the control or the adversary switches
                 cuts[0] = 0.0
                 cuts[1] = min(max(tau_s, 0.0), dt)
                 cuts[2] = min(max(tau_e, 0.0), dt)
@@ -106,20 +109,16 @@ def integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
                         continue
                     mid = t + 0.5 * (cuts[p] + cuts[p + 1])
                     c = _control(mid, s, ts, te)
-                    d = _adversary(mid, s, ts, te, dmax[i], wc_flip[i], wc_sign0[i]) if worst else d_block[j, i]
-                    w = umax[i] * c + d
-                    l0, l1 = lam[i, 0], lam[i, 1]
+                    d = _adversary(mid, s, ts, te, dm, flip, sign0) if worst else d_block[j, i]
+                    w = um * c + d
                     a0 = math.exp(l0 * h) * a0 + _psi(l0, h) * w
                     a1 = math.exp(l1 * h) * a1 + _psi(l1, h) * w
-            xi[i, 0], xi[i, 1] = a0, a1
-            effort[i] += umax[i] * min(max(tau_e, 0.0), dt)
-            # W-gauge of x = P xi
-            x0 = P[i, 0, 0] * a0 + P[i, 0, 1] * a1
-            x1 = P[i, 1, 0] * a0 + P[i, 1, 1] * a1
-            y0 = abs(x0 * inv_scale[i, 0])
-            y1 = abs(x1 * inv_scale[i, 1])
+            effort[i] += um * min(max(tau_e, 0.0), dt)
+            x0 = p00 * a0 + p01 * a1
+            x1 = p10 * a0 + p11 * a1
+            y0 = abs(x0 * s0)
+            y1 = abs(x1 * s1)
             g = max(y0, y1) if box[i] else math.sqrt(y0 * y0 + y1 * y1)
-            gauge[i] = g
             if entered[i]:
                 if g > max_gauge[i]:
                     max_gauge[i] = g
@@ -131,16 +130,22 @@ def integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
                     if g - 1.0 > worst_excess[i]:
                         worst_excess[i] = g - 1.0
                 outside_prev[i] = out
-                if record_hist:
-                    b = int(g / 0.01)
-                    hist[min(b, nbins - 1)] += 1
-            if not on[i] and te <= t1 and trigger[i] == math.inf and g >= threshold[i]:
-                trigger[i] = t1
-        if k % rec_every == 0 or k == last_step:
-            r = rec_count[0]
-            rec_t[r] = t1
-            for q in range(rec_rows.shape[0]):
-                i = rec_rows[q]
-                rec_x[r, q, 0] = P[i, 0, 0] * xi[i, 0] + P[i, 0, 1] * xi[i, 1]
-                rec_x[r, q, 1] = P[i, 1, 0] * xi[i, 0] + P[i, 1, 1] * xi[i, 1]
-            rec_count[0] = r + 1
+            if not on[i] and te <= t + dt and trigger[i] == math.inf and g >= threshold[i]:
+                trigger[i] = t + dt
+            if rec_slot[i] >= 0 and rec_index[j] >= 0:
+                rec_x[rec_index[j], rec_slot[i], 0] = x0
+                rec_x[rec_index[j], rec_slot[i], 1] = x1
+        xi[i, 0], xi[i, 1] = a0, a1
+        gauge[i] = g
+
+
+_serial = njit(cache=True, error_model="numpy")(_integrate_tick)
+_parallel = njit(cache=True, error_model="numpy", parallel=True)(_integrate_tick)
+PARALLEL_WORK = 20000  # axis-steps per tick from which threads pay for their start-up
+
+
+def integrate_tick(xi, *args):
+    """See :func:`_integrate_tick`; large ticks run on all cores."""
+    n_steps = args[10]
+    kernel = _parallel if xi.shape[0] * n_steps >= PARALLEL_WORK else _serial
+    kernel(xi, *args)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit as _njit
+from numba import njit as _njit, prange
 
 
 def njit(fn):
@@ -190,13 +190,21 @@ def inside_array(x, Z, la, lb, orient, out):
         out[i] = (not math.isnan(s)) and _inside(za, zb, s, la, lb, orient)
 
 
-@njit
-def plan_array(x, Z, la, lb, orient, span, sign, t_switch, t_go):
-    """Plans of many states into ``sign``, ``t_switch``, ``t_go``."""
-    for i in range(x.shape[0]):
+def _plan_array(x, Z, la, lb, orient, span, sign, t_switch, t_go):
+    for i in prange(x.shape[0]):
         za = Z[0, 0] * x[i, 0] + Z[0, 1] * x[i, 1]
         zb = Z[1, 0] * x[i, 0] + Z[1, 1] * x[i, 1]
         sign[i], t_switch[i], t_go[i] = _plan_one(za, zb, la, lb, orient, span)
+
+
+_plan_serial = njit(_plan_array)
+_plan_parallel = _njit(cache=True, error_model="numpy", parallel=True)(_plan_array)
+
+
+def plan_array(x, Z, la, lb, orient, span, sign, t_switch, t_go):
+    """Plans of many states into ``sign``, ``t_switch``, ``t_go`` (in threads when many)."""
+    kernel = _plan_parallel if x.shape[0] >= 2000 else _plan_serial
+    kernel(x, Z, la, lb, orient, span, sign, t_switch, t_go)
 
 
 def as_states(x: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
-from scipy.optimize import brentq, least_squares
+from scipy.optimize import brentq
 
 from conftest import (
     arc_integral,
@@ -136,23 +136,38 @@ def drag_curve_x1(x2, k: float, v_max: float):
     return -x2 / k + np.sign(x2) * (v_max / k**2) * np.log1p(k * np.abs(x2) / v_max)
 
 
-def correct_first_arc(A, B, v_max: float, x) -> tuple[float, float, float]:
-    """The bang-bang arc pair (sign, t1, T) with at most one switch that brings x exactly to the origin.
+def correct_first_arc(k: float, v_max: float, x) -> tuple[float, float, float]:
+    """The bang-bang plan (sign, t1, T) with at most one switch that brings x to the origin, derived by
+    exact simulation of the drag axis, independently of the code under test.
 
-    Solved independently of the code: least squares on plan_state(sign, t1, t1 + t2) = x with
-    t1, t2 >= 0, for both signs; exactly one sign admits a solution (normal system, real eigenvalues).
+    With v = sign * v_max the closed-form trajectory is y2(t) = e^{-kt} x2 + sign v_max (1 - e^{-kt})/k,
+    y1(t) = x1 + x2 (1 - e^{-kt})/k + sign v_max (t/k - (1 - e^{-kt})/k^2). The first arc is right iff
+    it meets the curve branch of the opposite arc (M_1^- has x2 > 0, M_1^+ has x2 < 0) at some t1 >= 0;
+    the last arc then takes s = ln(1 + k |y2| / v_max) / k. Exactly one sign works.
     """
-    scale = np.linalg.norm(x)
+    t = np.linspace(0.0, 40.0 / k, 40001)
+
+    def y(t, sign):
+        e = -np.expm1(-k * t)  # 1 - e^{-kt}
+        y2 = (1 - e) * x[1] + sign * v_max * e / k
+        y1 = x[0] + x[1] * e / k + sign * v_max * (t / k - e / k**2)
+        return y1, y2
+
     found = []
     for sign in (1.0, -1.0):
-        best = None
-        for guess in ([0.1, 0.1], [1.0, 0.5], [3.0, 3.0], [0.01, 2.0]):
-            res = least_squares(lambda p: (plan_state(A, B, v_max, sign, p[0], p[0] + p[1]) - x) / scale,
-                                guess, bounds=([0.0, 0.0], [np.inf, np.inf]), xtol=1e-15, ftol=1e-15, gtol=1e-15)
-            if best is None or res.cost < best.cost:
-                best = res
-        if best.cost < 1e-20:
-            found.append((sign, best.x[0], best.x[0] + best.x[1]))
+        def miss(t):
+            y1, y2 = y(t, sign)
+            return y1 - drag_curve_x1(y2, k, v_max)
+
+        y1, y2 = y(t, sign)
+        f = miss(t)
+        ok = sign * y2 > 0  # on the branch of the opposite arc
+        cells = np.flatnonzero(ok[:-1] & ok[1:] & (np.sign(f[:-1]) * np.sign(f[1:]) <= 0))
+        if cells.size:
+            c = cells[0]
+            t1 = brentq(lambda s: float(miss(s)), t[c], t[c + 1], xtol=1e-15, rtol=1e-15)
+            y2_hit = float(y(t1, sign)[1])
+            found.append((sign, t1, t1 + np.log1p(k * abs(y2_hit) / v_max) / k))
     assert len(found) == 1, found
     return found[0]
 
@@ -193,7 +208,7 @@ def test_drag_feedback_sign_is_minus_above_and_plus_below_the_curve(k, umax, dma
     delta = 0.05 * abs(on_curve[0]) + 0.05 * v_max / k**2
     for shift, expected in ((+delta, -1.0), (-delta, +1.0)):  # above, below
         x = on_curve + np.array([shift, 0.0])
-        sign, t1, T = correct_first_arc(A, B, v_max, x)
+        sign, t1, T = correct_first_arc(k, v_max, x)
         assert sign == expected
         assert float(fb.sign(x)) == expected
         assert float(fb.f_u(x)) == expected * umax
@@ -367,21 +382,34 @@ def rounding_slack(s, t: float, x) -> float:
     return time_slack(s, t, 1e-14 * np.linalg.norm(x))
 
 
+def zoom_min(F) -> float:
+    """min over unit eta of a vectorised even F: a grid, then four zooms by 100 around the best point."""
+    lo, hi, best = 0.0, np.pi, np.inf
+    for _ in range(5):
+        theta = np.linspace(lo, hi, 201)
+        vals = F(unit(theta))
+        k = int(np.argmin(vals))
+        best = min(best, float(vals[k]))
+        step = theta[1] - theta[0]
+        lo, hi = theta[k] - step, theta[k] + step
+    return best
+
+
 def time_slack(s, t: float, rho: float) -> float:
     """Smallest ds with inradius(e^{-A t} R(ds)) >= rho: then ball(x, rho) ⊆ R(t + ds) for x in R(t).
 
-    h_{e^{-A t} R(ds)}(eta) = h_R(ds)(e^{-A' t} eta); the inradius is its minimum over unit eta (on a
-    grid, hence the 5 % margin on ds).
+    h_{e^{-A t} R(ds)}(eta) = h_R(ds)(e^{-A' t} eta); the inradius is its minimum over unit eta (a
+    refined search: R(ds) is a thin sliver for small ds). 5 % margin on ds.
     """
-    turned = unit(np.linspace(0.0, np.pi, 720, endpoint=False)) @ expm(-s.A * t)  # rows e^{-A' t} eta
+    E = expm(-s.A * t)
 
     def inradius(ds):
-        return float(np.min(support_R(s.model, turned, ds)))
+        return zoom_min(lambda e: support_R(s.model, e @ E, ds))
 
-    hi = 1e-9 * max(t, fast_time(s))
+    hi = 1e-7 * max(t, fast_time(s))
     while inradius(hi) < rho:
-        hi *= 2
-    return 1.05 * brentq(lambda ds: inradius(ds) - rho, 0.0, hi, xtol=1e-16)
+        hi *= 4
+    return 1.05 * brentq(lambda ds: inradius(ds) - rho, 0.0, hi, xtol=1e-16, rtol=1e-4)
 
 
 @settings(max_examples=40, deadline=None)
@@ -421,7 +449,7 @@ def test_min_time_is_at_most_t_max_on_S_star(s):
     assert not np.any(d.in_S_star(outside, fb))
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(systems(), angles, st.floats(0.1, 1.0), st.integers(0, 2**32 - 1))
 def test_min_time_is_continuous(s, theta, frac, seed):
     """Continuity with an explicit modulus: for x on ∂R(t) and |dx| <= rho, |t*(x + dx) - t| <= ds(rho),

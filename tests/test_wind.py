@@ -158,16 +158,18 @@ PLAN_STEPS = 80
 
 @st.composite
 def plans(draw):
-    """Calls covering steps < PLAN_STEPS in order: (first step, block size or None for
-    one sample()), each starting at the step last returned (a repeat) or later."""
-    plan, k = [], 0
-    while k < PLAN_STEPS:
-        k += draw(st.sampled_from([0, 0, 1, 1, 1, 3]))  # repeat, continue, skip
-        if k >= PLAN_STEPS:
+    """Calls over steps < PLAN_STEPS in order: (first step, block size or None for one
+    sample()), each starting at the step last returned (a repeat), the next or later."""
+    calls = draw(st.lists(st.tuples(st.sampled_from([0, 1, 1, 4]),
+                                    st.one_of(st.none(), st.integers(1, 40))),
+                          min_size=1, max_size=20))
+    plan, k = [], 0  # k: the step the model stands at
+    for skip, size in calls:
+        first = k + skip
+        if first + (size or 1) > PLAN_STEPS:
             break
-        size = draw(st.one_of(st.none(), st.integers(1, PLAN_STEPS - k)))
-        plan.append((k, size))
-        k += (size or 1) - 1
+        plan.append((first, size))
+        k = first + (size or 1) - 1
     return plan
 
 
@@ -329,6 +331,9 @@ def test_dryden_stationary_at_any_step(dt):
                                    atol=0.03)
 
 
+W20 = {"light": 15 * KT, "moderate": 30 * KT, "severe": 45 * KT}
+
+
 def dryden_state_space_reference(table, drones, dt, steps, seed):
     """The textbook recurrence, drawing like the model: x_{k+1} = A_d x_k + G_d xi_k with
     A_d = expm(A dt), G_d = chol(Q_d) (Van Loan), x_0 = chol(P) xi_0, for u (first order)
@@ -368,9 +373,6 @@ def dryden_state_space_reference(table, drones, dt, steps, seed):
         x = [x[i] @ A[i].T + xi[:, cols] @ G[i].T
              for i, cols in enumerate([[0], [1, 2], [3, 4]])]
     return np.stack(out)
-
-
-W20 = {"light": 15 * KT, "moderate": 30 * KT, "severe": 45 * KT}
 
 
 def test_dryden_matches_the_state_space_recurrence():
