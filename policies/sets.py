@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import brentq, minimize, minimize_scalar
+from scipy.optimize import brentq, minimize
 from scipy.special import exprel
 
 from .model import AxisModel, ModelError
@@ -197,12 +197,14 @@ def _unit_directions(n: int, count: int) -> np.ndarray:
 
 
 def max_over_directions(
-    F: Callable[[np.ndarray], np.ndarray], n: int, directions: np.ndarray | None = None
+    F: Callable[[np.ndarray], np.ndarray], n: int, directions: np.ndarray | None = None,
+    refine: bool = True,
 ) -> tuple[float, np.ndarray]:
     """Maximise ``F(eta)`` over unit ``eta`` (``F`` even in ``eta``, vectorised).
 
     With ``directions`` given (e.g. a box's faces) only those are tried: exact.
-    Otherwise a dense search is refined from its best candidates.
+    Otherwise a dense search is refined from its best candidates (``refine``;
+    without, the dense search alone, for a quick scan).
 
     Returns
     -------
@@ -218,20 +220,25 @@ def max_over_directions(
         vals = F(np.stack([np.cos(theta), np.sin(theta)], axis=-1))
         step = theta[1] - theta[0]
         best = (float(np.max(vals)), theta[int(np.argmax(vals))])
+        if not refine:
+            return best[0], np.array([np.cos(best[1]), np.sin(best[1])])
         is_peak = (vals >= np.roll(vals, 1)) & (vals >= np.roll(vals, -1))
         peaks = np.flatnonzero(is_peak)
         peaks = peaks[np.argsort(vals[peaks])[::-1][:4]]
-        for k in peaks:
-            # optimise the offset from the grid point, so that the optimiser's
-            # relative tolerance applies to a small number, not to the angle
-            res = minimize_scalar(
-                lambda dth, th0=theta[k]: -float(F(np.array([np.cos(th0 + dth), np.sin(th0 + dth)]))),
-                bounds=(-step, step),
-                method="bounded",
-                options={"xatol": 1e-15},
-            )
-            if -res.fun > best[0]:
-                best = (float(-res.fun), float(theta[k] + res.x))
+        # Zoom in on every candidate peak at once: each round evaluates a finer grid
+        # (one vectorised call) around the current best angle of each peak.
+        centre = theta[peaks]
+        half = step
+        offsets = np.linspace(-1.0, 1.0, 33)
+        for _ in range(8):  # the interval shrinks 16x per round: 8 rounds reach ~1e-12 rad
+            th = centre[:, None] + half * offsets[None, :]
+            v = F(np.stack([np.cos(th), np.sin(th)], axis=-1).reshape(-1, 2)).reshape(th.shape)
+            j = np.argmax(v, axis=1)
+            centre = th[np.arange(th.shape[0]), j]
+            half /= 16.0
+            k = int(np.argmax(v[np.arange(th.shape[0]), j]))
+            if v[k, j[k]] > best[0]:
+                best = (float(v[k, j[k]]), float(centre[k]))
         return best[0], np.array([np.cos(best[1]), np.sin(best[1])])
     cand = _unit_directions(n, 4000)
     vals = F(cand)
@@ -459,14 +466,14 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         return Design(model, sampling, t_max, None, None, t_max, None, None, None, arrival, None)
 
     # ---- t_off*(0), eq. (14)
-    def off_margin(t_star: float, t: float, lift=None) -> tuple[float, np.ndarray]:
+    def off_margin(t_star: float, t: float, lift=None, refine=True) -> tuple[float, np.ndarray]:
         def F(eta):
             h = support_AD(model, eta, t) - support_R(model, eta, t_star)
             if lift is not None:
                 h = h + lift(eta, t)
             return h / np.linalg.norm(eta, axis=-1)
 
-        return max_over_directions(F, n)
+        return max_over_directions(F, n, refine=refine)
 
     t_off_ideal = _first_crossing(lambda t: off_margin(t_max, t)[0], 0.0, 0.5 * t_max, limit)
     eta_star = off_margin(t_max, t_off_ideal)[1]
@@ -498,8 +505,8 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         turned = _expAT(model, s, eta)
         return support_AD(model, turned, horizon, bound=2 * model.dmax) + eps * np.linalg.norm(turned, axis=-1)
 
-    def robust_margin(s: float) -> float:
-        return off_margin(t_max_used, s, arrival_lift)[0]
+    def robust_margin(s: float, refine: bool = True) -> float:
+        return off_margin(t_max_used, s, arrival_lift, refine)[0]
 
     if robust_margin(0.0) >= 0:
         raise ModelError(
@@ -511,13 +518,15 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     # monotonically: scan every s for the first crossing, then refine it.
     t_hi = t_off_ideal * 1.5
     grid = np.linspace(0.0, t_hi, 121)
-    vals = np.array([robust_margin(s) for s in grid[1:]])
+    vals = np.array([robust_margin(s, refine=False) for s in grid[1:]])  # dense scan, then refine
     above = np.flatnonzero(vals >= 0)
     if above.size == 0:
         t_robust = t_hi
     else:
-        k = above[0]
-        t_robust = brentq(robust_margin, grid[k], grid[k + 1], xtol=1e-13)
+        k = above[0] + 1  # grid[k]: first scan point at or past the crossing (refined >= scan)
+        while k > 1 and robust_margin(grid[k - 1]) >= 0:  # the scan may see a crossing late
+            k -= 1
+        t_robust = brentq(robust_margin, grid[k - 1], grid[k], xtol=1e-13)
     t_off = t_robust - sampling.reaction
     if t_off <= 0:
         raise ModelError(
