@@ -556,9 +556,13 @@ def _frame_lengths(dtype: np.dtype, k: int, values: Mapping[str, Any], signed: b
     payload = np.zeros(k, dtype=dtype)
     for name, v in values.items():
         payload[name] = _field_values(name, v, dtype.fields[name][0])
-    raw = payload.view(np.uint8).reshape(k, dtype.itemsize)
+    return _lengths_from_payload(payload.view(np.uint8).reshape(k, dtype.itemsize), signed)
+
+
+def _lengths_from_payload(raw: np.ndarray, signed: bool) -> np.ndarray:
+    """Frame lengths from payload bytes (k, payload_len): MAVLink 2 strips trailing zeros."""
     # 1-based position of the last non-zero byte, 0 if all zero (payloads <= 255 bytes)
-    position = np.arange(1, dtype.itemsize + 1, dtype=np.uint8)
+    position = np.arange(1, raw.shape[1] + 1, dtype=np.uint8)
     last = np.where(raw != 0, position, np.uint8(0)).max(axis=1, initial=0)
     overhead = HEADER_LEN + CRC_LEN + (SIGNATURE_LEN if signed else 0)
     return np.maximum(last, 1).astype(np.int64) + overhead
@@ -589,6 +593,16 @@ def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = Fals
     if p.shape != v.shape:
         raise ValueError(f"'position' {p.shape} and 'velocity' {v.shape} differ in shape")
     k = p.shape[0]
+    pv = np.concatenate([p, v], axis=1)
+    with np.errstate(invalid="ignore"):
+        in_range = not np.any(np.abs(pv[np.isfinite(pv)]) > np.finfo(np.float32).max)
+    if in_range and isinstance(time_boot_ms, (int, np.integer)) and 0 <= time_boot_ms < 2**32:
+        # Fast path (the engine's, every sample tick): the wire layout is uint32
+        # time_boot_ms then six float32, so the payload is one (k, 7) uint32 array.
+        words = np.empty((k, 7), dtype="<u4")
+        words[:, 0] = time_boot_ms
+        words[:, 1:] = pv.astype("<f4").view("<u4")
+        return _lengths_from_payload(words.view(np.uint8).reshape(k, _TELEMETRY_DTYPE.itemsize), signed)
     values = {"time_boot_ms": np.broadcast_to(time_boot_ms, (k,)),
               "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
               "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]}

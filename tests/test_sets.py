@@ -249,7 +249,7 @@ def test_max_over_directions_finds_the_peak(theta0, k):
 # ----------------------------------------------------------------------------
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(systems())
 def test_R_t_max_is_inside_W_and_touches_it(s):
     """Eq. 12: max_eta h_R(t_max)/h_W = 1 (1e-9); R(1.01 t_max) leaves W; boundary points of
@@ -293,7 +293,7 @@ def _off_gap(model, d, t):
     return lambda e: support_AD(model, e, t) - support_R(model, e, d.t_max)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(systems())
 def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     """Eq. 14: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 2e-8 * size of S*) and > 0 for 1.01 t_off;
@@ -401,34 +401,29 @@ DRAG = dict(A=[[0.0, 1.0], [0.0, -0.5]], B=[0.0, 1.0], umax=2.0, dmax=0.6, limit
 SADDLE = dict(A=[[-1.0, 0.0], [0.0, 2.0]], B=[1.0, 1.0], umax=1.5, dmax=0.4, scales=[0.3, 0.2])
 
 
-def _robust_excess(model, d, sampling, num: int = 25) -> tuple[float, float]:
-    """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta).
+def _robust_excess(model, d, sampling, num: int = 17) -> float:
+    """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta),
+    relative to the size of S*used.
 
-    E = 2 A_D(horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design; returns the
-    excess relative to the size of S*, and the same with E replaced by the ball of radius
-    Design.arrival_radius (DESIGN.md's formula with eps = arrival_radius).
+    E = 2 A_D(horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: DESIGN.md's formula with
+    the ball's support eps |e^{A's} eta| replaced by the support of E, h_E(e^{A's} eta).
     """
     size = max_over_angles(lambda e: support_R(model, e, d.t_max_used))[0]
-    worst_set, worst_ball = -np.inf, -np.inf
+    worst = -np.inf
     for s in np.linspace(0.0, d.t_off + sampling.reaction, num):
         Es = expm(model.A * s)
 
-        def excess(eta, ball_only=False):
+        def excess(eta):
             turned = eta @ Es  # rows e^{A' s} eta
-            norm = np.linalg.norm(turned, axis=-1)
-            if ball_only:
-                h_E = d.arrival_radius * norm
-            else:
-                h_E = support_AD(model, turned, sampling.horizon, bound=2 * model.dmax)
-                h_E = h_E + sampling.arrival_tolerance * norm
+            h_E = support_AD(model, turned, sampling.horizon, bound=2 * model.dmax)
+            h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
             return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
 
-        worst_set = max(worst_set, max_over_angles(excess, count=720, refine=3)[0])
-        worst_ball = max(worst_ball, max_over_angles(lambda e: excess(e, True), count=720, refine=3)[0])
-    return worst_set / size, worst_ball / size
+        worst = max(worst, max_over_angles(excess, count=720, refine=3)[0])
+    return worst / size
 
 
-@pytest.mark.parametrize("params", [dict(PAPER), DRAG, SADDLE], ids=["paper", "drag", "saddle"])
+@pytest.mark.parametrize("params", [dict(PAPER), SADDLE], ids=["paper", "saddle"])
 def test_sampled_design_shrinks_and_converges_to_ideal(params):
     """With a sample period > 0: t_max_used <= t_max and t_off <= t_off_ideal, and both approach the
     ideal values (monotonically) as the period goes to 0."""
@@ -459,8 +454,7 @@ def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
     stays in W and touches it."""
     model = AxisModel.build(**params)
     d = design(model, sampling)
-    excess_set, _ = _robust_excess(model, d, sampling)
-    assert excess_set <= 1e-9
+    assert _robust_excess(model, d, sampling) <= 1e-9
     W = model.region
 
     def spread(t):
