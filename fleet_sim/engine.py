@@ -28,6 +28,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from policies.continuous import Continuous
 from policies.event_triggered import EventTriggered
@@ -74,7 +75,7 @@ class RunResult:
     axis_names: list[str]
     drone_of: np.ndarray
     slot_of: np.ndarray
-    intervals: list[tuple[int, str, str, float, float]]
+    intervals: pd.DataFrame  # drone, axis, phase ("on"/"off"), start, end (s)
     link_intervals: list[tuple[int, float, float]]
     per_axis: dict[str, np.ndarray]
     per_drone: dict[str, np.ndarray]
@@ -492,11 +493,7 @@ class Engine:
             "control_effort": acc.effort, "clipped_steps": acc.clipped,
             "entered_S_star": self.entered.copy(),
         }
-        intervals = []
-        for rows, ph, starts, ends in acc.intervals:
-            drones, slots = self.drone_of[rows].tolist(), self.slot_of[rows].tolist()
-            intervals += [(d, self.names[s], ph, a, b)
-                          for d, s, a, b in zip(drones, slots, starts.tolist(), ends.tolist())]
+        intervals = _interval_table(acc.intervals, self.drone_of, self.slot_of, self.names)
         n_rec = acc.rec_count
         rec = acc.rec_x[:n_rec]
         return RunResult(
@@ -508,6 +505,21 @@ class Engine:
             trajectory_time=acc.rec_t[:n_rec].copy(), gauge_hist=acc.hist, gauge_edges=acc.edges,
             frames=frames, frame_bytes=frame_bytes,
         )
+
+
+def _interval_table(chunks, drone_of, slot_of, names) -> pd.DataFrame:
+    """``drone, axis, phase, start, end`` from the recorded (rows, phase, start, end) chunks."""
+    if not chunks:
+        return pd.DataFrame({"drone": [], "axis": [], "phase": [], "start": [], "end": []})
+    rows = np.concatenate([c[0] for c in chunks])
+    phase = np.concatenate([np.full(c[0].size, c[1] == "on") for c in chunks])
+    return pd.DataFrame({
+        "drone": drone_of[rows],
+        "axis": pd.Categorical.from_codes(slot_of[rows], categories=names),
+        "phase": np.where(phase, "on", "off"),
+        "start": np.concatenate([c[2] for c in chunks]),
+        "end": np.concatenate([c[3] for c in chunks]),
+    })
 
 
 def _heartbeats_in(t0: float, t1: float) -> int:

@@ -13,7 +13,7 @@ __all__ = ["intervals_frame", "axes_frame", "drones_frame", "summary"]
 
 def intervals_frame(result) -> pd.DataFrame:
     """``drone, axis, phase, start, end`` (s), one row per on/off phase, in time order."""
-    df = pd.DataFrame(result.intervals, columns=["drone", "axis", "phase", "start", "end"])
+    df = result.intervals.astype({"axis": str})
     df = df[df["end"] > df["start"]].sort_values(["drone", "axis", "start"], kind="stable")
     return df.reset_index(drop=True)
 

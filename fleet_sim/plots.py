@@ -563,9 +563,10 @@ def plot_trajectory(result, path: str | Path, drone: int = 0) -> None:
 def _phase_mask(result, drone: int, axis: str, t: np.ndarray) -> np.ndarray:
     """Whether the link of ``(drone, axis)`` was on at each time of ``t``."""
     on = np.zeros(t.shape, dtype=bool)
-    for d, a, phase, start, end in result.intervals:
-        if d == drone and a == axis and phase == "on":
-            on |= (t >= start) & (t <= end)
+    iv = result.intervals
+    mine = iv[(iv.drone == drone) & (iv.axis == axis) & (iv.phase == "on")]
+    for start, end in zip(mine.start.to_numpy(), mine.end.to_numpy()):
+        on |= (t >= start) & (t <= end)
     return on
 
 

@@ -141,6 +141,41 @@ class Table:
             raise self.error(name, f"must be one of {', '.join(choices)}; got {value!r}")
         return value
 
+    def vector(self, name: str, size: int, default: Any = MISSING, *, unit: str = "",
+               labels: str = "", minimum: float | None = None,
+               scalar: bool = False) -> tuple[float, ...]:
+        """A list of exactly ``size`` finite numbers, as a tuple of floats.
+
+        For short fixed-length vectors such as a velocity [north, east, down], m/s.
+        ``labels`` names the components in messages (e.g. "[north, east, down]");
+        ``minimum`` bounds every component from below; with ``scalar`` a single number
+        is accepted too and stands for every component. ``default`` is returned as is.
+        """
+        unit_text = f" ({unit})" if unit else ""
+        expected = f"a list of {size} finite numbers{' ' + labels if labels else ''}{unit_text}"
+        if scalar:
+            expected = f"a number or {expected}"
+        self._seen.add(name)
+        if name not in self.data:
+            if default is MISSING:
+                raise self.error(name, f"is missing; expected {expected}")
+            return default
+        value = self.data[name]
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if scalar and _is_number(value):
+            value = [value] * size
+        if not isinstance(value, (list, tuple)):
+            raise self.error(name, f"must be {expected}, got {value!r}")
+        if len(value) != size:
+            raise self.error(name, f"must be {expected}, got {len(value)} items")
+        if not all(_is_number(v) and math.isfinite(v) for v in value):
+            raise self.error(name, f"must be {expected}, got {value!r}")
+        if minimum is not None and any(v < minimum for v in value):
+            raise self.error(name, f"every component must be >= {minimum:g}{unit_text}, "
+                                   f"got {self.data[name]!r}")
+        return tuple(float(v) for v in value)
+
     def array(self, name: str, default: Any = MISSING, *, shape: tuple[int | None, ...] | None = None,
               unit: str = "") -> np.ndarray:
         """A list (or list of lists) of finite numbers, checked against ``shape``.
