@@ -45,13 +45,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from numbers import Real
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import scipy.linalg
 
-from fleet_sim.errors import InputError
+from fleet_sim.tables import Table
 
 __all__ = [
     "WIND_MODELS",
@@ -118,82 +117,21 @@ class WindModel(Protocol):
 # --------------------------------------------------------------------------------------
 # Validation of the [wind] table
 
-
-def _err(key: str, message: str) -> InputError:
-    return InputError(message, key=f"wind.{key}")
-
-
-def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], model: str) -> None:
-    for key in table:
-        if key not in allowed:
-            expected = ", ".join(allowed)
-            raise _err(str(key), f"unknown key for wind model '{model}'; expected one of: {expected}")
+NED = "[north, east, down]"
+"""Component labels of a NED vector in messages."""
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, Real) and not isinstance(value, bool)
+def _wind_table(table: Mapping[str, Any]) -> Table:
+    """The ``[wind]`` table as a :class:`Table` (errors keyed ``wind.<key>``), its
+    ``model`` key read (checked by :func:`wind_config`)."""
+    t = Table(table, "wind")
+    t.raw("model", None)
+    return t
 
 
-def _number(
-    table: Mapping[str, Any],
-    key: str,
-    default: float | None,
-    unit: str,
-    *,
-    positive: bool = False,
-) -> float:
-    """A finite number >= 0 (> 0 if ``positive``) from ``table[key]``, or ``default``."""
-    if key not in table:
-        if default is None:
-            raise _err(key, f"missing; expected a number ({unit})")
-        return float(default)
-    value = table[key]
-    bound = "> 0" if positive else ">= 0"
-    if not _is_number(value):
-        raise _err(key, f"expected a number {bound} ({unit}), got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or value < 0 or (positive and value == 0):
-        raise _err(key, f"expected a finite number {bound} ({unit}), got {value!r}")
-    return value
-
-
-def _vector3(table: Mapping[str, Any], key: str, default: tuple[float, float, float] | None,
-             unit: str = "m/s") -> tuple[float, float, float]:
-    """A 3-list [north, east, down] of finite numbers from ``table[key]``, or ``default``."""
-    expected = f"a list of 3 numbers [north, east, down] ({unit})"
-    if key not in table:
-        if default is None:
-            raise _err(key, f"missing; expected {expected}")
-        return default
-    value = table[key]
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    if not isinstance(value, (list, tuple)):
-        raise _err(key, f"expected {expected}, got {value!r}")
-    if len(value) != 3:
-        raise _err(key, f"expected {expected}, got {len(value)} items")
-    if not all(_is_number(v) and math.isfinite(v) for v in value):
-        raise _err(key, f"expected {expected} of finite numbers, got {value!r}")
-    return tuple(float(v) for v in value)  # type: ignore[return-value]
-
-
-def _bound3(table: Mapping[str, Any], key: str, default: float) -> tuple[float, float, float]:
-    """A non-negative bound (m/s): a scalar for all components or a 3-list."""
-    value = table.get(key, default)
-    if _is_number(value):
-        b = _number({key: value}, key, None, "m/s")
-        return (b, b, b)
-    b3 = _vector3({key: value}, key, None)
-    if any(v < 0 for v in b3):
-        raise _err(key, f"expected bounds >= 0 (m/s), got {list(b3)}")
-    return b3
-
-
-def _choice(table: Mapping[str, Any], key: str, choices: tuple[str, ...]) -> str:
-    value = table[key]
-    if value not in choices:
-        raise _err(key, f"expected one of: {', '.join(choices)}; got {value!r}")
-    return value
+def _finish(t: Table, model: str) -> None:
+    """Refuse the keys that wind model ``model`` does not take."""
+    t.finish(f"for wind model '{model}'")
 
 
 # --------------------------------------------------------------------------------------
@@ -205,11 +143,10 @@ class NoWindConfig:
     """Zero wind. Keys: ``model`` only."""
 
     name: ClassVar[str] = "none"
-    keys: ClassVar[tuple[str, ...]] = ("model",)
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "NoWindConfig":
-        _check_keys(table, cls.keys, cls.name)
+        _finish(_wind_table(table), cls.name)
         return cls()
 
 
@@ -226,12 +163,13 @@ class ConstantWindConfig:
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     name: ClassVar[str] = "constant"
-    keys: ClassVar[tuple[str, ...]] = ("model", "velocity")
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "ConstantWindConfig":
-        _check_keys(table, cls.keys, cls.name)
-        return cls(velocity=_vector3(table, "velocity", cls.velocity))
+        t = _wind_table(table)
+        config = cls(velocity=t.vector("velocity", 3, cls.velocity, unit="m/s", labels=NED))
+        _finish(t, cls.name)
+        return config
 
 
 @dataclass(frozen=True)
@@ -258,16 +196,18 @@ class UniformWindConfig:
     hold: float = 0.1
 
     name: ClassVar[str] = "uniform"
-    keys: ClassVar[tuple[str, ...]] = ("model", "bound", "mean", "hold")
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "UniformWindConfig":
-        _check_keys(table, cls.keys, cls.name)
-        hold = _number(table, "hold", cls.hold, "s", positive=True)
+        t = _wind_table(table)
+        hold = t.number("hold", cls.hold, unit="s", positive=True)
         if hold < dt * (1 - 1e-12):
-            raise _err("hold", f"must be >= the simulation step dt = {dt} s, got {hold} s")
-        return cls(bound=_bound3(table, "bound", 1.0), mean=_vector3(table, "mean", cls.mean),
-                   hold=hold)
+            raise t.error("hold", f"must be >= the simulation step dt = {dt} s, got {hold} s")
+        config = cls(bound=t.vector("bound", 3, cls.bound, unit="m/s", labels=NED, minimum=0.0,
+                                    scalar=True),
+                     mean=t.vector("mean", 3, cls.mean, unit="m/s", labels=NED), hold=hold)
+        _finish(t, cls.name)
+        return config
 
 
 @dataclass(frozen=True)
@@ -299,29 +239,29 @@ class DrydenConfig:
     advection_speed: float = 1.0
 
     name: ClassVar[str] = "dryden"
-    keys: ClassVar[tuple[str, ...]] = ("model", "mean", "altitude", "intensity", "w20",
-                                       "advection_speed")
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "DrydenConfig":
-        _check_keys(table, cls.keys, cls.name)
-        if "intensity" in table and "w20" in table:
-            raise _err("w20", "give either 'intensity' (light | moderate | severe) or "
-                              "'w20' (m/s), not both")
-        if "w20" in table:
-            intensity, w20 = None, _number(table, "w20", None, "m/s")
-        else:
-            intensity = _choice(table, "intensity", tuple(W20_KT)) if "intensity" in table \
-                else "light"
+        t = _wind_table(table)
+        if "intensity" in t and "w20" in t:
+            raise t.error("w20", "give either 'intensity' (light | moderate | severe) or "
+                                 "'w20' (m/s), not both")
+        intensity: str | None = t.choice("intensity", tuple(W20_KT), "light")
+        w20 = t.number("w20", None, unit="m/s", minimum=0.0)
+        if w20 is None:
             w20 = W20_KT[intensity] * KT
-        return cls(
-            mean=_vector3(table, "mean", cls.mean),
-            altitude=_number(table, "altitude", cls.altitude, "m"),
+        else:
+            intensity = None
+        config = cls(
+            mean=t.vector("mean", 3, cls.mean, unit="m/s", labels=NED),
+            altitude=t.number("altitude", cls.altitude, unit="m", minimum=0.0),
             intensity=intensity,
             w20=w20,
-            advection_speed=_number(table, "advection_speed", cls.advection_speed, "m/s",
-                                    positive=True),
+            advection_speed=t.number("advection_speed", cls.advection_speed, unit="m/s",
+                                     positive=True),
         )
+        _finish(t, cls.name)
+        return config
 
 
 @dataclass(frozen=True)
@@ -368,8 +308,6 @@ class GustConfig:
     stagger: float = 0.0
 
     name: ClassVar[str] = "gust"
-    keys: ClassVar[tuple[str, ...]] = ("model", "amplitude", "length", "speed", "start",
-                                       "period", "hold", "mean", "stagger")
 
     @property
     def rise_time(self) -> float:
@@ -378,30 +316,31 @@ class GustConfig:
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "GustConfig":
-        _check_keys(table, cls.keys, cls.name)
-        length = _number(table, "length", cls.length, "m", positive=True)
-        speed = _number(table, "speed", cls.speed, "m/s", positive=True)
-        hold = _number(table, "hold", cls.hold, "s")
-        period = None
-        if "period" in table:
-            period = _number(table, "period", None, "s", positive=True)
+        t = _wind_table(table)
+        length = t.number("length", cls.length, unit="m", positive=True)
+        speed = t.number("speed", cls.speed, unit="m/s", positive=True)
+        hold = t.number("hold", cls.hold, unit="s", minimum=0.0)
+        period = t.number("period", None, unit="s", positive=True)
+        if period is not None:
             duration = 2 * length / speed + hold
             if period < duration:
-                raise _err("period", f"must be >= the gust duration 2*length/speed + hold = "
-                                     f"{duration:g} s, got {period:g} s")
-        elif "hold" in table:
-            raise _err("hold", "only used with 'period' (repeated gusts); a single gust "
-                               "stays at full amplitude")
-        return cls(
-            amplitude=_vector3(table, "amplitude", None),
+                raise t.error("period", f"must be >= the gust duration 2*length/speed + hold = "
+                                        f"{duration:g} s, got {period:g} s")
+        elif "hold" in t:
+            raise t.error("hold", "only used with 'period' (repeated gusts); a single gust "
+                                  "stays at full amplitude")
+        config = cls(
+            amplitude=t.vector("amplitude", 3, unit="m/s", labels=NED),
             length=length,
             speed=speed,
-            start=_number(table, "start", cls.start, "s"),
+            start=t.number("start", cls.start, unit="s", minimum=0.0),
             period=period,
             hold=hold,
-            mean=_vector3(table, "mean", cls.mean),
-            stagger=_number(table, "stagger", cls.stagger, "s"),
+            mean=t.vector("mean", 3, cls.mean, unit="m/s", labels=NED),
+            stagger=t.number("stagger", cls.stagger, unit="s", minimum=0.0),
         )
+        _finish(t, cls.name)
+        return config
 
 
 WindConfig = NoWindConfig | ConstantWindConfig | UniformWindConfig | DrydenConfig | GustConfig
@@ -902,15 +841,14 @@ def wind_config(table: Mapping[str, Any], *, dt: float) -> WindConfig:
         With ``key="wind.<key>"`` for a missing or unknown model, an unknown key, or
         a value of the wrong type, shape or range.
     """
-    if not isinstance(table, Mapping):
-        raise InputError(f"expected a table, got {table!r}", key="wind")
-    if "model" not in table:
-        raise _err("model", f"missing; expected one of: {_model_list()}")
-    model = table["model"]
+    t = Table(table, "wind")
+    if "model" not in t:
+        raise t.error("model", f"missing; expected one of: {_model_list()}")
+    model = t.raw("model")
     if not isinstance(model, str) or model not in _CONFIGS:
-        raise _err("model", f"{model!r} is not a wind model make_wind builds; expected one "
-                            f"of: {_model_list()} ('worst-case' is dispatched by the caller "
-                            f"from the control policy)")
+        raise t.error("model", f"{model!r} is not a wind model make_wind builds; expected one "
+                               f"of: {_model_list()} ('worst-case' is dispatched by the caller "
+                               f"from the control policy)")
     return _CONFIGS[model].from_table(table, dt=dt)
 
 

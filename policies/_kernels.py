@@ -126,6 +126,8 @@ def _plan_one(za, zb, la, lb, orient, span):
         m = 0.5 * (wa + wb)
         q = 2.0 * (wb - wa) / (la - lb)
         T0 = -m + math.sqrt(max(2.0 * m * m + 2.0 * q, 0.0))
+        if T0 * max(abs(la), abs(lb)) > 1.0:  # beyond the small-time regime of the estimate
+            T0 = 2.0 * lo + 1e-12
     if not (math.isfinite(T0) and T0 > lo):
         T0 = 2.0 * lo + 1e-12
     T0 = min(T0, span)
@@ -141,9 +143,11 @@ def _plan_one(za, zb, la, lb, orient, span):
             hi = min(2.0 * hi, span)
         if _H(hi, _t1(hi, wa, la), wb, lb, orient) < 0.0:
             return side, 0.0, math.inf  # beyond the horizon the exponentials allow
-    # Safeguarded Newton on the monotone H.
+    # Safeguarded Newton on the monotone H: a Newton step that leaves the bracket,
+    # or that did not halve |H| the step before, gives way to bisection.
     T = min(max(T0, lo), hi)
-    for _ in range(100):
+    h_prev = math.inf
+    for _ in range(400):
         t1 = _t1(T, wa, la)
         h = _H(T, t1, wb, lb, orient)
         if h == 0.0:
@@ -154,13 +158,14 @@ def _plan_one(za, zb, la, lb, orient, span):
             hi = T
         dh = orient * math.exp(-la * T) * (math.exp((la - lb) * T) - math.exp((la - lb) * t1))
         newton = T - h / dh if dh > 0 else math.nan
-        if lo <= newton <= hi:
+        if lo <= newton <= hi and abs(h) <= 0.5 * h_prev:
             step = T - newton
             T = newton
             if abs(step) <= 1e-9 * T:  # quadratic convergence: the next error is ~1e-18
                 break
         else:
             T = 0.5 * (lo + hi)
+        h_prev = abs(h)
         if hi - lo <= 4e-16 * T:
             break
     return side, min(_t1(T, wa, la), T), T

@@ -309,7 +309,9 @@ class Design:
     t_max_used : float
         The on-phase target ``S*_used = R(t_max_used)``, shrunk so that the
         deviations of a sampled implementation (the set ``2 A_D(horizon)``)
-        around it stay in ``W`` (s). Equal to ``t_max`` for ideal feedback.
+        around it stay in ``W`` (s), and at most ``25 / lam_u`` with an unstable
+        eigenvalue ``lam_u`` (so that ``S*`` keeps clear of the edge of ``X_0`` in
+        floating point). Equal to ``t_max`` for ideal feedback otherwise.
     t_off : float or None
         The off-time actually used (s): from anywhere in the arrival set
         ``E = 2 A_D(horizon) ⊕ ball(arrival_tolerance)`` the state stays inside
@@ -358,7 +360,7 @@ class Design:
         from .time_optimal import MinMaxFeedback
 
         fb = feedback or MinMaxFeedback(self.model)
-        return fb.min_time(x) <= self.t_max_used * (1 + 1e-12)
+        return fb.min_time(x) <= self.t_max_used * (1 + 1e-9)  # t* is sqrt-conditioned on ∂S*
 
     def worst_off_disturbance(self, s: np.ndarray) -> np.ndarray:
         """The tight off-phase disturbance ``d(s) = dmax sign(eta' e^{A (t_c - s)} B)``.
@@ -459,6 +461,11 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_max = _first_crossing(lambda t: worst_ratio(lambda e: support_R(model, e, t)), 0.0, scale, limit)
     if t_max is None:
         raise ModelError(f"no finite t_max below {limit:g} s: W is too large for this model", "alpha")
+    # An unstable mode bounds X_0; S* = R(t) approaches its edge like e^{-lam_u t}. Beyond
+    # lam_u t = 25 a state on ∂S* can no longer be told from one outside X_0 in floating
+    # point, so the S* actually used stops there (a relative shrink below 1e-10).
+    lam_u = float(np.max(model.lam))
+    t_cap = 25.0 / lam_u if lam_u > 0 else np.inf
 
     # ---- feedback needed at all? (Section II-C)
     if model.hurwitz and worst_ratio(lambda e: support_AD(model, e, np.inf)) <= 0:
@@ -478,7 +485,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_off_ideal = _first_crossing(lambda t: off_margin(t_max, t)[0], 0.0, 0.5 * t_max, limit)
     eta_star = off_margin(t_max, t_off_ideal)[1]
 
-    if sampling.ideal:
+    if sampling.ideal and t_max <= t_cap:
         return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max, t_off_ideal,
                       t_off_ideal, eta_star, 0.0, t_max)
 
@@ -497,6 +504,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_max_used = _first_crossing(
         lambda t: worst_ratio(lambda e: support_R(model, e, t), deviation), 0.0, t_max, limit
     )
+    t_max_used = min(t_max_used, t_cap)
 
     eps = sampling.arrival_tolerance
 

@@ -269,3 +269,4 @@ def systems(draw, kinds=KINDS, regions=("ball", "weighted-ball", "box")) -> Syst
         raise AssertionError(f"strategy built a refused model: {err.key}: {err}") from err
     return System(lam, V, b_tilde, umax, dmax, region, model)
 
+

@@ -296,18 +296,17 @@ def _off_gap(model, d, t):
 @settings(max_examples=25, deadline=None)
 @given(systems())
 def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
-    """Eq. 14: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 2e-8 * size of S*) and > 0 for 1.01 t_off;
-    eta_star is the touching direction (the elongated case below checks 1e-9).
-    """
+    """Eq. 14: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 1e-9 * size of S*) and > 0 for 1.01 t_off;
+    eta_star is the touching direction."""
     d = design(s.model)
     if d.t_off is None:
         return  # covered by the Hurwitz tests
     m = s.model
     size = max_over_angles(lambda e: support_R(m, e, d.t_max))[0]
-    assert max_over_angles(_off_gap(m, d, d.t_off_ideal))[0] == pytest.approx(0.0, abs=2e-8 * size)
+    assert max_over_angles(_off_gap(m, d, d.t_off_ideal))[0] == pytest.approx(0.0, abs=1e-9 * size)
     assert max_over_angles(_off_gap(m, d, 1.01 * d.t_off_ideal))[0] > 0
     e_star = d.eta_star / np.linalg.norm(d.eta_star)
-    assert float(_off_gap(m, d, d.t_off_ideal)(e_star)) == pytest.approx(0.0, abs=2e-8 * size)
+    assert float(_off_gap(m, d, d.t_off_ideal)(e_star)) == pytest.approx(0.0, abs=1e-9 * size)
 
 
 # Neutral + fast mode, t_max = 8 s: S* is a long thin set and the touching direction a needle-sharp peak.
@@ -317,7 +316,11 @@ _ELONGATED = dict(lam=[0.0, 5.0], V=[[0.5403023058681398, -0.8011436155469337],
 
 
 def test_A_D_t_off_touches_S_star_to_1e_9_on_an_elongated_S_star():
-    """The _ELONGATED case: max_eta (h_A_D(t_off) - h_S*)(eta) <= 1e-9 * size of S* (checked by quadrature)."""
+    """The _ELONGATED case: max_eta (h_A_D(t_off) - h_S*)(eta) <= 1e-9 * size of S* (checked by quadrature).
+
+    Regression: the direction search once resolved angles only to sqrt(eps) |theta| ~ 4e-8 rad and let
+    A_D(t_off) poke 2.8e-9 out of S* here.
+    """
     s = make_system(**_ELONGATED)
     d = design(s.model)
     size = max_over_angles(lambda e: support_R(s.model, e, d.t_max))[0]

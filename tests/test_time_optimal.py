@@ -273,14 +273,8 @@ def test_plan_recovers_the_bang_bang_control_that_reaches_the_origin(s, sign, re
     assert float(fb.f_v(x)) == pytest.approx(sign * s.v_max, abs=1e-15)
 
 
-FAR_STATE_BUG = (
-    "BUG plan() returns a wrong min-max time for far states of Hurwitz axes (long plans, lam T >~ 7): "
-    "A = diag(-3, -2), B = [1, 1], umax = 1, dmax = 0.5, x = [287.33337507608036, 31.262042795292935] "
-    "(built backwards from sign +1, t_switch 1.25 s, t_go 2.5 s) gives t_switch = 84.003 s, t_go = 84.234 s; "
-    "that plan ends at [0, 0.065], not at the origin"
-)
-
-
+# A far state of a Hurwitz axis (long plan, lam T ~ 7), once planned wrongly: Newton
+# steps of ~1 s from a far initial guess ran out of iterations.
 def test_far_state_on_a_hurwitz_axis_is_reachable_in_2_5_s():
     """Sanity check of the bug case: the plan (+1 for 1.25 s, -1 until 2.5 s) really reaches the origin
     from x (exact forward integration; A is Hurwitz, so forward is well conditioned)."""
@@ -290,7 +284,6 @@ def test_far_state_on_a_hurwitz_axis_is_reachable_in_2_5_s():
     assert np.linalg.norm(run_plan(s.A, s.B, x, s.v_max, 1.0, 1.25, 2.5)) <= 1e-12 * np.linalg.norm(x)
 
 
-@pytest.mark.xfail(strict=True, reason=FAR_STATE_BUG)
 def test_plan_of_a_far_state_on_a_hurwitz_axis():
     """The case above: plan(x) must be (+1, 1.25 s, 2.5 s)."""
     s = make_system([-3.0, -2.0], np.eye(2), [1.0, 1.0], 1.0, 0.5, {"alpha": 1.0})
@@ -300,7 +293,6 @@ def test_plan_of_a_far_state_on_a_hurwitz_axis():
     assert t_switch == pytest.approx(1.25, rel=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason=FAR_STATE_BUG)
 @settings(max_examples=15, deadline=None)
 @given(systems(kinds=("stable", "zero-stable")), st.sampled_from([-1.0, 1.0]), st.floats(4.0, 12.0),
        st.floats(0.05, 0.95))
@@ -326,7 +318,10 @@ def test_plans_of_random_states_rebuild_the_states(s, seed, rel):
     rng = np.random.default_rng(seed)
     theta = rng.uniform(0, 2 * np.pi, 24)
     reach = support_R(s.model, unit(theta), rel * fast_time(s))
-    x = unit(theta) * (reach * rng.uniform(0.0, 1.5, 24))[:, None]
+    # Beyond R(rel / max|lam|) only with an unstable mode (to reach outside X_0): far states of axes
+    # without one are checked by the far-state tests above.
+    beyond = 1.5 if np.any(s.lam > 0) else 1.0
+    x = unit(theta) * (reach * rng.uniform(0.0, beyond, 24))[:, None]
     p = fb.plan(x)
     inside = fb.in_X0(x)
     np.testing.assert_array_equal(p.sign, fb.sign(x))
@@ -480,15 +475,15 @@ def test_min_time_of_boundary_points_is_their_horizon(s, theta, frac):
 @given(systems())
 def test_min_time_is_at_most_t_max_on_S_star(s):
     """x in S* = R(t_max) (0.999 * boundary points of R(t), t <= t_max): t*(x) <= t_max (1 + 1e-9), and
-    Design.in_S_star agrees; 1.01 * boundary points of S* are outside it."""
+    Design.in_S_star agrees (for the S* used, R(t_max_used)); 1.01 * boundary points of it are outside."""
     d = design(s.model)
     fb = MinMaxFeedback(s.model)
     eta = unit(np.linspace(0.0, 2 * np.pi, 64, endpoint=False))
-    for t in (0.3 * d.t_max, d.t_max):
+    for t in (0.3 * d.t_max_used, d.t_max_used):
         x = 0.999 * boundary_point_R(s.model, eta, t)
-        assert np.all(fb.min_time(x) <= d.t_max * (1 + 1e-9))
+        assert np.all(fb.min_time(x) <= d.t_max_used * (1 + 1e-9))
         assert np.all(d.in_S_star(x))
-    outside = 1.01 * boundary_point_R(s.model, eta, d.t_max)
+    outside = 1.01 * boundary_point_R(s.model, eta, d.t_max_used)
     assert not np.any(d.in_S_star(outside, fb))
 
 
@@ -671,3 +666,23 @@ def test_worst_off_phase_ends_on_the_boundary_of_S_star(s):
     eta = d.eta_star / np.linalg.norm(d.eta_star)
     np.testing.assert_allclose(x_end, boundary_point_AD(s.model, eta, d.t_off_ideal),
                                rtol=0, atol=1e-9 * np.linalg.norm(x_end))
+
+
+def test_worst_off_phase_end_is_in_S_star():
+    """The state the worst-case off-phase drives onto ∂S* counts as inside S* (S* is closed)."""
+    model = AxisModel.build([[1.0, 0.0], [0.0, 10.0]], [1.0, 1.0], 1.0, 0.7, alpha=0.03)
+    d = design(model)
+    x = off_phase_end(d, d.t_off_ideal)
+    assert float(MinMaxFeedback(model).min_time(x)) == pytest.approx(d.t_max, rel=1e-9)
+    assert bool(d.in_S_star(x))
+
+
+def test_worst_off_phase_end_stays_recoverable_when_W_exceeds_the_X0_strip():
+    """The worst-case off-phase end must stay in X_0 with t* = t_max (theory), or the design must refuse."""
+    model = AxisModel.build([[0.0, 0.0], [0.0, 4.0]], [1.0, 1.0], 1.0, 0.8, alpha=3.0)
+    d = design(model)
+    assert d.t_max * 4.0 > 25 and d.t_max_used == pytest.approx(25 / 4.0)  # S* used keeps clear of ∂X_0
+    fb = MinMaxFeedback(model)
+    x = off_phase_end(d, d.t_contact)
+    assert bool(fb.in_X0(x))
+    assert float(fb.min_time(x)) == pytest.approx(d.t_reach, rel=1e-6)

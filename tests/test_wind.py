@@ -516,6 +516,12 @@ GUST = {"model": "gust", "amplitude": [1.0, 0.0, 0.0]}
     ({"model": "uniform", "hold": "0.1"}, "wind.hold", ["number"]),
     ({"model": "uniform", "hold": 0.001}, "wind.hold", ["dt", "0.01"]),
     ({"model": "uniform", "bound": [1.0, -1.0, 0.0]}, "wind.bound", [">= 0"]),
+    ({"model": "uniform", "bound": -1.0}, "wind.bound", [">= 0", "m/s"]),
+    ({"model": "uniform", "bound": "x"}, "wind.bound", ["a number or a list of 3", "m/s"]),
+    ({**GUST, "start": -1.0}, "wind.start", [">= 0", "(s)"]),
+    ({**GUST, "amplitude": [1.0, 0.0, 0.0, 2.0]}, "wind.amplitude", ["4 items", "north"]),
+    ({"model": "dryden", "w20": 5.0, "altitud": 5.0}, "wind.altitud",
+     ["unknown key", "'dryden'", "intensity", "advection_speed"]),
     ({"model": "tornado"}, "wind.model", ["tornado", "dryden", "gust", "worst-case"]),
     ({"model": "worst-case"}, "wind.model", ["caller"]),
     ({"model": ["dryden"]}, "wind.model", ["dryden"]),
@@ -539,3 +545,10 @@ def test_config_reads_back_the_table():
     assert build({"model": "dryden", "intensity": "severe"}).config.w20 == pytest.approx(45 * KT)
     gust = build({**GUST, "period": 20.0, "hold": 2.0}).config
     assert (gust.period, gust.hold, gust.amplitude) == (20.0, 2.0, (1.0, 0.0, 0.0))
+
+
+def test_config_accepts_numpy_vectors():
+    config = build({"model": "uniform", "bound": np.array([1, 2, 3]),
+                    "mean": np.zeros(3)}).config
+    assert (config.bound, config.mean) == ((1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
+    assert build({"model": "uniform", "bound": 0.5}).config.bound == (0.5, 0.5, 0.5)
