@@ -141,7 +141,16 @@ class Engine:
         self.component = [s.component for s in specs]
         self._ned_slots = self._frame_slots()
         self.tlog = tlog
-        self.mav = mavlink.MavlinkFleet(D) if tlog is not None else None
+        self.signed = scenario.channel.signing
+        key = _signing_key(scenario.name, self.seed) if self.signed else None
+        self.mav = mavlink.MavlinkFleet(D, signing_key=key) if tlog is not None else None
+        sig = mavlink.SIGNATURE_LEN if self.signed else 0
+        self.frame_len = {  # bytes of the frames whose length does not depend on the values
+            "SET_POSITION_TARGET_LOCAL_NED": mavlink.COMMAND_LEN + sig,
+            "COMMAND_LONG": mavlink.COMMAND_LONG_LEN + sig,
+            "COMMAND_ACK": mavlink.COMMAND_ACK_LEN + sig,
+            "HEARTBEAT": mavlink.HEARTBEAT_LEN + sig,
+        }
         self.record_drones = min(record_drones, D)
         self.rec_rows = np.flatnonzero(self.drone_of < self.record_drones)
         self.rec_slot = np.full(self.N, -1, dtype=np.int64)
@@ -291,12 +300,10 @@ class Engine:
 
         def update_links(link_on, t0):
             """A drone's link is on while any of its axes is: record starts and stops."""
-            want = np.zeros(D, dtype=bool)
-            want[self.drone_of[on]] = True
+            want = on.reshape(D, S).any(axis=1)  # axes are stored drone by drone
             started = want & ~link_on
             if started.any():  # at the earliest switch-on of its axes
-                first = np.full(D, t0)
-                np.minimum.at(first, self.drone_of[on], phase_start[on])
+                first = np.minimum(np.where(on, phase_start, np.inf).reshape(D, S).min(axis=1), t0)
                 ids = np.flatnonzero(started)
                 link_start[ids] = first[ids]
                 acc.link_ons[ids] += 1
@@ -304,8 +311,7 @@ class Engine:
                     frames.link_on(ids, first[ids])
             stopped = link_on & ~want
             if stopped.any():  # at the latest switch-off of its axes
-                last = np.full(D, -np.inf)
-                np.maximum.at(last, self.drone_of[~on], phase_start[~on])
+                last = np.where(on, -np.inf, phase_start).reshape(D, S).max(axis=1)
                 ids = np.flatnonzero(stopped)
                 for d_, a, b in zip(ids.tolist(), link_start[ids].tolist(), last[ids].tolist()):
                     acc.link_intervals.append((d_, a, b))
@@ -321,10 +327,8 @@ class Engine:
             wake_at = np.minimum(off_until, self.trigger)
             wake = ~on & ((wake_at <= t0 + 1e-12) | self.policy.turn_on(t0, self.gauge))
             if wake_together:  # a drone whose link starts brings all its axes along
-                starting = np.zeros(D, dtype=bool)
-                starting[self.drone_of[wake]] = True
-                starting &= ~link_on
-                wake |= ~on & starting[self.drone_of]
+                starting = wake.reshape(D, S).any(axis=1) & ~link_on
+                wake |= ~on & np.repeat(starting, S)
             if wake.any():
                 rows = np.flatnonzero(wake)
                 at = np.clip(wake_at[rows], phase_start[rows], t0)
@@ -348,7 +352,8 @@ class Engine:
                 acc.samples[ids] += 1
                 rows = (ids[:, None] * S + np.arange(S)).ravel()
                 x_rows = self.batch.to_state(self.xi[rows], rows)
-                acc.telemetry_bytes[ids] += mavlink.telemetry_lengths(*self._frame_fields(x_rows, ids.size))
+                acc.telemetry_bytes[ids] += mavlink.telemetry_lengths(*self._frame_fields(x_rows, ids.size),
+                                                                      signed=self.signed)
                 plan_rows = rows[on[rows]]
                 t_apply = t0 + self.delay_steps * dt
                 x_plan = self.batch.to_state(self.xi[plan_rows], plan_rows)
@@ -372,8 +377,8 @@ class Engine:
                 switch = (self.plan_ts[plan_rows] > t_apply) & (self.plan_ts[plan_rows] < t_next) & (tsw < tgo)
                 final = tgo <= self.Ts * (1 + 1e-9)
                 arrive = final & (tgo > 0)
-                np.add.at(acc.commands, self.drone_of[plan_rows[switch]], 1)
-                np.add.at(acc.commands, self.drone_of[plan_rows[arrive]], 1)
+                acc.commands += np.bincount(self.drone_of[plan_rows[switch | arrive]], minlength=D)
+                acc.commands += np.bincount(self.drone_of[plan_rows[switch & arrive]], minlength=D)
                 if frames is not None:
                     frames.commands(plan_rows[switch], self.plan_ts[plan_rows[switch]])
                     frames.commands(plan_rows[arrive], self.plan_te[plan_rows[arrive]])
@@ -474,16 +479,16 @@ class Engine:
             "COMMAND_ACK": int(links.sum()),
             "HEARTBEAT": int(hb * (D + 1)),
         }
+        L = self.frame_len
         frame_bytes = {
             "LOCAL_POSITION_NED": int(acc.telemetry_bytes.sum()),
-            "SET_POSITION_TARGET_LOCAL_NED": int(n_cmd.sum()) * mavlink.COMMAND_LEN,
-            "COMMAND_LONG": int(links.sum()) * mavlink.COMMAND_LONG_LEN,
-            "COMMAND_ACK": int(links.sum()) * mavlink.COMMAND_ACK_LEN,
-            "HEARTBEAT": int(hb * (D + 1)) * mavlink.HEARTBEAT_LEN,
+            "SET_POSITION_TARGET_LOCAL_NED": int(n_cmd.sum()) * L["SET_POSITION_TARGET_LOCAL_NED"],
+            "COMMAND_LONG": int(links.sum()) * L["COMMAND_LONG"],
+            "COMMAND_ACK": int(links.sum()) * L["COMMAND_ACK"],
+            "HEARTBEAT": int(hb * (D + 1)) * L["HEARTBEAT"],
         }
-        per_drone_bytes = (acc.telemetry_bytes + n_cmd * mavlink.COMMAND_LEN
-                           + links * (mavlink.COMMAND_LONG_LEN + mavlink.COMMAND_ACK_LEN)
-                           + hb * mavlink.HEARTBEAT_LEN)
+        per_drone_bytes = (acc.telemetry_bytes + n_cmd * L["SET_POSITION_TARGET_LOCAL_NED"]
+                           + links * (L["COMMAND_LONG"] + L["COMMAND_ACK"]) + hb * L["HEARTBEAT"])
         per_drone = {"comm_time": link_time, "samples": acc.samples.copy(),
                      "messages": acc.samples + n_cmd + 2 * links + hb, "bytes": per_drone_bytes,
                      "energy": link_time * sc.energy.tx_power}
@@ -505,6 +510,13 @@ class Engine:
             trajectory_time=acc.rec_t[:n_rec].copy(), gauge_hist=acc.hist, gauge_edges=acc.edges,
             frames=frames, frame_bytes=frame_bytes,
         )
+
+
+def _signing_key(name: str, seed: int) -> bytes:
+    """The simulation's 32-byte MAVLink 2 signing key, from the scenario name and seed."""
+    import hashlib
+
+    return hashlib.sha256(f"fleet-sim signing key: {name} / {seed}".encode()).digest()
 
 
 def _interval_table(chunks, drone_of, slot_of, names) -> pd.DataFrame:

@@ -96,11 +96,14 @@ class ChannelSpec:
         One-way latency of a frame (s).
     bitrate : float or None
         Air bitrate (bit/s); ``None`` for an unconstrained channel.
+    signing : bool
+        Sign every MAVLink 2 frame (13 bytes more each).
     """
 
     sample_rate: float
     latency: float
     bitrate: float | None = None
+    signing: bool = False
 
 
 @dataclass(frozen=True)
@@ -264,8 +267,9 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
             "a constrained shared channel (bitrate, scheduler) is not available in this version; "
             "omit bitrate for an unconstrained channel",
         )
+    signing = t.boolean("signing", False)
     t.finish()
-    return ChannelSpec(sample_rate, latency, bitrate)
+    return ChannelSpec(sample_rate, latency, bitrate, signing)
 
 
 def _policy(t: Table) -> PolicySpec:

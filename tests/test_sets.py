@@ -307,6 +307,10 @@ def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     assert max_over_angles(_off_gap(m, d, 1.01 * d.t_off_ideal))[0] > 0
     e_star = d.eta_star / np.linalg.norm(d.eta_star)
     assert float(_off_gap(m, d, d.t_off_ideal)(e_star)) == pytest.approx(0.0, abs=1e-9 * size)
+    # The design actually used (S* capped at lam_u t = 25 near the edge of X_0): A_D(t_off) ⊆ S*_used.
+    assert d.t_off <= d.t_off_ideal
+    used = max_over_angles(lambda e: support_AD(m, e, d.t_off) - support_R(m, e, d.t_max_used))[0]
+    assert used <= 1e-9 * size
 
 
 # Neutral + fast mode, t_max = 8 s: S* is a long thin set and the touching direction a needle-sharp peak.

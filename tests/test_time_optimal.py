@@ -113,7 +113,7 @@ def test_paper_worst_case_cycle_ends_on_the_boundary_of_S_star(paper):
     eta = d.eta_star / np.linalg.norm(d.eta_star)
     np.testing.assert_allclose(x_end, boundary_point_AD(model, eta, d.t_off_ideal), rtol=1e-9, atol=1e-13)
     assert float(eta @ x_end) == pytest.approx(float(support_R(model, eta, d.t_max)), rel=1e-9)
-    # Earlier the state is strictly inside S*, later it would be outside.
+    # Earlier on the same trajectory the state is strictly inside S*.
     assert float(fb.min_time(off_phase_end(d, 0.9 * d.t_off_ideal))) < d.t_max
     phases = [fb.min_time(X0_PAPER), d.t_off_ideal, fb.min_time(x_end), d.t_off_ideal]
     assert [round(float(p), 4) for p in phases] == [0.4003, 0.0749, 0.1114, 0.0749]  # sum 0.6615 s
@@ -309,7 +309,7 @@ def test_plan_recovers_long_plans_on_axes_without_unstable_modes(s, sign, rel, f
 
 
 @settings(max_examples=40, deadline=None)
-@given(systems(), st.integers(0, 2**32 - 1), st.floats(0.1, 4.0))
+@given(systems(), st.integers(0, 2**32 - 1), st.floats(0.1, 6.0))
 def test_plans_of_random_states_rebuild_the_states(s, seed, rel):
     """Random states: inside X_0 the plan has 0 <= t_switch <= t_go < inf, its sign is sign(x), and the
     state rebuilt backwards from the plan equals x (1e-11 of the arcs' size); outside X_0 sign = 0,
@@ -318,10 +318,7 @@ def test_plans_of_random_states_rebuild_the_states(s, seed, rel):
     rng = np.random.default_rng(seed)
     theta = rng.uniform(0, 2 * np.pi, 24)
     reach = support_R(s.model, unit(theta), rel * fast_time(s))
-    # Beyond R(rel / max|lam|) only with an unstable mode (to reach outside X_0): far states of axes
-    # without one are checked by the far-state tests above.
-    beyond = 1.5 if np.any(s.lam > 0) else 1.0
-    x = unit(theta) * (reach * rng.uniform(0.0, beyond, 24))[:, None]
+    x = unit(theta) * (reach * rng.uniform(0.0, 1.5, 24))[:, None]  # also outside X_0 if bounded
     p = fb.plan(x)
     inside = fb.in_X0(x)
     np.testing.assert_array_equal(p.sign, fb.sign(x))
@@ -629,13 +626,13 @@ def sampled_on_phase(s, fb, x0, dt: float, disturbance) -> tuple[float, float]:
 
 
 def test_theorem_11_sampled_on_phase_on_the_paper_example(paper):
-    """The DESIGN.md sampled controller (re-plan each 20 µs sample, switch inside the sample) on the
-    paper's example: under random disturbances the first on-phase ends no later than the min-max time
-    0.4003 s plus a small slack (two samples plus 0.5 %: the samples overshoot the curve by O(dmax dt),
-    where t* is only square-root continuous)."""
+    """The DESIGN.md sampled controller (re-plan every sample, switch inside the sample at the planned
+    instant) on the paper's example with 200 µs samples: under random disturbances the first on-phase
+    ends no later than the min-max time 0.4003 s plus a small slack (two samples plus 0.5 %: samples
+    overshoot the switching curve by O(dmax dt), where t* is only square-root continuous)."""
     model, _, fb = paper
     T = float(fb.min_time(X0_PAPER))
-    dt = 20e-6 * 10  # 200 µs keeps the test cheap; the slack below covers it
+    dt = 200e-6  # s
     rng = np.random.default_rng(7)
     for dist in (lambda sg: rng.uniform(-model.dmax, model.dmax), lambda sg: model.dmax * rng.choice([-1, 1])):
         arrival, _ = sampled_on_phase(_paper_system(model), fb, X0_PAPER, dt, dist)
@@ -650,21 +647,22 @@ def _paper_system(model):
 @given(systems())
 def test_worst_off_phase_ends_on_the_boundary_of_S_star(s):
     """Design.worst_off_disturbance from the origin with u = 0, integrated exactly between its
-    switching instants for t_off*(0), ends on ∂S*: t*(x) = t_max (1e-6), at the touching point."""
+    switching instants for t_contact, ends on ∂R(t_reach) at its touching point: t*(x) = t_reach (1e-6),
+    the end state counts as inside S*. Ideal, uncapped design: t_contact = t_off*(0), t_reach = t_max."""
     d = design(s.model)
     if d.t_off is None:
         np.testing.assert_array_equal(d.worst_off_disturbance(np.array([0.0, 1.0])), [0.0, 0.0])
         return
-    # With lam+ t_max > 30, ∂S* lies within e^-30 of ∂X_0, where t* is not computable in floating
-    # point (the end state rounds out of X_0: t* = inf). Reported, not a property of the code.
-    assume(max(float(np.max(s.lam)), 0.0) * d.t_max < 30)
+    if d.t_max_used == d.t_max:
+        assert d.t_contact == d.t_off_ideal and d.t_reach == d.t_max
     fb = MinMaxFeedback(s.model)
-    values = d.worst_off_disturbance(np.linspace(0.0, d.t_off_ideal, 101))
+    values = d.worst_off_disturbance(np.linspace(0.0, d.t_contact, 101))
     assert np.all(np.abs(values) == s.dmax)
-    x_end = off_phase_end(d, d.t_off_ideal)
-    assert float(fb.min_time(x_end)) == pytest.approx(d.t_max, rel=1e-6)
-    eta = d.eta_star / np.linalg.norm(d.eta_star)
-    np.testing.assert_allclose(x_end, boundary_point_AD(s.model, eta, d.t_off_ideal),
+    x_end = off_phase_end(d, d.t_contact)
+    assert float(fb.min_time(x_end)) == pytest.approx(d.t_reach, rel=1e-6)
+    assert bool(d.in_S_star(x_end, fb))
+    eta = d.eta_contact / np.linalg.norm(d.eta_contact)
+    np.testing.assert_allclose(x_end, boundary_point_AD(s.model, eta, d.t_contact),
                                rtol=0, atol=1e-9 * np.linalg.norm(x_end))
 
 

@@ -62,3 +62,21 @@ def test_mavloss_reports_no_loss(short_run):
                           capture_output=True, text=True, env={"MAVLINK20": "1", "PATH": ""})
     assert proc.returncode == 0, proc.stderr
     assert "0 lost 0.0%" in proc.stdout
+
+
+def test_signing_charges_13_bytes_per_frame(tmp_path):
+    """With channel.signing every frame carries a 13-byte signature, in the counts and in the tlog."""
+    text = (ROOT / "scenarios" / "fleet-10.toml").read_text().replace("duration = 60.0", "duration = 1.0")
+    plain, signed = tmp_path / "plain.toml", tmp_path / "signed.toml"
+    plain.write_text(text)
+    signed.write_text(text.replace("sample_rate = 50 ", "signing = true\nsample_rate = 50 "))
+    summaries = []
+    for path in (plain, signed):
+        out = tmp_path / path.stem
+        out.mkdir()
+        assert main(["run", str(path), "--out", str(out), "--tlog", str(out / "run.tlog"), "--quiet"]) == 0
+        summaries.append(json.loads((out / "summary.json").read_text()))
+        records = read_tlog(out / "run.tlog")
+        assert sum(r.length for r in records) == summaries[-1]["bytes"]
+    assert summaries[1]["messages"] == summaries[0]["messages"]
+    assert summaries[1]["bytes"] == summaries[0]["bytes"] + 13 * summaries[0]["messages"]
