@@ -142,14 +142,13 @@ class PolicySpec:
 class EnergySpec:
     """Radio power draw (W) used for the energy figures.
 
-    Defaults: an RFD900-class 1 W telemetry radio draws about 800 mA at 5 V when
-    transmitting (``tx_power = 4.0`` W, REFERENCES.md); receiving is taken as
-    ``rx_power = 0.5`` W (about 100 mA at 5 V, an assumption: set it from your
-    radio's datasheet).
+    ``tx_power``: an RFD900-class 1 W telemetry radio draws about 800 mA at 5 V
+    when transmitting (4.0 W, REFERENCES.md). On an unconstrained channel the
+    drone's radio is charged ``tx_power`` for the whole link-on time (an upper
+    bound: airtime is not modelled without a bitrate).
     """
 
     tx_power: float = 4.0
-    rx_power: float = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,11 +235,11 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     scheduler_table = top.sub("scheduler", {})
     scheduler = scheduler_table.choice("kind", SCHEDULERS, "edf")
     scheduler_table.finish()
+    if "scheduler" in data:  # it would have no effect: refuse rather than ignore it
+        raise top.error("scheduler", "a slot scheduler needs a constrained channel (bitrate), which is not "
+                                     "available in this version; remove [scheduler]")
     energy_table = top.sub("energy", {})
-    energy = EnergySpec(
-        tx_power=energy_table.number("tx_power", EnergySpec.tx_power, unit="W", minimum=0),
-        rx_power=energy_table.number("rx_power", EnergySpec.rx_power, unit="W", minimum=0),
-    )
+    energy = EnergySpec(tx_power=energy_table.number("tx_power", EnergySpec.tx_power, unit="W", minimum=0))
     energy_table.finish()
     top.finish()
     if policy.kind == "periodic" and (policy.on_time is None or policy.off_time is None):

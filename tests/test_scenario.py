@@ -68,6 +68,7 @@ BAD = [
     ("policy.on_time", 1.0, "policy.on_time", "unknown key"),
     ("policy.kind", "periodic", "policy.on_time", "needs on_time"),
     ("scheduler.kind", "lottery", "scheduler.kind", "edf"),
+    ("scheduler.kind", "edf", "scheduler", "not available in this version"),
     ("energy.tx_power", -1.0, "energy.tx_power", ">= 0"),
     ("extra", 1, "extra", "unknown key"),
 ]
