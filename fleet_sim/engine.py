@@ -137,7 +137,9 @@ class Engine:
         self.policy = make_policy(scenario, t_off, self.drone_of)
         self.period_steps = int(round(1.0 / (scenario.channel.sample_rate * self.dt)))
         self.Ts = self.period_steps * self.dt
-        self.delay_steps = int(math.ceil(2 * scenario.channel.latency / self.dt - 1e-9))
+        # Telemetry up and the command down take 2 latency <= one sample period (the
+        # scenario checks it): a command then acts at the next sample tick.
+        self.delay_ticks = 1 if scenario.channel.latency > 0 else 0
         self.component = [s.component for s in specs]
         self._ned_slots = self._frame_slots()
         self.tlog = tlog
@@ -320,6 +322,20 @@ class Engine:
                     frames.link_off(ids, last[ids])
             return want
 
+        def install(rows, sg, ts_, te_, final):
+            """Plans take effect; an on-phase whose plan reaches the origin before the
+            next command ends at the planned arrival, and its off-time starts there."""
+            self.plan_sign[rows], self.plan_ts[rows], self.plan_te[rows] = sg, ts_, te_
+            ends = rows[final & (off_time[rows] > 0)]
+            if ends.size:
+                te = self.plan_te[ends]
+                self.entered[ends] = True
+                close(ends, te, "on")
+                on[ends] = False
+                phase_start[ends] = te
+                off_until[ends] = te + off_time[ends]
+
+        pending = None
         for k0 in range(0, steps, m):
             t0 = k0 * dt
             n_steps = min(m, steps - k0)
@@ -346,7 +362,13 @@ class Engine:
                 off_until[rows] = np.inf
                 np.minimum(self.plan_te, t0, out=self.plan_te, where=force)
             link_on = update_links(link_on, t0)
-            # -- 2. samples and plans (unconstrained channel: every drone that wants one)
+            # -- 2. commands computed one tick ago take effect now (with a latency)
+            if pending is not None:
+                rows, sg, ts_, te_, fin = pending
+                live = on[rows]  # axes switched off meanwhile keep u = 0
+                install(rows[live], sg[live], ts_[live], te_[live], fin[live])
+                pending = None
+            # -- 3. samples and plans (unconstrained channel: every drone that wants one)
             ids = np.flatnonzero(link_on)
             if ids.size:
                 acc.samples[ids] += 1
@@ -355,9 +377,9 @@ class Engine:
                 acc.telemetry_bytes[ids] += mavlink.telemetry_lengths(*self._frame_fields(x_rows, ids.size),
                                                                       signed=self.signed)
                 plan_rows = rows[on[rows]]
-                t_apply = t0 + self.delay_steps * dt
+                t_apply = t0 + self.delay_ticks * self.Ts
                 x_plan = self.batch.to_state(self.xi[plan_rows], plan_rows)
-                if self.delay_steps:
+                if self.delay_ticks:
                     x_plan = self._predict(self.xi[plan_rows], plan_rows, t0, t_apply)
                 started = time.perf_counter()
                 sg, tsw, tgo = self._plan(plan_rows, x_plan)
@@ -366,31 +388,22 @@ class Engine:
                 if lost.any():  # outside X_0: nothing brings it back (Lemma 12); u = 0
                     acc.outside_X0.update(plan_rows[lost].tolist())
                     sg[lost], tsw[lost], tgo[lost] = 0.0, 0.0, 0.0
-                self.plan_sign[plan_rows] = sg
-                self.plan_ts[plan_rows] = t_apply + tsw
-                self.plan_te[plan_rows] = t_apply + tgo
                 self.entered[plan_rows] |= tgo <= self.t_max_used[plan_rows] * (1 + 1e-12)
-                if frames is not None:
-                    frames.sample(ids, rows, x_rows, t0)
-                # extra commands: a switch or an arrival (u -> 0) before the next sample
-                t_next = t0 + n_steps * dt
-                switch = (self.plan_ts[plan_rows] > t_apply) & (self.plan_ts[plan_rows] < t_next) & (tsw < tgo)
-                final = tgo <= self.Ts * (1 + 1e-9)
+                final = tgo <= self.Ts * (1 + 1e-9)  # the plan arrives before the next command
+                # extra commands: a switch or an arrival (u -> 0) between two samples
+                switch = (tsw > 0) & (tsw < tgo) & (tsw < self.Ts)
                 arrive = final & (tgo > 0)
                 acc.commands += np.bincount(self.drone_of[plan_rows[switch | arrive]], minlength=D)
                 acc.commands += np.bincount(self.drone_of[plan_rows[switch & arrive]], minlength=D)
                 if frames is not None:
-                    frames.commands(plan_rows[switch], self.plan_ts[plan_rows[switch]])
-                    frames.commands(plan_rows[arrive], self.plan_te[plan_rows[arrive]])
-                # -- 3. on-phases whose plan reaches the origin before the next sample end there
-                ends = plan_rows[final & (off_time[plan_rows] > 0)]
-                if ends.size:
-                    te = self.plan_te[ends]
-                    self.entered[ends] = True
-                    close(ends, te, "on")
-                    on[ends] = False
-                    phase_start[ends] = te
-                    off_until[ends] = te + off_time[ends]
+                    plan = (plan_rows, sg, t_apply + tsw, t_apply + tgo)
+                    frames.sample(ids, x_rows, t0, plan)
+                    frames.commands(plan_rows[switch], t_apply + tsw[switch], plan)
+                    frames.commands(plan_rows[arrive], t_apply + tgo[arrive], plan)
+                if self.delay_ticks:
+                    pending = (plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
+                else:
+                    install(plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
             link_on = update_links(link_on, t0)
             # -- 4. integrate the steps up to the next sample
             self._integrate(k0, n_steps, on)
@@ -615,30 +628,36 @@ class _FrameLog:
         for d, t in zip(ids.tolist(), np.asarray(times).tolist()):
             self._add(t, lambda d=d, t=t: self.mav.link_off(d, t))
 
-    def sample(self, ids, rows, x_rows, t) -> None:
+    def sample(self, ids, x_rows, t, plan) -> None:
+        """Telemetry from each sampled drone at ``t``; the ground station's command at ``t + latency``."""
         e = self.e
         pos, vel = e._frame_fields(x_rows, ids.size)
         lat = e.sc.channel.latency
-        acc = self._accel(rows, t + e.delay_steps * e.dt)
+        t_apply = t + e.delay_ticks * e.Ts
         for i, d in enumerate(ids.tolist()):
+            a = self._accel(plan, d, t_apply)
             self._add(t, lambda d=d, p=pos[i], v=vel[i]: [self.mav.telemetry(d, t, p, v)])
-            self._add(t + lat, lambda d=d, a=acc[i]: [self.mav.command(d, t + lat, a)])
+            self._add(t + lat, lambda d=d, a=a: [self.mav.command(d, t + lat, a)])
 
-    def commands(self, axis_rows, times) -> None:
-        """A command frame per plan switch or arrival (the new acceleration)."""
+    def commands(self, axis_rows, times, plan) -> None:
+        """A command frame per plan switch or arrival, with the acceleration after it."""
         e = self.e
+        lead = e.sc.channel.latency  # sent one latency ahead, so that it acts on time
         for r, t in zip(axis_rows.tolist(), np.asarray(times).tolist()):
             d = int(e.drone_of[r])
-            a = self._accel(d * e.S + np.arange(e.S), t + 1e-12)[0]
-            self._add(t, lambda d=d, t=t, a=a: [self.mav.command(d, t, a)])
+            a = self._accel(plan, d, t + 1e-12)
+            ts = max(t - lead, 0.0)
+            self._add(ts, lambda d=d, ts=ts, a=a: [self.mav.command(d, ts, a)])
 
-    def _accel(self, rows, t) -> np.ndarray:
+    def _accel(self, plan, drone: int, t: float) -> np.ndarray:
+        """Commanded acceleration (m/s^2, NED fields) of ``drone``'s planned axes at ``t``."""
         e = self.e
-        u = (e.umax[rows] * e._control_sign(t, rows)).reshape(-1, e.S)
-        acc = np.zeros((u.shape[0], 3))
-        for slot, f in enumerate(e._ned_slots):
-            if f >= 0:
-                acc[:, f] = u[:, slot]
+        rows, sign, ts, te = plan
+        acc = np.zeros(3)
+        for k in np.flatnonzero(e.drone_of[rows] == drone).tolist():
+            f = e._ned_slots[e.slot_of[rows[k]]]
+            if f >= 0 and t < te[k]:
+                acc[f] = e.umax[rows[k]] * (sign[k] if t < ts[k] else -sign[k])
         return acc
 
     def heartbeats(self, t0: float, t1: float) -> None:

@@ -93,7 +93,9 @@ class ChannelSpec:
     sample_rate : float
         Feedback samples per second while a drone's link is on (Hz).
     latency : float
-        One-way latency of a frame (s).
+        One-way latency of a frame (s), at most half a sample period: telemetry
+        up and the command down fit in one period, and a command acts at the
+        next sample tick (the design's margins count a full period for it).
     bitrate : float or None
         Air bitrate (bit/s); ``None`` for an unconstrained channel.
     signing : bool
@@ -220,9 +222,11 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
 
     channel = _channel(top.sub("channel", {}), dt)
     policy = _policy(top.sub("policy", {}))
+    period = 1.0 / channel.sample_rate
     sampling = Sampling(
-        period=1.0 / channel.sample_rate,
-        latency=channel.latency,
+        period=period,
+        # a command acts at the sample tick after the one it answers (see the engine)
+        latency=0.5 * period if channel.latency > 0 else 0.0,
         arrival_tolerance=policy.arrival_tolerance,
         lost_frames=policy.lost_frames,
     )
@@ -259,6 +263,10 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
     if 1.0 / sample_rate < dt * (1 - 1e-9):
         raise t.error("sample_rate", f"sample period 1/{sample_rate:g} s is shorter than dt = {dt:g} s")
     latency = t.number("latency", 0.0, unit="s", minimum=0)
+    if 2 * latency > (1.0 / sample_rate) * (1 + 1e-9):
+        raise t.error("latency", f"the round trip 2 x {latency:g} s must fit in one sample period "
+                                 f"1/{sample_rate:g} s (a command acts at the next sample tick); "
+                                 "lower the sample rate or the latency")
     bitrate = t.number("bitrate", None, unit="bit/s", positive=True) if "bitrate" in t else None
     if bitrate is not None:
         raise t.error(

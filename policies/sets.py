@@ -280,8 +280,9 @@ class Sampling:
 
     @property
     def horizon(self) -> float:
-        """Longest open-loop stretch of a plan between two received samples (s)."""
-        return (1 + self.lost_frames) * self.period + self.latency
+        """Longest open-loop stretch of a plan (s): from the sample it was made from
+        until the next command acts, ``(1 + lost_frames) period + 2 latency``."""
+        return (1 + self.lost_frames) * self.period + 2.0 * self.latency
 
     @property
     def reaction(self) -> float:

@@ -15,7 +15,7 @@ from hypothesis import assume
 from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.linalg import expm
-from scipy.optimize import brentq, minimize_scalar
+from scipy.optimize import brentq
 
 from policies.model import AxisModel, ModelError
 
@@ -113,20 +113,24 @@ def unit(theta) -> np.ndarray:
 def max_over_angles(F, count: int = 1440, refine: int = 6) -> tuple[float, float]:
     """Max of a vectorised even function ``F(eta)`` over unit ``eta`` in the plane.
 
-    Dense grid (including the coordinate axes) plus bounded refinement of the best
-    local peaks. Returns ``(value, theta)``.
+    Dense grid (including the coordinate axes), then each of the ``refine`` best local peaks is
+    zoomed into (vectorised grids of 41 points, the interval shrinking 20x per round down to
+    ~1e-15 rad: the peaks of these functions can be needle-sharp). Returns ``(value, theta)``.
     """
     theta = np.linspace(0.0, np.pi, count, endpoint=False)  # contains 0 and pi/2
     vals = np.asarray(F(unit(theta)), float)
     best_k = int(np.argmax(vals))
     best = (float(vals[best_k]), float(theta[best_k]))
-    step = theta[1] - theta[0]
     peaks = np.flatnonzero((vals >= np.roll(vals, 1)) & (vals >= np.roll(vals, -1)))
     for k in peaks[np.argsort(vals[peaks])[::-1][:refine]]:
-        res = minimize_scalar(lambda th: -float(F(unit(th))), bounds=(theta[k] - step, theta[k] + step),
-                              method="bounded", options={"xatol": 1e-14})
-        if -res.fun > best[0]:
-            best = (float(-res.fun), float(res.x))
+        centre, half = theta[k], theta[1] - theta[0]
+        while half > 1e-15:
+            th = centre + half * np.linspace(-1.0, 1.0, 41)
+            v = np.asarray(F(unit(th)), float)
+            j = int(np.argmax(v))
+            centre, half = th[j], half / 20.0
+            if v[j] > best[0]:
+                best = (float(v[j]), float(th[j]))
     return best
 
 

@@ -173,3 +173,23 @@ def test_every_example_scenario_runs(path, tmp_path):
               "gauge.png", "report.md"):
         assert (tmp_path / f).stat().st_size > 0
     assert json.loads((tmp_path / "summary.json").read_text())["safety_violations"] == s["safety_violations"] == 0
+
+
+def test_latency_is_covered_by_the_margins():
+    """With a one-way latency the ground station plans from a predicted state; still no violation."""
+    sc = parse_scenario({
+        "name": "latency", "duration": 4.0, "dt": 2e-3, "seed": 5,
+        "axes": copy.deepcopy(QUAD_AXES),
+        "fleet": {"drones": 8, "axes": ["north", "east", "down"],
+                  "initial_state": {a: "random" for a in QUAD_AXES}},
+        "wind": {"model": "dryden", "intensity": "moderate", "mean": [2.0, 0.0, 0.0]},
+        "channel": {"sample_rate": 100.0, "latency": 0.004},
+        "policy": {"kind": "intermittent"},
+    }, file="latency")
+    spec = sc.axes["north"].design
+    # a command acts one sample period after its sample: the margins count half a period each way
+    assert spec.sampling.latency == pytest.approx(0.005)
+    assert spec.t_off < fleet(rate=100.0).axes["north"].design.t_off
+    s = summary(Engine(sc).run())
+    assert s["safety_violations"] == 0 and s["axes_never_in_S_star"] == 0
+    assert s["comm_time_s"] < sc.duration * sc.fleet.drones

@@ -63,6 +63,7 @@ BAD = [
     ("channel.sample_rate", -5, "channel.sample_rate", "> 0"),
     ("channel.sample_rate", 1e6, "channel.sample_rate", "shorter than dt"),
     ("channel.latency", -0.01, "channel.latency", ">= 0"),
+    ("channel.latency", 0.01, "channel.latency", "must fit in one sample period"),
     ("channel.bitrate", 64000, "channel.bitrate", "not available in this version"),
     ("policy.kind", "sometimes", "policy.kind", "intermittent"),
     ("policy.on_time", 1.0, "policy.on_time", "unknown key"),

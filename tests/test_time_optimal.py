@@ -305,7 +305,8 @@ def test_plan_recovers_long_plans_on_axes_without_unstable_modes(s, sign, rel, f
     p_sign, p_switch, p_go = plan_of(MinMaxFeedback(s.model), x)
     assert p_sign == sign
     assert p_go == pytest.approx(T, rel=1e-9)
-    assert p_switch == pytest.approx(frac * T, rel=1e-9)
+    # t_switch to 1e-9 of the plan's length (from t_go it inherits e^{|lam_a| (T - t1)} times its rounding)
+    assert p_switch == pytest.approx(frac * T, rel=1e-9, abs=1e-9 * T)
 
 
 @settings(max_examples=40, deadline=None)
