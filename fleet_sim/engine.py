@@ -41,7 +41,7 @@ from . import mavlink
 from .dynamics import AxisBatch
 from .kernels import integrate_tick
 from .errors import InputError
-from .scenario import COMPONENTS, Scenario
+from .scenario import Scenario
 
 __all__ = ["Engine", "RunResult", "make_policy"]
 
@@ -180,8 +180,7 @@ class Engine:
                 continue
             c = d.eta_contact @ s.model.P
             lam = s.model.lam
-            g = lambda tau: float(np.exp(lam * tau) @ c)  # noqa: E731
-            sign0.append(1.0 if g(d.t_contact) >= 0 else -1.0)
+            sign0.append(1.0 if float(np.exp(lam * d.t_contact) @ c) >= 0 else -1.0)  # g(t_c) at s = 0
             with np.errstate(divide="ignore", invalid="ignore"):
                 tau0 = math.log(-c[1] / c[0]) / (lam[0] - lam[1]) if c[0] * c[1] < 0 else -1.0
             flip.append(d.t_contact - tau0 if 0 < tau0 < d.t_contact else np.inf)
@@ -427,19 +426,17 @@ class Engine:
         dt, acc = self.dt, self.acc
         started = time.perf_counter()
         if self.worst:
-            d_block = np.zeros((1, 1))
+            wind = np.zeros((1, 1, 3))
         else:
             wind = self.wind.sample_block(k0 * dt, n_steps)  # (steps, drones, 3) m/s
-            d_raw = self.wind_gain * wind[:, self.drone_of, self.wind_comp]
-            d_block = np.clip(d_raw, -self.dmax, self.dmax)
-            acc.clipped += np.count_nonzero(d_block != d_raw, axis=0)
         b = self.batch
         self.timing["wind"] += time.perf_counter() - started
         started = time.perf_counter()
         rec_index = acc.rec_rows_for(k0, n_steps, dt)
         integrate_tick(
             self.xi, b.lam, b.E, b.F, b.P, self.umax, self.dmax, self.plan_sign, self.plan_ts, self.plan_te,
-            k0, n_steps, dt, self.worst, d_block, self.wc_flip, self.wc_sign0,
+            k0, n_steps, dt, self.worst, wind, self.drone_of, self.wind_comp, self.wind_gain, acc.clipped,
+            self.wc_flip, self.wc_sign0,
             self.inv_scale, self.box_axis, self.entered, on, self.trigger, self.threshold,
             self.gauge, acc.max_gauge, acc.excursions, acc.time_outside, acc.worst_excess, acc.effort,
             acc.outside_prev, self.rec_slot, rec_index, acc.rec_x)

@@ -49,7 +49,7 @@ def _adversary(t, sign, ts, te, dmax, flip, sign0):
 
 
 def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
-                   k0, n_steps, dt, worst, d_block, wc_flip, wc_sign0,
+                   k0, n_steps, dt, worst, wind, drone_of, wind_comp, wind_gain, clipped, wc_flip, wc_sign0,
                    inv_scale, box, entered, on, trigger, threshold,
                    gauge, max_gauge, excursions, time_outside, worst_excess, effort, outside_prev,
                    rec_slot, rec_index, rec_x):
@@ -65,7 +65,9 @@ def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
     P : (N, 2, 2) ``x = P xi``.
     umax, dmax : (N,) bounds.
     plan_sign, plan_ts, plan_te : (N,) the plans (absolute times, s).
-    d_block : (n_steps, N) disturbance per step (unused when ``worst``).
+    wind : (n_steps, drones, 3) wind velocity per step (m/s, NED; unused when ``worst``);
+        axis ``i`` feels ``d = wind_gain[i] * wind[j, drone_of[i], wind_comp[i]]``,
+        clipped to ``±dmax`` (``clipped[i]`` counts the steps where that happened).
     wc_flip, wc_sign0 : (N,) the off-phase adversary (see ``Engine``).
     inv_scale : (N, 2), box : (N,) the W-gauge (ellipse or box).
     entered : (N,) bool, axis has entered S* (violations count from then).
@@ -86,13 +88,23 @@ def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
         um, dm, flip, sign0 = umax[i], dmax[i], wc_flip[i], wc_sign0[i]
         g = gauge[i]
         cuts = np.empty(5)
+        drone, comp, gain = drone_of[i], wind_comp[i], wind_gain[i]
         for j in range(n_steps):
             t = (k0 + j) * dt
             tau_s, tau_e = ts - t, te - t
             tau_w = te + flip - t if worst else -1.0
+            d_wind = 0.0
+            if not worst:
+                d_wind = gain * wind[j, drone, comp]
+                if d_wind > dm:
+                    d_wind = dm
+                    clipped[i] += 1
+                elif d_wind < -dm:
+                    d_wind = -dm
+                    clipped[i] += 1
             if not ((0.0 < tau_s < dt) or (0.0 < tau_e < dt) or (0.0 < tau_w < dt)):
                 c = _control(t, s, ts, te)
-                d = _adversary(t, s, ts, te, dm, flip, sign0) if worst else d_block[j, i]
+                d = _adversary(t, s, ts, te, dm, flip, sign0) if worst else d_wind
                 w = um * c + d
                 a0 = E0 * a0 + F0 * w
                 a1 = E1 * a1 + F1 * w
@@ -109,7 +121,7 @@ def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
                         continue
                     mid = t + 0.5 * (cuts[p] + cuts[p + 1])
                     c = _control(mid, s, ts, te)
-                    d = _adversary(mid, s, ts, te, dm, flip, sign0) if worst else d_block[j, i]
+                    d = _adversary(mid, s, ts, te, dm, flip, sign0) if worst else d_wind
                     w = um * c + d
                     a0 = math.exp(l0 * h) * a0 + _psi(l0, h) * w
                     a1 = math.exp(l1 * h) * a1 + _psi(l1, h) * w

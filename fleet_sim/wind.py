@@ -49,6 +49,7 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from fleet_sim.tables import Table
 
@@ -635,6 +636,10 @@ class DrydenWind:
                 [(1, Gv[0, 0]), (2, Gv[0, 1])], [(3, Gw[0, 0]), (4, Gw[0, 1])]]
         self._noise = [[(col, float(c)) for col, c in terms if c != 0.0] or [(terms[0][0], 0.0)]
                        for terms in rows]
+        self._G = np.zeros((5, 5))  # the same as a dense matrix, for the compiled steps
+        for r, terms in enumerate(self._noise):
+            for col, c in terms:
+                self._G[r, col] = c
 
         xi = rng.standard_normal((drones, 5))
         s = np.empty((5, drones))
@@ -648,26 +653,11 @@ class DrydenWind:
         self._now = np.empty((drones, 3))
         self._to_ned(s[None], self._now[None])
 
-    def _recur(self, xi: np.ndarray) -> np.ndarray:
-        """Advance len(xi) steps driven by xi (shape (n, drones, 5)); return the states,
-        shape (n, 5, drones), and keep the last one."""
-        s = np.empty((xi.shape[0], 5, self.drones))
-        for r, terms in enumerate(self._noise):
-            (col, c), *more = terms
-            np.multiply(xi[..., col], c, out=s[:, r])
-            for col, c in more:
-                s[:, r] += c * xi[..., col]
-        lam, lam_dt = self._lam, self._lam_dt
-        tmp, tmp_pq = np.empty((5, self.drones)), np.empty((2, self.drones))
-        prev = self._s
-        for row in s:  # the only loop over time: four small array operations a step
-            np.multiply(prev, lam, out=tmp)
-            row += tmp
-            np.multiply(prev[1:3], lam_dt, out=tmp_pq)
-            row[3:] += tmp_pq
-            prev = row
-        self._s = prev.copy()
-        return s
+    def _recur(self, xi: np.ndarray, out: np.ndarray | None) -> None:
+        """Advance len(xi) steps driven by xi (shape (n, drones, 5)), writing the wind
+        (m/s, NED) of each step into out (n, drones, 3) if given; keep the last state."""
+        _dryden_steps(xi, self._s, self._G, self._lam[:, 0], self._lam_dt[:, 0], self._c_z, self.axes,
+                      self._mean, out if out is not None else np.empty((0, self.drones, 3)))
 
     def _to_ned(self, s: np.ndarray, out: np.ndarray) -> None:
         """Wind (m/s, NED) from the states s, shape (n, 5, drones), into out (n, drones, 3)."""
@@ -685,9 +675,8 @@ class DrydenWind:
         per_chunk = max(1, _CHUNK // (5 * self.drones))
         for start in range(0, n, per_chunk):
             m = min(per_chunk, n - start)
-            s = self._recur(self._rng.standard_normal((m, self.drones, 5)))
-            if out is not None:
-                self._to_ned(s, out[start:start + m])
+            self._recur(self._rng.standard_normal((m, self.drones, 5)),
+                        out[start:start + m] if out is not None else None)
         self._k += n
         if out is not None and n:
             self._now = out[-1].copy()
@@ -885,3 +874,37 @@ def make_wind(table: Mapping[str, Any], *, drones: int, dt: float,
     """
     config = wind_config(table, dt=dt)
     return _MODELS[config.name](config, drones=drones, dt=dt, rng=rng)
+
+
+@njit(cache=True, error_model="numpy")
+def _dryden_steps(xi, s, G, lam, lam_dt, c_z, axes, mean, out):
+    """The Dryden filter steps of :class:`DrydenWind`, compiled.
+
+    ``xi`` (n, drones, 5) unit normals; ``s`` (5, drones) state (rows u, q_v, q_w,
+    p_v, p_w), updated in place; ``G`` (5, 5) noise gains; ``lam`` (5,) and
+    ``lam_dt`` (2,) the exact transition; ``out`` (n, drones, 3) wind (m/s, NED),
+    or of length 0 to skip it. Per step: ``s_k = lam s_{k-1} + G xi_k``, plus
+    ``lam dt q_{k-1}`` into the p rows.
+    """
+    n, drones = xi.shape[0], xi.shape[1]
+    write = out.shape[0] > 0
+    for d in range(drones):
+        u, qv, qw, pv, pw = s[0, d], s[1, d], s[2, d], s[3, d], s[4, d]
+        for k in range(n):
+            x = xi[k, d]
+            nu = G[0, 0] * x[0]
+            nqv = G[1, 1] * x[1] + G[1, 2] * x[2]
+            nqw = G[2, 3] * x[3] + G[2, 4] * x[4]
+            npv = G[3, 1] * x[1] + G[3, 2] * x[2]
+            npw = G[4, 3] * x[3] + G[4, 4] * x[4]
+            u, qv_new, qw_new = nu + lam[0] * u, nqv + lam[1] * qv, nqw + lam[2] * qw
+            pv = npv + lam[3] * pv + lam_dt[0] * qv
+            pw = npw + lam[4] * pw + lam_dt[1] * qw
+            qv, qw = qv_new, qw_new
+            if write:
+                v = c_z[0, 0] * pv + c_z[0, 1] * qv
+                w = c_z[1, 0] * pw + c_z[1, 1] * qw
+                out[k, d, 0] = mean[0] + axes[0, 0] * u + axes[0, 1] * v
+                out[k, d, 1] = mean[1] + axes[1, 0] * u + axes[1, 1] * v
+                out[k, d, 2] = mean[2] + w
+        s[0, d], s[1, d], s[2, d], s[3, d], s[4, d] = u, qv, qw, pv, pw

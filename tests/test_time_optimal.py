@@ -136,7 +136,7 @@ def drag_curve_x1(x2, k: float, v_max: float):
     return -x2 / k + np.sign(x2) * (v_max / k**2) * np.log1p(k * np.abs(x2) / v_max)
 
 
-def correct_first_arc(k: float, v_max: float, x) -> tuple[float, float, float]:
+def correct_first_arc(k: float, v_max: float, x, t_end: float | None = None) -> tuple[float, float, float]:
     """The bang-bang plan (sign, t1, T) with at most one switch that brings x to the origin, derived by
     exact simulation of the drag axis, independently of the code under test.
 
@@ -145,7 +145,7 @@ def correct_first_arc(k: float, v_max: float, x) -> tuple[float, float, float]:
     it meets the curve branch of the opposite arc (M_1^- has x2 > 0, M_1^+ has x2 < 0) at some t1 >= 0;
     the last arc then takes s = ln(1 + k |y2| / v_max) / k. Exactly one sign works.
     """
-    t = np.linspace(0.0, 40.0 / k, 40001)
+    t = np.linspace(0.0, t_end or 40.0 / k, 40001)
 
     def y(t, sign):
         e = -np.expm1(-k * t)  # 1 - e^{-kt}
@@ -305,8 +305,23 @@ def test_plan_recovers_long_plans_on_axes_without_unstable_modes(s, sign, rel, f
     p_sign, p_switch, p_go = plan_of(MinMaxFeedback(s.model), x)
     assert p_sign == sign
     assert p_go == pytest.approx(T, rel=1e-9)
-    # t_switch to 1e-9 of the plan's length (from t_go it inherits e^{|lam_a| (T - t1)} times its rounding)
-    assert p_switch == pytest.approx(frac * T, rel=1e-9, abs=1e-9 * T)
+    # t_switch is computed from t_go and inherits e^{|lam_a| (T - t1)} times its rounding: up to ~4e-9 T
+    # was seen for T = 12 / |lam| (a few ns on a 12 s plan), hence 1e-7 of the plan's length.
+    assert p_switch == pytest.approx(frac * T, rel=1e-9, abs=1e-7 * T)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "BUG plan() gives t_go = inf (with sign -1) for states inside X_0 whose min-max time exceeds the "
+    "internal horizon 600 / max|lam|: drag axis A = [[0, 1], [0, -1]], B = [0, 1], umax = 1, dmax = 0.5, "
+    "x = [301, 0] (X_0 is the whole plane, in_X0 is True) needs 603.39 s but t_go = inf; "
+    "x = [299, 0] gives 599.39 s correctly. A far drone would be reported as unrecoverable"))
+def test_far_state_of_a_drag_axis_has_a_finite_min_max_time():
+    """Drag axis, X_0 = R^2: the state 301 m away has the textbook min-max time (about 603 s)."""
+    fb = drag_feedback(1.0, 1.0, 0.5)
+    x = np.array([301.0, 0.0])
+    sign, t1, T = correct_first_arc(1.0, 0.5, x, t_end=2000.0)
+    assert bool(fb.in_X0(x))
+    assert plan_of(fb, x) == pytest.approx((sign, t1, T), rel=1e-9)
 
 
 @settings(max_examples=40, deadline=None)
@@ -318,8 +333,8 @@ def test_plans_of_random_states_rebuild_the_states(s, seed, rel):
     fb = MinMaxFeedback(s.model)
     rng = np.random.default_rng(seed)
     theta = rng.uniform(0, 2 * np.pi, 24)
-    reach = support_R(s.model, unit(theta), rel * fast_time(s))
-    x = unit(theta) * (reach * rng.uniform(0.0, 1.5, 24))[:, None]  # also outside X_0 if bounded
+    # Scaled boundary points of R(rel / max|lam|): inside it up to 1, also outside X_0 when bounded.
+    x = boundary_point_R(s.model, unit(theta), rel * fast_time(s)) * rng.uniform(0.0, 1.5, 24)[:, None]
     p = fb.plan(x)
     inside = fb.in_X0(x)
     np.testing.assert_array_equal(p.sign, fb.sign(x))
