@@ -232,7 +232,7 @@ class Engine:
             g = np.where(self.box_axis, np.maximum(y0, y1), g)
         return g
 
-    def _plan(self, rows: np.ndarray, x: np.ndarray):
+    def _plan(self, rows: np.ndarray, x: np.ndarray, t_guess: np.ndarray | None = None):
         """Plans for axes ``rows`` from states ``x`` (k, 2): (sign, t_switch, t_go)."""
         sign = np.zeros(rows.size)
         t_sw = np.zeros(rows.size)
@@ -241,7 +241,7 @@ class Engine:
         for slot, fb in enumerate(self.feedback):
             sel = slots == slot
             if sel.any():
-                p = fb.plan(x[sel])
+                p = fb.plan(x[sel], None if t_guess is None else t_guess[sel])
                 sign[sel], t_sw[sel], t_go[sel] = p.sign, p.t_switch, p.t_go
         return sign, t_sw, t_go
 
@@ -381,8 +381,12 @@ class Engine:
                 if self.delay_ticks:
                     x_plan = self._predict(self.xi[plan_rows], plan_rows, t0, t_apply)
                 started = time.perf_counter()
-                sg, tsw, tgo = self._plan(plan_rows, x_plan)
+                left = self.plan_te[plan_rows] - t_apply  # warm start from the running plan
+                sg, tsw, tgo = self._plan(plan_rows, x_plan, np.where(left > 0, left, np.nan))
                 self.timing["plan"] += time.perf_counter() - started
+                far = ~np.isfinite(tgo) & (sg != 0)
+                if far.any():  # in X_0 but past the plan horizon: the first arc until the next sample
+                    tsw[far] = tgo[far] = 1.000001 * self.Ts
                 lost = ~np.isfinite(tgo)
                 if lost.any():  # outside X_0: nothing brings it back (Lemma 12); u = 0
                     acc.outside_X0.update(plan_rows[lost].tolist())

@@ -102,8 +102,9 @@ def _H(T, t1, wb, lb, orient):
 
 
 @njit
-def _plan_one(za, zb, la, lb, orient, span):
-    """(sign, t_switch, t_go) of one state; t_go = inf outside X_0."""
+def _plan_one(za, zb, la, lb, orient, span, guess):
+    """(sign, t_switch, t_go) of one state; t_go = inf outside X_0. ``guess``: an
+    estimate of t_go (e.g. the previous plan's time left), or nan."""
     side = _side(za, zb, la, lb, orient)
     if math.isnan(side) or not _inside(za, zb, side, la, lb, orient):
         return 0.0, 0.0, math.inf
@@ -128,6 +129,8 @@ def _plan_one(za, zb, la, lb, orient, span):
         T0 = -m + math.sqrt(max(2.0 * m * m + 2.0 * q, 0.0))
         if T0 * max(abs(la), abs(lb)) > 1.0:  # beyond the small-time regime of the estimate
             T0 = 2.0 * lo + 1e-12
+    if guess > lo and guess < span:  # a warm start: the previous plan's time to go
+        T0 = guess
     if not (math.isfinite(T0) and T0 > lo):
         T0 = 2.0 * lo + 1e-12
     T0 = min(T0, span)
@@ -142,7 +145,7 @@ def _plan_one(za, zb, la, lb, orient, span):
             lo = hi
             hi = min(2.0 * hi, span)
         if _H(hi, _t1(hi, wa, la), wb, lb, orient) < 0.0:
-            return side, 0.0, math.inf  # beyond the horizon the exponentials allow
+            return side, math.inf, math.inf  # beyond the horizon the exponentials allow
     # Safeguarded Newton on the monotone H: a Newton step that leaves the bracket,
     # or that did not halve |H| the step before, gives way to bisection.
     T = min(max(T0, lo), hi)
@@ -195,21 +198,22 @@ def inside_array(x, Z, la, lb, orient, out):
         out[i] = (not math.isnan(s)) and _inside(za, zb, s, la, lb, orient)
 
 
-def _plan_array(x, Z, la, lb, orient, span, sign, t_switch, t_go):
+def _plan_array(x, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
     for i in prange(x.shape[0]):
         za = Z[0, 0] * x[i, 0] + Z[0, 1] * x[i, 1]
         zb = Z[1, 0] * x[i, 0] + Z[1, 1] * x[i, 1]
-        sign[i], t_switch[i], t_go[i] = _plan_one(za, zb, la, lb, orient, span)
+        sign[i], t_switch[i], t_go[i] = _plan_one(za, zb, la, lb, orient, span, guess[i])
 
 
 _plan_serial = njit(_plan_array)
 _plan_parallel = _njit(cache=True, error_model="numpy", parallel=True)(_plan_array)
 
 
-def plan_array(x, Z, la, lb, orient, span, sign, t_switch, t_go):
-    """Plans of many states into ``sign``, ``t_switch``, ``t_go`` (in threads when many)."""
+def plan_array(x, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
+    """Plans of many states into ``sign``, ``t_switch``, ``t_go`` (in threads when many);
+    ``guess`` (k,) estimates of ``t_go`` to start from (nan: none)."""
     kernel = _plan_parallel if x.shape[0] >= 2000 else _plan_serial
-    kernel(x, Z, la, lb, orient, span, sign, t_switch, t_go)
+    kernel(x, Z, la, lb, orient, span, guess, sign, t_switch, t_go)
 
 
 def as_states(x: np.ndarray) -> np.ndarray:

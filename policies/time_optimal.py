@@ -65,7 +65,10 @@ class Plan:
     t_switch : ndarray
         Time to the switch (s), ``0 <= t_switch <= t_go``.
     t_go : ndarray
-        Min-max time to the origin ``t*(x)`` (s); ``inf`` outside ``X_0``.
+        Min-max time to the origin ``t*(x)`` (s); ``inf`` outside ``X_0`` (sign 0),
+        and also, with ``t_switch = inf``, for a state of ``X_0`` so far away that
+        its plan is longer than ``700 / max|lam|`` s (where ``e^{lam T}``
+        overflows): then only the first arc's sign is known.
     """
 
     sign: np.ndarray
@@ -100,7 +103,7 @@ class MinMaxFeedback:
         self.orient = float(np.sign(self.lam_a - self.lam_b))
         self._Z = model.P_inv / model.v_max  # zeta = Z x
         self._Zab = np.ascontiguousarray(self._Z[[self.a, self.b]])  # x -> (zeta_a, zeta_b)
-        self._span = 600.0 / max(abs(self.lam_a), abs(self.lam_b))  # no overflow below this (s)
+        self._span = 700.0 / max(abs(self.lam_a), abs(self.lam_b))  # e^{lam T} stays finite below (s)
 
     # -- coordinates -------------------------------------------------------
     def zeta(self, x: np.ndarray) -> np.ndarray:
@@ -137,12 +140,19 @@ class MinMaxFeedback:
         return -self.model.dmax * self.sign(x)
 
     # -- min-max time and plan -------------------------------------------------
-    def plan(self, x: np.ndarray) -> Plan:
-        """Time-optimal plan (first-arc sign, switch time, min-max time) from ``x``."""
+    def plan(self, x: np.ndarray, t_guess: np.ndarray | None = None) -> Plan:
+        """Time-optimal plan (first-arc sign, switch time, min-max time) from ``x``.
+
+        ``t_guess`` (the states' batch shape, s), optional: estimates of the
+        min-max time to start the root search from (e.g. what the previous plan
+        has left); they change the work, not the result.
+        """
         xs = _kernels.as_states(x)
         shape = np.shape(x)[:-1]
+        guess = np.full(xs.shape[0], np.nan) if t_guess is None else (
+            np.ascontiguousarray(np.broadcast_to(t_guess, shape), dtype=float).ravel())
         sign, t_switch, t_go = (np.empty(xs.shape[0]) for _ in range(3))
-        _kernels.plan_array(xs, self._Zab, self.lam_a, self.lam_b, self.orient, self._span,
+        _kernels.plan_array(xs, self._Zab, self.lam_a, self.lam_b, self.orient, self._span, guess,
                             sign, t_switch, t_go)
         return Plan(sign.reshape(shape), t_switch.reshape(shape), t_go.reshape(shape))
 

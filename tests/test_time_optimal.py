@@ -310,11 +310,6 @@ def test_plan_recovers_long_plans_on_axes_without_unstable_modes(s, sign, rel, f
     assert p_switch == pytest.approx(frac * T, rel=1e-9, abs=1e-7 * T)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG plan() gives t_go = inf (with sign -1) for states inside X_0 whose min-max time exceeds the "
-    "internal horizon 600 / max|lam|: drag axis A = [[0, 1], [0, -1]], B = [0, 1], umax = 1, dmax = 0.5, "
-    "x = [301, 0] (X_0 is the whole plane, in_X0 is True) needs 603.39 s but t_go = inf; "
-    "x = [299, 0] gives 599.39 s correctly. A far drone would be reported as unrecoverable"))
 def test_far_state_of_a_drag_axis_has_a_finite_min_max_time():
     """Drag axis, X_0 = R^2: the state 301 m away has the textbook min-max time (about 603 s)."""
     fb = drag_feedback(1.0, 1.0, 0.5)
