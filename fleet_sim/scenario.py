@@ -297,6 +297,9 @@ def _policy(t: Table) -> PolicySpec:
 def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     A = t.array("A", shape=(None, None))
     n = A.shape[0]
+    if A.shape == (n, n) and n != 2:
+        raise t.error("A", f"axes of order n = 2 are supported (state [position, velocity] or the paper's "
+                           f"2-state form); this one has n = {n}: order 3 and more is not available yet")
     B = t.array("B", shape=(n,)) if A.shape[0] == A.shape[1] else t.array("B")
     region = {k: t.raw(k) for k in ("alpha", "scales", "limits") if k in t}
     try:

@@ -308,7 +308,7 @@ def test_model_error_is_a_value_error_with_key():
 # Safe regions
 # ----------------------------------------------------------------------------
 
-finite = st.floats(-10.0, 10.0)
+finite = st.floats(-10.0, 10.0).map(lambda v: 0.0 if abs(v) < 1e-100 else v)  # no subnormal squares
 vectors = st.lists(finite, min_size=2, max_size=2).map(np.array)
 sizes = st.lists(st.floats(0.01, 5.0), min_size=2, max_size=2).map(np.array)
 

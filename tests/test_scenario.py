@@ -37,6 +37,7 @@ def with_change(path: str, value, remove: bool = False) -> dict:
 # (dotted key to change, new value, expected key in the error, fragment of the message)
 BAD = [
     ("axes.paper.A", [[1.0, 0.0, 0.0], [0.0, 10.0, 0.0]], "axes.paper.A", "square matrix"),
+    ("axes.paper.A", [[1.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, -1.0]], "axes.paper.A", "order 3 and more"),
     ("axes.paper.A", [[1.0, "a"], [0.0, 10.0]], "axes.paper.A", "got 'a'"),
     ("axes.paper.B", [1.0, 1.0, 1.0], "axes.paper.B", "shape"),
     ("axes.paper.dmax", 1.0, "axes.paper.dmax", "must be < umax"),

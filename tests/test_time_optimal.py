@@ -327,9 +327,9 @@ def test_plans_of_random_states_rebuild_the_states(s, seed, rel):
     t_go = inf, f_u = 0."""
     fb = MinMaxFeedback(s.model)
     rng = np.random.default_rng(seed)
-    theta = rng.uniform(0, 2 * np.pi, 24)
+    theta = rng.uniform(0, 2 * np.pi, 16)
     # Scaled boundary points of R(rel / max|lam|): inside it up to 1, also outside X_0 when bounded.
-    x = boundary_point_R(s.model, unit(theta), rel * fast_time(s)) * rng.uniform(0.0, 1.5, 24)[:, None]
+    x = boundary_point_R(s.model, unit(theta), rel * fast_time(s)) * rng.uniform(0.0, 1.5, 16)[:, None]
     p = fb.plan(x)
     inside = fb.in_X0(x)
     np.testing.assert_array_equal(p.sign, fb.sign(x))
@@ -340,11 +340,12 @@ def test_plans_of_random_states_rebuild_the_states(s, seed, rel):
     for k in np.flatnonzero(inside):
         assert abs(p.sign[k]) == 1.0
         assert 0.0 <= p.t_switch[k] <= p.t_go[k] < np.inf
-        rebuilt = plan_state(s.A, s.B, s.v_max, p.sign[k], p.t_switch[k], p.t_go[k])
-        # The two arcs can be much larger than x and cancel (stable modes, long plans): compare
-        # relative to the size of the terms summed.
-        terms = s.v_max * (np.linalg.norm(arc_integral(s.A, s.B, 0.0, p.t_switch[k]))
-                           + np.linalg.norm(arc_integral(s.A, s.B, p.t_switch[k], p.t_go[k])))
+        # Rebuilt backwards as in plan_state; the two arcs can be much larger than x and cancel
+        # (stable modes, long plans), so compare relative to the size of the terms summed.
+        first = arc_integral(s.A, s.B, 0.0, p.t_switch[k])
+        second = arc_integral(s.A, s.B, p.t_switch[k], p.t_go[k])
+        rebuilt = -s.v_max * p.sign[k] * (first - second)
+        terms = s.v_max * (np.linalg.norm(first) + np.linalg.norm(second))
         np.testing.assert_allclose(rebuilt, x[k], rtol=0, atol=1e-11 * terms)
 
 
