@@ -65,6 +65,12 @@ def _run(args) -> int:
                         progress=not args.quiet)
 
 
+def _compare(args) -> int:
+    from .compare import run_compare
+
+    return run_compare(args.scenario, out=args.out, seed=args.seed)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -82,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", default=None, help="write every MAVLink frame to this .tlog file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
+
+    p = sub.add_parser("compare", help="the scenario under every link policy, side by side")
+    p.add_argument("scenario", help="scenario file (TOML)")
+    p.add_argument("--out", default=None, help="output folder (default: out/NAME-compare)")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.set_defaults(func=_compare)
     return parser
 
 

@@ -618,3 +618,22 @@ def plot_gauge(result, path: str | Path) -> None:
         ax.legend(frameon=False)
         ax.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
         fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+
+
+def plot_compare(table, path: str | Path) -> None:
+    """Bar charts of a policy comparison (one bar per policy): link time, frames,
+    radio energy, control effort, safety violations."""
+    from matplotlib import rc_context
+
+    panels = [("comm_time_s", "link-on time (s)"), ("messages", "MAVLink frames"),
+              ("energy_j", "radio energy (J)"), ("control_effort", "control effort"),
+              ("safety_violations", "safety violations")]
+    with rc_context(STYLE):
+        fig, axes = _new_figure([1.0] * len(panels), width=2.6, height=3.2)
+        names = list(table["policy"])
+        for ax, (col, label) in zip(axes, panels):
+            ax.bar(range(len(names)), table[col], color=COLORS["S"], alpha=0.85)
+            ax.set_xticks(range(len(names)), names, rotation=35, ha="right")
+            ax.set_title(label)
+            ax.grid(True, axis="y", color="#b0b0b0", lw=0.5, alpha=0.5)
+        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)

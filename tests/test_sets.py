@@ -18,8 +18,8 @@ from scipy.linalg import expm
 from conftest import (
     arc_integral,
     make_system,
-    propagate,
     max_over_angles,
+    propagate,
     quad_abs,
     sign_changes,
     systems,
@@ -369,13 +369,13 @@ def test_hurwitz_axis_with_small_disturbance_needs_no_feedback(s):
 
 
 # A = diag(-1, -2), B = [1, 1], dmax = 0.6, alpha = 0.5: constant d = dmax drives x to -A^-1 B dmax = [0.6, 0.3].
-_HURWITZ_BUG = dict(lam=[-2.0, -1.0], V=[[0.0, 1.0], [1.0, 0.0]], b_tilde=[1.0, 1.0], umax=1.0, dmax=0.6,
+_HURWITZ_LEAVES_W = dict(lam=[-2.0, -1.0], V=[[0.0, 1.0], [1.0, 0.0]], b_tilde=[1.0, 1.0], umax=1.0, dmax=0.6,
                     region={"alpha": 0.5})
 
 
-def test_hurwitz_bug_case_leaves_W_without_feedback():
+def test_hurwitz_case_leaves_W_without_feedback():
     """Sanity check of the case below by exact integration: d = dmax for 50 s ends at [0.6, 0.3], outside W."""
-    s = make_system(**_HURWITZ_BUG)
+    s = make_system(**_HURWITZ_LEAVES_W)
     np.testing.assert_allclose(s.A, np.diag([-1.0, -2.0]), atol=1e-15)
     x = propagate(s.A, s.B, np.zeros(2), s.dmax, 50.0)
     np.testing.assert_allclose(x, [0.6, 0.3], rtol=1e-12)
@@ -384,14 +384,14 @@ def test_hurwitz_bug_case_leaves_W_without_feedback():
 
 def test_hurwitz_axis_whose_A_D_leaves_W_needs_feedback():
     """The case above: design must say feedback is needed and give a finite t_off (regression)."""
-    d = design(make_system(**_HURWITZ_BUG).model)
+    d = design(make_system(**_HURWITZ_LEAVES_W).model)
     assert d.feedback_needed
     assert 0 < d.t_off_ideal < np.inf
 
 
 @settings(max_examples=10, deadline=None)
 @given(systems(kinds=("stable",)))
-@example(make_system(**_HURWITZ_BUG))
+@example(make_system(**_HURWITZ_LEAVES_W))
 def test_hurwitz_axis_with_large_disturbance_needs_feedback(s):
     """A Hurwitz, A_D(inf) ⊄ W (dmax = 1.05 / ratio): feedback is needed and t_off is finite."""
     s = _with_dmax(s, 1.05 / _A_D_infinity_ratio(s))
