@@ -351,7 +351,9 @@ def _distinct_real_eigen(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             "eigenvalues (paper, assumption 2): model oscillatory axes with real poles instead",
             "A",
         )
-    lam = lam.real
+    lam = lam.real.copy()
+    # An eigenvalue within rounding of 0 is 0 (a neutral mode must not pass for stable).
+    lam[np.abs(lam) <= 64 * np.finfo(float).eps * max(1.0, float(np.max(np.abs(A))))] = 0.0
     order = np.argsort(lam)
     lam, P = lam[order], P.real[:, order]
     gaps = np.diff(lam)

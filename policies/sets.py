@@ -37,6 +37,7 @@ __all__ = [
     "support_R",
     "support_AD",
     "boundary_point_R",
+    "boundary_point_AD",
     "max_over_directions",
     "Sampling",
     "Design",

@@ -375,12 +375,6 @@ def test_region_support_is_the_max_of_eta_x_over_W(kind, size, eta, x):
     assert float(W.support(-3.0 * eta)) == pytest.approx(3.0 * h, rel=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG (minor) a zero eigenvalue computed as -2.1e-17 makes a neutral axis 'Hurwitz': "
-    "A = [[-1.0538153440786824, 0.5363583989475796], [-0.10573421698675084, 0.05381534407868266]] "
-    "(= V diag(-1, 0) V^-1), B = [1.4486002867036032, 0.9910407767082636] gives lam = [-1, -2.08e-17] and "
-    "hurwitz True; eigenvalues within rounding of 0 should be snapped to 0 (unstable_modes has the same issue "
-    "for +1e-17)"))
 def test_zero_eigenvalue_from_rounding_is_not_stable():
     """An axis built with eigenvalues {-1, 0} is neutral, not Hurwitz: its zero eigenvalue stays 0."""
     A = [[-1.0538153440786824, 0.5363583989475796], [-0.10573421698675084, 0.05381534407868266]]
