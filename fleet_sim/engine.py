@@ -377,7 +377,7 @@ class Engine:
                                                                       signed=self.signed)
                 plan_rows = rows[on[rows]]
                 t_apply = t0 + self.delay_ticks * self.Ts
-                x_plan = self.batch.to_state(self.xi[plan_rows], plan_rows)
+                x_plan = x_rows[on[rows]]
                 if self.delay_ticks:
                     x_plan = self._predict(self.xi[plan_rows], plan_rows, t0, t_apply)
                 started = time.perf_counter()
