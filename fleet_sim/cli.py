@@ -65,6 +65,14 @@ def _run(args) -> int:
                         progress=not args.quiet)
 
 
+def _sweep(args) -> int:
+    from .sweep import sweep_command
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError("must be >= 1", key="--workers")
+    return sweep_command(args)
+
+
 def _compare(args) -> int:
     from .compare import run_compare
 
@@ -88,6 +96,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", default=None, help="write every MAVLink frame to this .tlog file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)
+
+    p = sub.add_parser("sweep", help="a grid of scenario variants with replicates (resumable)")
+    p.add_argument("sweep", help="sweep file (TOML)")
+    p.add_argument("--out", required=True, help="output folder (results.csv, results.parquet, runs/)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    where.add_argument("--cluster", default=None, metavar="ADDRESS", help="an existing Dask scheduler")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_sweep)
 
     p = sub.add_parser("compare", help="the scenario under every link policy, side by side")
     p.add_argument("scenario", help="scenario file (TOML)")

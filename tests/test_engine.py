@@ -15,7 +15,7 @@ from fleet_sim.runner import simulate, write_outputs
 from fleet_sim.scenario import load_scenario, parse_scenario, read_toml
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENARIOS = sorted((ROOT / "scenarios").glob("*.toml"))
+SCENARIOS = sorted(p for p in (ROOT / "scenarios").glob("*.toml") if "base" not in read_toml(p))  # not sweeps
 
 QUAD_AXES = {
     "north": {"A": [[0.0, 1.0], [0.0, -0.4]], "B": [0.0, 1.0], "umax": 4.0, "dmax": 1.5,

@@ -1,0 +1,170 @@
+"""``fleet-sim sweep``: a grid of scenario variants with replicates, resumable.
+
+Sweep file (TOML)::
+
+    base = "fleet.toml"          # a scenario file, relative to this file
+    replicates = 3               # runs per grid point, seeds base.seed + 0, 1, 2
+    [grid]                       # dotted scenario keys -> values; the runs are the product
+    "fleet.drones" = [10, 50]
+    "policy.kind" = ["intermittent", "continuous"]
+
+Every finished run is written at once to ``DIR/runs/NNNNN.json`` (through a
+temporary file and a rename), so an interrupted sweep, restarted, skips what is
+done and loses nothing. ``results.csv`` and ``results.parquet`` hold one row per
+run, in run order, whatever the number of workers or where they ran: each run
+depends only on its scenario and seed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+import pandas as pd
+
+from .errors import InputError
+from .scenario import load_scenario, read_toml
+from .tables import Table
+
+__all__ = ["Sweep", "Run", "load_sweep", "run_sweep"]
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of a sweep: its index, grid values (dotted keys) and seed."""
+
+    index: int
+    values: dict
+    seed: int
+
+    @property
+    def overrides(self) -> dict:
+        return {**self.values, "seed": self.seed}
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A validated sweep file."""
+
+    file: str
+    base: Path
+    replicates: int
+    grid: dict
+    runs: tuple[Run, ...]
+
+
+def load_sweep(path) -> Sweep:
+    """Read and check a sweep file, and every scenario variant of its grid."""
+    path = Path(path)
+    t = Table(read_toml(path), "", str(path))
+    base = (path.parent / t.string("base")).resolve()
+    if not base.is_file():
+        raise t.error("base", f"no scenario file {base}")
+    replicates = t.integer("replicates", 1, minimum=1)
+    grid_t = t.sub("grid", {})
+    grid = {}
+    for key in grid_t.names():
+        values = grid_t.raw(key)
+        if not isinstance(values, list) or not values:
+            raise grid_t.error(key, "must be a non-empty list of values")
+        grid[key] = values
+    t.finish()
+    base_seed = load_scenario(base).seed
+    runs, index = [], 0
+    for combo in itertools.product(*grid.values()) if grid else [()]:
+        values = dict(zip(grid, combo))
+        try:  # every variant must be a valid scenario before anything runs
+            load_scenario(base, values)
+        except InputError as exc:
+            raise InputError(f"grid point {values}: {exc.message}", file=str(path),
+                             key=f"grid.{exc.key}" if exc.key else "grid") from None
+        for r in range(replicates):
+            runs.append(Run(index, values, base_seed + r))
+            index += 1
+    return Sweep(str(path), base, replicates, grid, tuple(runs))
+
+
+def _execute(base: str, run: Run) -> dict:
+    """Run one variant; the row of ``results.csv`` (grid keys, seed, summary scalars)."""
+    from .metrics import summary
+    from .runner import simulate
+
+    scenario = load_scenario(base, run.overrides)
+    s = summary(simulate(scenario, seed=run.seed))
+    row = {"run": run.index, **run.values, "seed": run.seed}
+    for key, value in s.items():
+        if not isinstance(value, (dict, list)):
+            row[key] = value
+    return row
+
+
+def _one_thread() -> None:
+    """Pool workers run one simulation each: no compiled-kernel threads on top of them."""
+    import numba
+
+    numba.set_num_threads(1)
+
+
+def _save(runs_dir: Path, row: dict) -> None:
+    target = runs_dir / f"{row['run']:05d}.json"
+    tmp = target.with_suffix(".tmp")
+    tmp.write_text(json.dumps(row))
+    os.replace(tmp, target)  # atomic: a run is either recorded whole or not at all
+
+
+def run_sweep(path, out, workers: int | None = None, cluster: str | None = None,
+              progress: bool = True) -> pd.DataFrame:
+    """Run every missing run of the sweep at ``path`` into ``out``; returns the results."""
+    sweep = load_sweep(path)
+    out = Path(out)
+    runs_dir = out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    done = {int(p.stem) for p in runs_dir.glob("*.json")}
+    todo = [r for r in sweep.runs if r.index not in done]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(sweep.runs), initial=len(done), unit="run", desc="sweep")
+    base = str(sweep.base)
+    try:
+        if cluster is not None:
+            from dask.distributed import Client, as_completed as dask_completed
+
+            with Client(cluster) as client:
+                futures = [client.submit(_execute, base, r, pure=False) for r in todo]
+                for fut in dask_completed(futures):
+                    _save(runs_dir, fut.result())
+                    if bar is not None:
+                        bar.update(1)
+        elif todo:
+            workers = workers or os.cpu_count() or 1
+            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), initializer=_one_thread) as pool:
+                futures = [pool.submit(_execute, base, r) for r in todo]
+                for fut in as_completed(futures):
+                    _save(runs_dir, fut.result())
+                    if bar is not None:
+                        bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = [json.loads((runs_dir / f"{r.index:05d}.json").read_text()) for r in sweep.runs]
+    table = pd.DataFrame(rows).sort_values("run", kind="stable").reset_index(drop=True)
+    table.to_csv(out / "results.csv", index=False)
+    table = pd.read_csv(out / "results.csv")  # what is on disk, None read back as NaN
+    try:
+        table.to_parquet(out / "results.parquet", index=False)
+    except ImportError:  # pyarrow is optional: the CSV holds the same rows
+        pass
+    return table
+
+
+def sweep_command(args) -> int:
+    table = run_sweep(args.sweep, args.out, workers=args.workers, cluster=args.cluster,
+                      progress=not args.quiet)
+    print(f"{len(table)} runs: {args.out}/results.csv"
+          + (" and results.parquet" if (Path(args.out) / "results.parquet").exists() else ""))
+    return 0
