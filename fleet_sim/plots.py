@@ -41,6 +41,8 @@ __all__ = [
     "plot_trajectory",
     "plot_timeline",
     "plot_gauge",
+    "plot_compare",
+    "plot_sweep",
     "SafeSets",
     "design_title",
     "draw_safe_sets",
@@ -637,3 +639,34 @@ def plot_compare(table, path: str | Path) -> None:
             ax.set_title(label)
             ax.grid(True, axis="y", color="#b0b0b0", lw=0.5, alpha=0.5)
         fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+
+
+def plot_sweep(summary, keys: Sequence[str], path: str | Path) -> bool:
+    """Link duty and frames against the first numeric grid key, one line per value of the
+    other keys. Returns False (and draws nothing) when no grid key is numeric."""
+    from matplotlib import rc_context
+
+    import pandas as pd
+
+    numeric = [k for k in keys if pd.api.types.is_numeric_dtype(summary[k])]
+    numeric = [k for k in numeric if summary[k].nunique() > 1] or numeric
+    if not numeric:
+        return False
+    x = numeric[0]
+    others = [k for k in keys if k != x]
+    groups = summary.groupby(others, sort=False) if others else [((), summary)]
+    with rc_context(STYLE):
+        fig, axes = _new_figure([1.0, 1.0], width=4.6, height=3.4)
+        for name, part in groups:
+            label = ", ".join(f"{k}={v}" for k, v in zip(others, name if isinstance(name, tuple) else (name,)))
+            part = part.sort_values(x)
+            for ax, col in zip(axes, ("link_duty", "messages")):
+                ax.plot(part[x], part[col], "o-", label=label or None)
+        for ax, title in zip(axes, ("link duty (fraction of time on)", "MAVLink frames")):
+            ax.set_xlabel(x)
+            ax.set_title(title)
+            ax.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
+        if others:
+            axes[0].legend(frameon=False, fontsize="small")
+        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+    return True

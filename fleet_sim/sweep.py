@@ -159,7 +159,39 @@ def run_sweep(path, out, workers: int | None = None, cluster: str | None = None,
         table.to_parquet(out / "results.parquet", index=False)
     except ImportError:  # pyarrow is optional: the CSV holds the same rows
         pass
+    write_report(table, sweep, out)
     return table
+
+
+FIGURES = ["safety_violations", "deadline_misses", "link_duty", "comm_time_s", "messages", "offered_load_bps",
+           "energy_j", "control_effort", "max_gauge"]
+
+
+def grid_summary(table: pd.DataFrame, sweep: Sweep) -> pd.DataFrame:
+    """Per grid point: violations and misses summed over the replicates, the other figures averaged."""
+    keys = list(sweep.grid) or ["seed"]
+    agg = {f: ("sum" if f in ("safety_violations", "deadline_misses") else "mean") for f in FIGURES}
+    out = table.groupby(keys, sort=False).agg(agg).reset_index()
+    out.insert(len(keys), "runs", table.groupby(keys, sort=False).size().to_numpy())
+    return out
+
+
+def write_report(table: pd.DataFrame, sweep: Sweep, out: Path) -> None:
+    """``report.md`` (a table per grid point) and ``sweep.png`` next to the results."""
+    from .plots import plot_sweep
+    from .report import markdown_table
+
+    summary = grid_summary(table, sweep)
+    summary.to_csv(out / "grid_summary.csv", index=False)
+    lines = [f"# Sweep {Path(sweep.file).name}", "",
+             f"Base scenario `{sweep.base.name}`, {len(table)} runs: {len(summary)} grid point(s) x "
+             f"{sweep.replicates} replicate(s). Violations and deadline misses are summed over the "
+             "replicates; the other figures are means.", "",
+             markdown_table(list(summary.columns), summary.values.tolist()), ""]
+    if plot_sweep(summary, list(sweep.grid), out / "sweep.png"):
+        lines += ["![sweep](sweep.png)", ""]
+    lines += ["Data: `results.csv` (one row per run), `grid_summary.csv` (this table).", ""]
+    (out / "report.md").write_text("\n".join(lines))
 
 
 def sweep_command(args) -> int:

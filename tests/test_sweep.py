@@ -39,6 +39,10 @@ def test_same_rows_on_one_or_two_workers(sweep_file, tmp_path):
     assert {"fleet.drones", "seed", "safety_violations", "comm_time_s"} <= set(one.columns)
     assert list(one["seed"]) == [7, 8] * 3  # base seed + replicate
     assert (tmp_path / "one" / "results.parquet").exists()
+    report = (tmp_path / "one" / "report.md").read_text()
+    assert "3 grid point(s) x 2 replicate(s)" in report and "sweep.png" in report
+    grid = pd.read_csv(tmp_path / "one" / "grid_summary.csv")
+    assert list(grid["runs"]) == [2, 2, 2] and list(grid["fleet.drones"]) == [2, 3, 4]
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "one" / "results.parquet"), one)
 
 
