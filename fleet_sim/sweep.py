@@ -123,6 +123,12 @@ def run_sweep(path, out, workers: int | None = None, cluster: str | None = None,
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     done = {int(p.stem) for p in runs_dir.glob("*.json")}
+    for r in sweep.runs:  # finished runs must be runs of this sweep
+        if r.index in done:
+            row = json.loads((runs_dir / f"{r.index:05d}.json").read_text())
+            if row.get("seed") != r.seed or any(row.get(k) != v for k, v in r.values.items()):
+                raise InputError(f"{out} holds results of another sweep (run {r.index} differs); "
+                                 "use a new --out folder", file=sweep.file)
     todo = [r for r in sweep.runs if r.index not in done]
     bar = None
     if progress:

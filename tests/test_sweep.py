@@ -63,6 +63,10 @@ def test_interrupted_sweep_resumes_without_redoing_runs(sweep_file, tmp_path):
     resumed = run_sweep(sweep_file, out, workers=1, progress=False)
     assert {p.name: p.stat().st_mtime_ns for p in runs.glob("*.json") if p.name in finished} == finished
     pd.testing.assert_frame_equal(resumed, reference)
+    # the same folder with a changed grid is refused, not silently mixed
+    sweep_file.write_text(sweep_file.read_text().replace("[2, 3, 4]", "[5, 6, 7]"))
+    with pytest.raises(InputError, match="another sweep"):
+        run_sweep(sweep_file, out, workers=1, progress=False)
 
 
 def test_dask_local_cluster_gives_the_same_rows(sweep_file, tmp_path):
