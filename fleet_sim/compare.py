@@ -13,7 +13,7 @@ import pandas as pd
 
 from .errors import InputError
 from .metrics import summary
-from .scenario import POLICIES, load_scenario, read_toml
+from .scenario import POLICIES, load_scenario
 
 __all__ = ["compare", "policy_overrides", "run_compare"]
 
@@ -22,16 +22,15 @@ COLUMNS = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "lin
            "mean_off_time_s", "max_gauge"]
 
 
-def policy_overrides(path, kind: str) -> dict:
-    """Scenario overrides that run ``path`` under the link policy ``kind``.
+def policy_overrides(base, kind: str) -> dict:
+    """Scenario overrides that run the scenario ``base`` (loaded) under the link policy ``kind``.
 
     The baselines get parameters from the scenario's own design when it does not
     set them: ``periodic`` is on for the longest ``t_max`` (used) of its axes and
     off for the shortest ``t_off`` (used), a schedule that the theory keeps safe;
     ``event-triggered`` triggers at half of ``W`` (``threshold = 0.5``).
     """
-    own = dict(read_toml(path).get("policy", {}))
-    base = load_scenario(path)
+    own = dict(base.source.get("policy", {}))
     table = {"kind": kind}
     for key in ("arrival_tolerance", "lost_frames"):
         if key in own:
@@ -53,10 +52,11 @@ def compare(path, policies=POLICIES, seed=None) -> pd.DataFrame:
     from .runner import simulate
 
     rows = []
+    base = load_scenario(path)
     for kind in policies:
         if kind not in POLICIES:
             raise InputError(f"unknown policy {kind!r}; choose from {', '.join(POLICIES)}", key="--policies")
-        scenario = load_scenario(path, policy_overrides(path, kind))
+        scenario = load_scenario(path, policy_overrides(base, kind))
         started = time.perf_counter()
         s = summary(simulate(scenario, seed=seed))
         s["wall_time_s"] = time.perf_counter() - started

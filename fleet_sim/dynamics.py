@@ -61,10 +61,6 @@ class AxisBatch:
         P = self.P if rows is None else self.P[rows]
         return np.einsum("kij,kj->ki", P, xi)
 
-    def step(self, xi: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """Advance all axes one step with constant input ``w`` (N,); returns new ``xi``."""
-        return self.E * xi + self.F * w[:, None]
-
     def advance(self, xi: np.ndarray, rows: np.ndarray, breaks: np.ndarray, inputs: np.ndarray,
                 span: float | np.ndarray) -> np.ndarray:
         """Advance the axes ``rows`` over ``[0, span]`` with a piecewise-constant input.

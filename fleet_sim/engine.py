@@ -225,11 +225,11 @@ class Engine:
 
     # --------------------------------------------------------------- helpers
     def _gauge(self, x: np.ndarray) -> np.ndarray:
-        y0 = np.abs(x[:, 0] * self.inv_scale[:, 0])
-        y1 = np.abs(x[:, 1] * self.inv_scale[:, 1])
-        g = np.hypot(y0, y1)
-        if self.box_axis.any():
-            g = np.where(self.box_axis, np.maximum(y0, y1), g)
+        """W-gauge of states ``x`` (N, 2) through each axis model's region."""
+        g = np.empty(self.N)
+        for slot, name in enumerate(self.names):
+            rows = self.slot_of == slot
+            g[rows] = self.sc.axes[name].model.region.gauge(x[rows])
         return g
 
     def _plan(self, rows: np.ndarray, x: np.ndarray, t_guess: np.ndarray | None = None):
@@ -534,18 +534,21 @@ def _signing_key(name: str, seed: int) -> bytes:
 
 
 def _interval_table(chunks, drone_of, slot_of, names) -> pd.DataFrame:
-    """``drone, axis, phase, start, end`` from the recorded (rows, phase, start, end) chunks."""
+    """``drone, axis, phase, start, end`` from the recorded (rows, phase, start, end) chunks:
+    phases of positive length, by drone, axis and start time."""
     if not chunks:
         return pd.DataFrame({"drone": [], "axis": [], "phase": [], "start": [], "end": []})
     rows = np.concatenate([c[0] for c in chunks])
     phase = np.concatenate([np.full(c[0].size, c[1] == "on") for c in chunks])
-    return pd.DataFrame({
+    df = pd.DataFrame({
         "drone": drone_of[rows],
-        "axis": pd.Categorical.from_codes(slot_of[rows], categories=names),
+        "axis": np.asarray(names, dtype=object)[slot_of[rows]],
         "phase": np.where(phase, "on", "off"),
         "start": np.concatenate([c[2] for c in chunks]),
         "end": np.concatenate([c[3] for c in chunks]),
     })
+    df = df[df["end"] > df["start"]].sort_values(["drone", "axis", "start"], kind="stable")
+    return df.reset_index(drop=True)
 
 
 def _heartbeats_in(t0: float, t1: float) -> int:

@@ -12,10 +12,9 @@ __all__ = ["intervals_frame", "axes_frame", "drones_frame", "summary"]
 
 
 def intervals_frame(result) -> pd.DataFrame:
-    """``drone, axis, phase, start, end`` (s), one row per on/off phase, in time order."""
-    df = result.intervals.astype({"axis": str})
-    df = df[df["end"] > df["start"]].sort_values(["drone", "axis", "start"], kind="stable")
-    return df.reset_index(drop=True)
+    """``drone, axis, phase, start, end`` (s), one row per on/off phase, in time order
+    (the engine's table, built once)."""
+    return result.intervals
 
 
 def _phase_stats(intervals: pd.DataFrame, duration: float) -> pd.DataFrame:
@@ -52,10 +51,11 @@ def axes_frame(result) -> pd.DataFrame:
     return df
 
 
-def drones_frame(result) -> pd.DataFrame:
-    """One row per drone: link time, frames, bytes, energy, violations."""
+def drones_frame(result, axes: pd.DataFrame | None = None) -> pd.DataFrame:
+    """One row per drone: link time, frames, bytes, energy, violations (from ``axes``,
+    the :func:`axes_frame`, when the caller has it already)."""
     pd_ = result.per_drone
-    axes = axes_frame(result)
+    axes = axes_frame(result) if axes is None else axes
     per = axes.groupby("drone").agg(violations=("violations", "sum"),
                                     violation_time_s=("violation_time_s", "sum"),
                                     control_effort=("control_effort", "sum"))

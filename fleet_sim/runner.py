@@ -66,8 +66,9 @@ def write_outputs(result, out: Path, elapsed: float | None = None) -> dict:
         summ["wall_time_s"] = elapsed
         summ["axis_steps_per_s"] = result.scenario.steps * len(result.drone_of) / max(elapsed, 1e-9)
     intervals_frame(result).to_csv(out / "intervals.csv", index=False)
-    axes_frame(result).to_csv(out / "axes.csv", index=False)
-    drones_frame(result).to_csv(out / "drones.csv", index=False)
+    axes = axes_frame(result)
+    axes.to_csv(out / "axes.csv", index=False)
+    drones_frame(result, axes).to_csv(out / "drones.csv", index=False)
     plots.plot_trajectory(result, out / "trajectory.png")
     plots.plot_timeline(result, out / "timeline.png")
     plots.plot_gauge(result, out / "gauge.png")

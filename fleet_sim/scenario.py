@@ -334,7 +334,6 @@ def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
     initial: dict[str, Any] = {}
     for a in init_t.names():
         if a not in names:
-            init_t.raw(a)
             raise init_t.error(a, f"is not an axis of the fleet ({', '.join(names)})")
         value = init_t.raw(a)
         n = axes[a].model.n

@@ -651,24 +651,13 @@ class DrydenWind:
         self._s = s
         self._k = 0
         self._now = np.empty((drones, 3))
-        self._to_ned(s[None], self._now[None])
+        _dryden_ned(s, self._c_z, self.axes, self._mean, self._now)
 
     def _recur(self, xi: np.ndarray, out: np.ndarray | None) -> None:
         """Advance len(xi) steps driven by xi (shape (n, drones, 5)), writing the wind
         (m/s, NED) of each step into out (n, drones, 3) if given; keep the last state."""
         _dryden_steps(xi, self._s, self._G, self._lam[:, 0], self._lam_dt[:, 0], self._c_z, self.axes,
                       self._mean, out if out is not None else np.empty((0, self.drones, 3)))
-
-    def _to_ned(self, s: np.ndarray, out: np.ndarray) -> None:
-        """Wind (m/s, NED) from the states s, shape (n, 5, drones), into out (n, drones, 3)."""
-        (cp_v, cq_v), (cp_w, cq_w) = self._c_z
-        u = s[:, 0]
-        v = cp_v * s[:, 3] + cq_v * s[:, 1]
-        w = cp_w * s[:, 4] + cq_w * s[:, 2]
-        ax, mean = self.axes, self._mean
-        out[..., 0] = mean[0] + ax[0, 0] * u + ax[0, 1] * v
-        out[..., 1] = mean[1] + ax[1, 0] * u + ax[1, 1] * v
-        out[..., 2] = mean[2] + w  # axes[:, 2] is down
 
     def _advance(self, n: int, out: np.ndarray | None) -> None:
         """Advance n steps; write their wind (m/s, NED) into out (n, drones, 3) if given."""
@@ -902,9 +891,22 @@ def _dryden_steps(xi, s, G, lam, lam_dt, c_z, axes, mean, out):
             pw = npw + lam[4] * pw + lam_dt[1] * qw
             qv, qw = qv_new, qw_new
             if write:
-                v = c_z[0, 0] * pv + c_z[0, 1] * qv
-                w = c_z[1, 0] * pw + c_z[1, 1] * qw
-                out[k, d, 0] = mean[0] + axes[0, 0] * u + axes[0, 1] * v
-                out[k, d, 1] = mean[1] + axes[1, 0] * u + axes[1, 1] * v
-                out[k, d, 2] = mean[2] + w
+                _ned_into(u, qv, qw, pv, pw, c_z, axes, mean, out[k, d])
         s[0, d], s[1, d], s[2, d], s[3, d], s[4, d] = u, qv, qw, pv, pw
+
+
+@njit(cache=True, error_model="numpy")
+def _ned_into(u, qv, qw, pv, pw, c_z, axes, mean, out):
+    """Wind (m/s, NED) of one drone from its filter state into ``out`` (3,)."""
+    v = c_z[0, 0] * pv + c_z[0, 1] * qv
+    w = c_z[1, 0] * pw + c_z[1, 1] * qw
+    out[0] = mean[0] + axes[0, 0] * u + axes[0, 1] * v
+    out[1] = mean[1] + axes[1, 0] * u + axes[1, 1] * v
+    out[2] = mean[2] + w  # axes[:, 2] is down
+
+
+@njit(cache=True, error_model="numpy")
+def _dryden_ned(s, c_z, axes, mean, out):
+    """Wind (m/s, NED) of every drone from the state ``s`` (5, drones) into ``out`` (drones, 3)."""
+    for d in range(s.shape[1]):
+        _ned_into(s[0, d], s[1, d], s[2, d], s[3, d], s[4, d], c_z, axes, mean, out[d])

@@ -32,7 +32,8 @@ def test_compare_writes_one_row_per_policy(tmp_path):
 def test_periodic_baseline_comes_from_the_design():
     """Without its own on/off times the periodic baseline uses t_max and t_off of the design."""
     path = ROOT / "scenarios" / "fleet-10.toml"
-    table = policy_overrides(path, "periodic")["policy"]
-    designs = [a.design for a in load_scenario(path).axes.values()]
+    base = load_scenario(path)
+    table = policy_overrides(base, "periodic")["policy"]
+    designs = [a.design for a in base.axes.values()]
     assert table["on_time"] == max(d.t_max_used for d in designs)
     assert table["off_time"] == min(d.t_off for d in designs)
