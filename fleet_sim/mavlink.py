@@ -192,10 +192,15 @@ def boot_ms(t_s):
     return (np.rint(t * 1000.0).astype(np.int64) & 0xFFFFFFFF).astype(np.uint32)
 
 
-def _boot_ms(t_s: float) -> int:
-    """Scalar ``boot_ms`` (the per-frame fast path)."""
+def _check_time(t_s: float) -> None:
+    """Simulation times are >= 0 s (and not nan)."""
     if not t_s >= 0.0:
         raise ValueError(f"simulation time must be >= 0 s: {t_s!r}")
+
+
+def _boot_ms(t_s: float) -> int:
+    """Scalar ``boot_ms`` (the per-frame fast path)."""
+    _check_time(t_s)
     return round(t_s * 1000.0) & 0xFFFFFFFF
 
 
@@ -214,8 +219,7 @@ def signing_timestamp(t_s: float, epoch_s: float = DEFAULT_EPOCH_S) -> int:
     int
         10 microsecond units since 2015-01-01T00:00:00Z (48-bit).
     """
-    if not t_s >= 0.0:
-        raise ValueError(f"simulation time must be >= 0 s: {t_s!r}")
+    _check_time(t_s)
     ts = round((epoch_s - SIGNING_EPOCH_S) * 100_000) + round(t_s * 100_000)
     if not 0 <= ts < 1 << 48:
         raise ValueError(f"signing timestamp out of range for epoch_s={epoch_s!r}, t_s={t_s!r}")
@@ -237,8 +241,7 @@ def tlog_usec(t_s: float, epoch_s: float = DEFAULT_EPOCH_S) -> int:
     int
         ``round(1e6 epoch_s) + round(1e6 t_s)``, microseconds.
     """
-    if not t_s >= 0.0:
-        raise ValueError(f"simulation time must be >= 0 s: {t_s!r}")
+    _check_time(t_s)
     return round(epoch_s * 1_000_000) + round(t_s * 1_000_000)
 
 
@@ -336,8 +339,7 @@ class MavlinkFleet:
 
     def _pack(self, mav: Any, msg: Any, t_s: float) -> bytes:
         if self._key is not None:
-            if not t_s >= 0.0:
-                raise ValueError(f"simulation time must be >= 0 s: {t_s!r}")
+            _check_time(t_s)
             ts = self._sign_base + round(t_s * 100_000)
             if ts > mav.signing.timestamp:
                 mav.signing.timestamp = ts
@@ -781,8 +783,7 @@ class TlogWriter:
 
     def write(self, t_s: float, frame: bytes) -> None:
         """Append one frame sent at simulation time ``t_s`` (s, non-decreasing)."""
-        if not t_s >= 0.0:
-            raise ValueError(f"simulation time must be >= 0 s: {t_s!r}")
+        _check_time(t_s)
         usec = self._epoch_us + round(t_s * 1_000_000)
         if usec < self._last_us:
             raise ValueError(f"tlog time went backwards: t_s={t_s!r}")
