@@ -4,12 +4,18 @@ Per step ``[t, t + dt)`` (the engine owns ``t``; nothing else keeps time):
 
 1. the link policy switches axes on and off (a drone's link is on while any of
    its axes is on);
-2. at every sample tick (every ``1/sample_rate`` s on one fleet-wide grid) each
-   drone whose link is on sends one telemetry sample (all its axes); a link that
-   switches on waits at most one sample period for its first tick, which the
-   design's reaction time allows for. The ground station, which only knows the last received
-   sample, plans each on-axis's min-max time-optimal control from it
-   (first-arc sign, switch time, arrival time) and sends the command;
+2. at every sample tick (every ``1/sample_rate`` s on one fleet-wide grid) the
+   drones whose link is on ask for a sample; on an unconstrained channel each of
+   them gets one, on a shared channel (:mod:`fleet_sim.channel`) the scheduler
+   (:mod:`fleet_sim.scheduler`) grants the samples that fit in the tick's
+   airtime. A link that switches on waits at most one sample period for its
+   first tick, which the design's reaction time allows for. A granted drone sends
+   one telemetry frame (all its axes); the ground station, which only knows the
+   last received sample, plans each on-axis's min-max time-optimal control from it
+   (first-arc sign, switch time, arrival time) and sends the command. A drone
+   without a fresh sample (no slot, or a lost frame) keeps its last plan: the
+   ground station still sends that plan's switch and arrival commands, and the
+   axis stays on (``u = 0`` once the plan has arrived) until a sample comes;
 3. the wind gives the disturbance ``d`` of each axis (bounded by ``dmax``);
 4. the dynamics advance exactly, splitting the step where the plan switches the
    control or where the worst-case adversary switches;
@@ -17,8 +23,10 @@ Per step ``[t, t + dt)`` (the engine owns ``t``; nothing else keeps time):
    the planned arrival instant, and the policy's off-time starts there;
 6. metrics accumulate.
 
-The channel here is unconstrained: every drone that wants feedback gets it at the
-scenario's sample rate. Step 2 is the seam for a shared-channel scheduler.
+A drone misses its deadline when no good sample came by the last tick at which
+one keeps the design's guarantee (its last good sample, or the moment its link
+switched on, plus ``1 + lost_frames`` sample periods); each such episode is one
+deadline miss, with its delay until the next good sample.
 """
 
 from __future__ import annotations
@@ -38,7 +46,9 @@ from policies.periodic import Periodic
 from policies.time_optimal import MinMaxFeedback
 
 from . import mavlink
-from .dynamics import AxisBatch
+from .channel import Channel
+from .dynamics import AxisBatch, psi
+from .scheduler import Requests, make_scheduler
 from .kernels import integrate_tick
 from .errors import InputError
 from .scenario import Scenario
@@ -86,6 +96,8 @@ class RunResult:
     gauge_edges: np.ndarray
     frames: dict[str, int] = field(default_factory=dict)
     frame_bytes: dict[str, int] = field(default_factory=dict)
+    lost: dict[str, int] = field(default_factory=dict)
+    channel: dict = field(default_factory=dict)
 
 
 class Engine:
@@ -119,7 +131,7 @@ class Engine:
         self.drone_of = np.repeat(np.arange(D), S)
         self.slot_of = np.tile(np.arange(S), D)
         seeds = np.random.SeedSequence(self.seed).spawn(3)
-        self.rng_wind, self.rng_init, _ = (np.random.default_rng(s) for s in seeds)
+        self.rng_wind, self.rng_init, self.rng_channel = (np.random.default_rng(s) for s in seeds)
 
         def per_axis(values):
             return np.asarray(values)[self.slot_of]
@@ -138,8 +150,9 @@ class Engine:
         self.period_steps = int(round(1.0 / (scenario.channel.sample_rate * self.dt)))
         self.Ts = self.period_steps * self.dt
         # Telemetry up and the command down take 2 latency <= one sample period (the
-        # scenario checks it): a command then acts at the next sample tick.
-        self.delay_ticks = 1 if scenario.channel.latency > 0 else 0
+        # scenario checks it), with their airtime on a shared channel: a command then
+        # acts at the next sample tick.
+        self.delay_ticks = 1 if scenario.channel.latency > 0 or scenario.channel.constrained else 0
         self.component = [s.component for s in specs]
         self._ned_slots = self._frame_slots()
         self.tlog = tlog
@@ -153,6 +166,8 @@ class Engine:
             "COMMAND_ACK": mavlink.COMMAND_ACK_LEN + sig,
             "HEARTBEAT": mavlink.HEARTBEAT_LEN + sig,
         }
+        # heartbeats at 1 Hz, system i (0: ground station, d + 1: drone d) at i / (D + 1) s past the second
+        self.hb_phase = np.arange(D + 1) / (D + 1)
         self.record_drones = min(record_drones, D)
         self.rec_rows = np.flatnonzero(self.drone_of < self.record_drones)
         self.rec_slot = np.full(self.N, -1, dtype=np.int64)
@@ -245,13 +260,6 @@ class Engine:
                 sign[sel], t_sw[sel], t_go[sel] = p.sign, p.t_switch, p.t_go
         return sign, t_sw, t_go
 
-    def _control_sign(self, t: float | np.ndarray, rows=None) -> np.ndarray:
-        """Planned control sign at time(s) ``t`` for all axes (or ``rows``)."""
-        sg = self.plan_sign if rows is None else self.plan_sign[rows]
-        ts = self.plan_ts if rows is None else self.plan_ts[rows]
-        te = self.plan_te if rows is None else self.plan_te[rows]
-        return np.where(t < ts, sg, -sg) * (t < te)
-
     # ------------------------------------------------------------------- run
     def run(self, progress=None) -> RunResult:
         """Simulate the whole scenario; ``progress(k, steps)`` is called now and then.
@@ -277,6 +285,8 @@ class Engine:
         self.plan_sign = np.zeros(N)
         self.plan_ts = np.zeros(N)
         self.plan_te = np.zeros(N)
+        self.gs_xi = np.zeros((N, 2))  # the ground station's last fresh sample (eigen-coordinates)
+        self.gs_t = np.full(N, -np.inf)  # and its time (s)
         on = np.ones(N, dtype=bool)  # every axis starts with its link on
         phase_start = np.zeros(N)
         off_until = np.full(N, np.inf)
@@ -290,9 +300,22 @@ class Engine:
         acc.record(0.0, x0[self.rec_rows])
         link_on = np.zeros(D, dtype=bool)
         link_start = np.zeros(D)
+        last_ok = np.full(D, -np.inf)  # time of each drone's last good sample
+        miss_from = np.full(D, np.nan)  # deadline of the running deadline miss, if any
         off_time = self.policy.off_time()
         wake_together = sc.policy.wake_together
         frames = _FrameLog(self) if self.mav is not None else None
+        ticks = -(-steps // m)
+        L = self.frame_len
+        chan = Channel(sc.channel, D, self.Ts, L["SET_POSITION_TARGET_LOCAL_NED"], ticks)
+        self.chan = chan
+        scheduler = None
+        if chan.constrained:
+            per_sample = mavlink.TELEMETRY_MAX_LEN + (mavlink.SIGNATURE_LEN if self.signed else 0)
+            slots = chan.fit(np.arange(D), np.full(D, float(per_sample)))
+            scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts)
+        slack = (1 + sc.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
+        loss = sc.channel.loss
 
         def close(rows, t_end, phase):
             if rows.size:
@@ -308,6 +331,7 @@ class Engine:
                 ids = np.flatnonzero(started)
                 link_start[ids] = first[ids]
                 acc.link_ons[ids] += 1
+                link_frames(ids)
                 if frames is not None:
                     frames.link_on(ids, first[ids])
             stopped = link_on & ~want
@@ -317,9 +341,23 @@ class Engine:
                 for d_, a, b in zip(ids.tolist(), link_start[ids].tolist(), last[ids].tolist()):
                     acc.link_intervals.append((d_, a, b))
                 acc.link_offs[ids] += 1
+                link_frames(ids)
                 if frames is not None:
                     frames.link_off(ids, last[ids])
             return want
+
+        def link_frames(ids):
+            """COMMAND_LONG down and COMMAND_ACK up for each switched link (airtime in the next tick)."""
+            chan.reserve(up=(ids, L["COMMAND_ACK"]), down=(ids, L["COMMAND_LONG"]), next_tick=True)
+
+        def extra_commands(rows, times, plan):
+            """A command frame per plan switch or arrival between two samples (next tick's airtime)."""
+            if rows.size:
+                drones_ = self.drone_of[rows]
+                acc.commands += np.bincount(drones_, minlength=D)
+                chan.reserve(down=(drones_, L["SET_POSITION_TARGET_LOCAL_NED"]), next_tick=True)
+                if frames is not None:
+                    frames.commands(rows, times, plan)
 
         def install(rows, sg, ts_, te_, final):
             """Plans take effect; an on-phase whose plan reaches the origin before the
@@ -334,24 +372,27 @@ class Engine:
                 phase_start[ends] = te
                 off_until[ends] = te + off_time[ends]
 
+        def wake(rows, at):
+            close(rows, at, "off")
+            on[rows] = True
+            phase_start[rows] = at
+            off_until[rows] = np.inf
+            self.trigger[rows] = np.inf
+
         pending = None
-        for k0 in range(0, steps, m):
+        for tick, k0 in enumerate(range(0, steps, m)):
             t0 = k0 * dt
             n_steps = min(m, steps - k0)
+            t1 = t0 + n_steps * dt
             # -- 1. link policy: wake-ups (timer, onboard trigger, policy window)
             wake_at = np.minimum(off_until, self.trigger)
-            wake = ~on & ((wake_at <= t0 + 1e-12) | self.policy.turn_on(t0, self.gauge))
+            waking = ~on & ((wake_at <= t0 + 1e-12) | self.policy.turn_on(t0, self.gauge))
             if wake_together:  # a drone whose link starts brings all its axes along
-                starting = wake.reshape(D, S).any(axis=1) & ~link_on
-                wake |= ~on & np.repeat(starting, S)
-            if wake.any():
-                rows = np.flatnonzero(wake)
-                at = np.clip(wake_at[rows], phase_start[rows], t0)
-                close(rows, at, "off")
-                on[rows] = True
-                phase_start[rows] = at
-                off_until[rows] = np.inf
-                self.trigger[rows] = np.inf
+                starting = waking.reshape(D, S).any(axis=1) & ~link_on
+                waking |= ~on & np.repeat(starting, S)
+            if waking.any():
+                rows = np.flatnonzero(waking)
+                wake(rows, np.clip(wake_at[rows], phase_start[rows], t0))
             force = on & self.policy.turn_off(t0)
             if force.any():
                 rows = np.flatnonzero(force)
@@ -362,24 +403,89 @@ class Engine:
                 np.minimum(self.plan_te, t0, out=self.plan_te, where=force)
             link_on = update_links(link_on, t0)
             # -- 2. commands computed one tick ago take effect now (with a latency)
+            if self.delay_ticks:  # the plan that ran over the last period, for the estimate of d
+                prev_plan = (self.plan_sign.copy(), self.plan_ts.copy(), self.plan_te.copy())
             if pending is not None:
                 rows, sg, ts_, te_, fin = pending
                 live = on[rows]  # axes switched off meanwhile keep u = 0
                 install(rows[live], sg[live], ts_[live], te_[live], fin[live])
                 pending = None
-            # -- 3. samples and plans (unconstrained channel: every drone that wants one)
-            ids = np.flatnonzero(link_on)
-            if ids.size:
-                acc.samples[ids] += 1
+            # -- 3. the channel grants samples; the ground station plans from the fresh ones
+            hb = _heartbeats_in(t0, t1, self.hb_phase)
+            acc.heartbeats += hb
+            if hb.any():
+                chan.reserve(up=(np.repeat(np.arange(D), hb[1:]), L["HEARTBEAT"]))
+                for _ in range(int(hb[0])):
+                    chan.reserve(down=(None, L["HEARTBEAT"]))
+            chan.open_tick()
+            deadline = np.where(link_on, np.maximum(link_start, last_ok) + slack, np.inf)
+            ended = ~np.isnan(miss_from) & ~link_on  # the link went off during a miss
+            if ended.any():
+                acc.end_misses(np.flatnonzero(ended), t0, miss_from)
+            if scheduler is None:
+                tel_len = None
+                granted = np.flatnonzero(link_on)
+            else:
+                x_all = self.batch.to_state(self.xi)
+                tel_len = np.zeros(D)
+                tel_len[:] = mavlink.telemetry_lengths(*self._frame_fields(x_all, D), signed=self.signed)
+                due = _due(link_start, last_ok, self.Ts)
+                off_end = np.where(on, np.inf, off_until).reshape(D, S).min(axis=1)
+                req = Requests(t0, tick, link_on, deadline, np.where(link_on, due, np.inf),
+                               np.where(link_on, np.inf, off_end))
+                granted = scheduler.grant(req, lambda order: chan.fit(order, tel_len))
+                early = granted[~link_on[granted]]
+                if early.size:  # early wake-up: every axis of these drones switches on now
+                    rows = (early[:, None] * S + np.arange(S)).ravel()
+                    rows = rows[~on[rows]]
+                    wake(rows, np.full(rows.size, t0))
+                    acc.early_wakes[early] += 1
+                    link_on = update_links(link_on, t0)
+                    deadline[early] = t0 + slack
+                due = _due(link_start[granted], last_ok[granted], self.Ts)  # early ones: due now
+                chan.add_delays(t0 - due + chan.uplink_offsets(granted, tel_len))
+            if loss > 0 and granted.size:
+                tel_ok = self.rng_channel.random(granted.size) >= loss
+                cmd_ok = self.rng_channel.random(granted.size) >= loss
+            else:
+                tel_ok = cmd_ok = np.ones(granted.size, dtype=bool)
+            ok_mask = np.zeros(D, dtype=bool)
+            ok_mask[granted[tel_ok & cmd_ok]] = True
+            if granted.size:
+                acc.samples[granted] += 1
+                acc.lost_telemetry[granted[~tel_ok]] += 1
+                acc.lost_commands[granted[tel_ok & ~cmd_ok]] += 1
+                acc.lost_bytes += int(np.count_nonzero(tel_ok & ~cmd_ok)) * L["SET_POSITION_TARGET_LOCAL_NED"]
+                ids = granted[tel_ok]  # the ground station has their fresh state
                 rows = (ids[:, None] * S + np.arange(S)).ravel()
                 x_rows = self.batch.to_state(self.xi[rows], rows)
-                acc.telemetry_bytes[ids] += mavlink.telemetry_lengths(*self._frame_fields(x_rows, ids.size),
-                                                                      signed=self.signed)
-                plan_rows = rows[on[rows]]
+                pos, vel = self._frame_fields(x_rows, ids.size)
+                lens = mavlink.telemetry_lengths(pos, vel, signed=self.signed)
+                acc.telemetry_bytes[ids] += lens
+                if tel_len is None:  # unconstrained: the lengths of the frames sent
+                    tel_len = np.zeros(D)
+                    tel_len[ids] = lens
+                    lost = granted[~tel_ok]
+                    if lost.size:
+                        rows_l = (lost[:, None] * S + np.arange(S)).ravel()
+                        x_l = self.batch.to_state(self.xi[rows_l], rows_l)
+                        tel_len[lost] = mavlink.telemetry_lengths(*self._frame_fields(x_l, lost.size),
+                                                                  signed=self.signed)
+                acc.answers[ids] += 1
+                delivered = np.repeat(cmd_ok[tel_ok], S)
+                keep = on[rows] & delivered
+                plan_rows = rows[keep]
                 t_apply = t0 + self.delay_ticks * self.Ts
-                x_plan = x_rows[on[rows]]
-                if self.delay_ticks:
-                    x_plan = self._predict(self.xi[plan_rows], plan_rows, t0, t_apply)
+                x_plan = x_rows[keep]
+                if self.delay_ticks:  # plan from the state predicted for when the command acts
+                    xi_now = self.xi[plan_rows]
+                    d_hat = self._estimate_d(plan_rows, xi_now, t0, prev_plan)
+                    now_plan = (self.plan_sign[plan_rows], self.plan_ts[plan_rows], self.plan_te[plan_rows])
+                    x_plan = self.batch.to_state(
+                        self._predict(xi_now, plan_rows, t0, t_apply, now_plan, d_hat), plan_rows)
+                fresh = rows[on[rows]]
+                self.gs_xi[fresh] = self.xi[fresh]
+                self.gs_t[fresh] = t0
                 started = time.perf_counter()
                 left = self.plan_te[plan_rows] - t_apply  # warm start from the running plan
                 sg, tsw, tgo = self._plan(plan_rows, x_plan, np.where(left > 0, left, np.nan))
@@ -387,36 +493,61 @@ class Engine:
                 far = ~np.isfinite(tgo) & (sg != 0)
                 if far.any():  # in X_0 but past the plan horizon: the first arc until the next sample
                     tsw[far] = tgo[far] = 1.000001 * self.Ts
-                lost = ~np.isfinite(tgo)
-                if lost.any():  # outside X_0: nothing brings it back (Lemma 12); u = 0
-                    acc.outside_X0.update(plan_rows[lost].tolist())
-                    sg[lost], tsw[lost], tgo[lost] = 0.0, 0.0, 0.0
+                gone = ~np.isfinite(tgo)
+                if gone.any():  # outside X_0: nothing brings it back (Lemma 12); u = 0
+                    acc.outside_X0.update(plan_rows[gone].tolist())
+                    sg[gone], tsw[gone], tgo[gone] = 0.0, 0.0, 0.0
                 self.entered[plan_rows] |= tgo <= self.t_max_used[plan_rows] * (1 + 1e-12)
                 final = tgo <= self.Ts * (1 + 1e-9)  # the plan arrives before the next command
                 # extra commands: a switch or an arrival (u -> 0) between two samples
                 switch = (tsw > 0) & (tsw < tgo) & (tsw < self.Ts)
                 arrive = final & (tgo > 0)
-                acc.commands += np.bincount(self.drone_of[plan_rows[switch | arrive]], minlength=D)
-                acc.commands += np.bincount(self.drone_of[plan_rows[switch & arrive]], minlength=D)
+                plan = (plan_rows, sg, t_apply + tsw, t_apply + tgo)
                 if frames is not None:
-                    plan = (plan_rows, sg, t_apply + tsw, t_apply + tgo)
-                    frames.sample(ids, x_rows, t0, plan)
-                    frames.commands(plan_rows[switch], t_apply + tsw[switch], plan)
-                    frames.commands(plan_rows[arrive], t_apply + tgo[arrive], plan)
+                    frames.sample(ids, pos, vel, t0, plan, cmd_ok[tel_ok], granted[~tel_ok],
+                                  chan.uplink_offsets(granted, tel_len)[tel_ok])
+                extra_commands(plan_rows[switch], t_apply + tsw[switch], plan)
+                extra_commands(plan_rows[arrive], t_apply + tgo[arrive], plan)
                 if self.delay_ticks:
                     pending = (plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
                 else:
                     install(plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
+            if tel_len is None:
+                tel_len = np.zeros(D)
+            acc.lost_bytes += int(tel_len[granted[~tel_ok]].sum())
+            chan.close_tick(granted, tel_len, tel_ok)
+            # drones without a fresh plan keep the last one: its switch and arrival commands
+            stale = np.flatnonzero(np.repeat(link_on & ~ok_mask, S) & on)
+            if stale.size:
+                lo, hi = t0 + self.delay_ticks * self.Ts, t0 + (self.delay_ticks + 1) * self.Ts
+                ts_, te_ = self.plan_ts[stale], self.plan_te[stale]
+                plan = (stale, self.plan_sign[stale], ts_, te_)
+                sw = (ts_ >= lo) & (ts_ < hi) & (ts_ < te_)
+                ar = (te_ >= lo) & (te_ < hi) & (self.plan_sign[stale] != 0)
+                extra_commands(stale[sw], ts_[sw], plan)
+                extra_commands(stale[ar], te_[ar], plan)
+            # deadlines: a good sample ends a miss; none by the last tick starts one
+            if ok_mask.any():
+                done = ok_mask & ~np.isnan(miss_from)
+                if done.any():
+                    acc.end_misses(np.flatnonzero(done), t0, miss_from)
+                last_ok[ok_mask] = t0
+            late = link_on & ~ok_mask & (deadline <= t0 + 1e-9 * self.Ts) & np.isnan(miss_from)
+            if late.any():
+                miss_from[late] = deadline[late]
+                acc.misses[late] += 1
             link_on = update_links(link_on, t0)
             # -- 4. integrate the steps up to the next sample
             self._integrate(k0, n_steps, on)
-            acc.heartbeats += _heartbeats_in(t0, t0 + n_steps * dt)
             if frames is not None:
-                frames.heartbeats(t0, t0 + n_steps * dt)
+                frames.heartbeats(t0, t1)
                 frames.flush(until=t0 - self.Ts)
             if progress is not None:
                 progress(k0 + n_steps, steps)
         t_end = steps * dt
+        open_miss = np.flatnonzero(~np.isnan(miss_from))
+        if open_miss.size:
+            acc.end_misses(open_miss, t_end, miss_from)
         close(np.flatnonzero(on), t_end, "on")
         close(np.flatnonzero(~on), t_end, "off")
         for d_ in np.flatnonzero(link_on).tolist():
@@ -448,23 +579,36 @@ class Engine:
         self.timing["dynamics"] += time.perf_counter() - started
 
     # ------------------------------------------------------------- details
-    def _piece_sign(self, t_mid: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        out = np.empty_like(t_mid)
-        for p in range(t_mid.shape[1]):
-            out[:, p] = self._control_sign(t_mid[:, p], rows)
-        return out
-
-    def _predict(self, xi_rows, rows, t0, t1):
-        """Ground-station prediction of the state at ``t1`` from the sample at ``t0``
-        along the running plan, assuming the worst case ``v = ±v_max``."""
+    def _predict(self, xi_rows, rows, t0, t1, plan, d):
+        """Eigen-state at ``t1`` of the axes ``rows`` from ``xi_rows`` at ``t0`` (s) under
+        ``plan`` = (sign, t_switch, t_end) (absolute s, arrays over ``rows``) and a
+        constant disturbance ``d`` (input units, over ``rows``)."""
+        sign, t_sw, t_end = plan
         span = t1 - t0
-        ts = np.clip(self.plan_ts[rows] - t0, 0, span)
-        te = np.clip(self.plan_te[rows] - t0, 0, span)
+        ts = np.clip(t_sw - t0, 0, span)
+        te = np.clip(t_end - t0, 0, span)
         breaks = np.sort(np.stack([ts, te], 1), 1)
         edges = np.concatenate([np.zeros((rows.size, 1)), breaks, np.full((rows.size, 1), span)], 1)
         mid = t0 + 0.5 * (edges[:, :-1] + edges[:, 1:])
-        v = (self.umax - self.dmax)[rows, None] * self._piece_sign(mid, rows)
-        return self.batch.to_state(self.batch.advance(xi_rows, rows, breaks, v, span), rows)
+        u = np.where(mid < t_sw[:, None], sign[:, None], -sign[:, None]) * (mid < t_end[:, None])
+        return self.batch.advance(xi_rows, rows, breaks, self.umax[rows, None] * u + d[:, None], span)
+
+    def _estimate_d(self, rows, xi_now, t0, prev_plan):
+        """Ground-station disturbance estimate of the axes ``rows`` sampled at ``t0``:
+        the constant ``d`` (clipped to ``dmax``) that best explains, by least squares,
+        how the state moved since a sample one period before under the plan then
+        running; 0 without such a sample. Any ``|d| <= dmax`` keeps the prediction
+        error within the design's ``2 A_D(horizon)`` margin."""
+        d = np.zeros(rows.size)
+        prev = np.flatnonzero(np.abs(self.gs_t[rows] - (t0 - self.Ts)) < 1e-9 * self.Ts)
+        if prev.size:
+            r = rows[prev]
+            plan = tuple(a[r] for a in prev_plan)
+            nominal = self._predict(self.gs_xi[r], r, t0 - self.Ts, t0, plan, np.zeros(r.size))
+            psi_ = psi(self.batch.lam[r], self.Ts)  # response of the eigen-state to a unit constant d
+            est = np.sum(psi_ * (xi_now[prev] - nominal), 1) / np.sum(psi_ * psi_, 1)
+            d[prev] = np.clip(est, -self.dmax[r], self.dmax[r])
+        return d
 
     def _frame_fields(self, x_rows: np.ndarray, drones: int):
         """LOCAL_POSITION_NED position/velocity (k, 3) of the sampled drones."""
@@ -483,15 +627,17 @@ class Engine:
         link_time = np.zeros(D)
         for dr, a, b in acc.link_intervals:
             link_time[dr] += b - a
-        n_cmd = acc.samples + acc.commands
+        tel = acc.samples - acc.lost_telemetry  # telemetry frames delivered
+        n_cmd = acc.answers - acc.lost_commands + acc.commands  # command frames delivered
         links = acc.link_ons + acc.link_offs  # one COMMAND_LONG and one COMMAND_ACK each
-        hb = acc.heartbeats
+        hb = acc.heartbeats[1:]  # the drones'; acc.heartbeats[0] is the ground station's
+        n_hb = int(acc.heartbeats.sum())
         frames = {
-            "LOCAL_POSITION_NED": int(acc.samples.sum()),
+            "LOCAL_POSITION_NED": int(tel.sum()),
             "SET_POSITION_TARGET_LOCAL_NED": int(n_cmd.sum()),
             "COMMAND_LONG": int(links.sum()),
             "COMMAND_ACK": int(links.sum()),
-            "HEARTBEAT": int(hb * (D + 1)),
+            "HEARTBEAT": n_hb,
         }
         L = self.frame_len
         frame_bytes = {
@@ -499,13 +645,34 @@ class Engine:
             "SET_POSITION_TARGET_LOCAL_NED": int(n_cmd.sum()) * L["SET_POSITION_TARGET_LOCAL_NED"],
             "COMMAND_LONG": int(links.sum()) * L["COMMAND_LONG"],
             "COMMAND_ACK": int(links.sum()) * L["COMMAND_ACK"],
-            "HEARTBEAT": int(hb * (D + 1)) * L["HEARTBEAT"],
+            "HEARTBEAT": n_hb * L["HEARTBEAT"],
         }
         per_drone_bytes = (acc.telemetry_bytes + n_cmd * L["SET_POSITION_TARGET_LOCAL_NED"]
                            + links * (L["COMMAND_LONG"] + L["COMMAND_ACK"]) + hb * L["HEARTBEAT"])
+        chan = self.chan
+        tx_time, rx_time = chan.tx_air * chan.byte_time, chan.rx_air * chan.byte_time
+        if chan.constrained:
+            energy = sc.energy.tx_power * tx_time + sc.energy.rx_power * rx_time
+        else:  # no airtime without a bitrate: the transmitter for the whole link-on time
+            energy = link_time * sc.energy.tx_power
         per_drone = {"comm_time": link_time, "samples": acc.samples.copy(),
-                     "messages": acc.samples + n_cmd + 2 * links + hb, "bytes": per_drone_bytes,
-                     "energy": link_time * sc.energy.tx_power}
+                     "messages": tel + n_cmd + 2 * links + hb, "bytes": per_drone_bytes,
+                     "energy": energy, "tx_airtime": tx_time, "rx_airtime": rx_time,
+                     "deadline_misses": acc.misses.copy(), "miss_delay": acc.miss_delay.copy(),
+                     "max_miss_delay": acc.miss_max.copy(), "early_wakes": acc.early_wakes.copy(),
+                     "lost_frames": acc.lost_telemetry + acc.lost_commands}
+        lost = {"LOCAL_POSITION_NED": int(acc.lost_telemetry.sum()),
+                "SET_POSITION_TARGET_LOCAL_NED": int(acc.lost_commands.sum())}
+        channel = {
+            "constrained": chan.constrained, "budget_bytes": chan.budget, "byte_time": chan.byte_time,
+            "air_bytes": chan.air_total, "overhead_bytes": chan.overhead, "utilisation": chan.utilisation,
+            "backlog_ticks": chan.backlog_ticks, "Ts": self.Ts,
+            "delay_hist": chan.delay_hist, "delay_mean": chan.delay_sum / chan.delay_count
+            if chan.delay_count else None, "delay_max": chan.delay_max if chan.delay_count else None,
+            "delay_quantiles": {q: chan.delay_quantile(q) for q in (0.5, 0.95, 0.99)},
+            "miss_delays": np.concatenate(acc.miss_delays) if acc.miss_delays else np.zeros(0),
+            "lost_bytes": acc.lost_bytes,
+        }
         per_axis = {
             "excursions": acc.excursions, "time_outside": acc.time_outside,
             "worst_excess": acc.worst_excess, "max_gauge": acc.max_gauge,
@@ -522,7 +689,7 @@ class Engine:
             totals={"duration": dur, "outside_X0": sorted(acc.outside_X0)},
             trajectories={int(r): rec[:, i] for i, r in enumerate(self.rec_rows)},
             trajectory_time=acc.rec_t[:n_rec].copy(), gauge_hist=acc.hist, gauge_edges=acc.edges,
-            frames=frames, frame_bytes=frame_bytes,
+            frames=frames, frame_bytes=frame_bytes, lost=lost, channel=channel,
         )
 
 
@@ -551,9 +718,25 @@ def _interval_table(chunks, drone_of, slot_of, names) -> pd.DataFrame:
     return df.reset_index(drop=True)
 
 
-def _heartbeats_in(t0: float, t1: float) -> int:
-    """Number of whole seconds in ``[t0, t1)``: 1 Hz heartbeats per system."""
-    return max(0, math.ceil(t1 - 1e-9) - math.ceil(t0 - 1e-9))
+def _heartbeats_in(t0: float, t1: float, phase: np.ndarray) -> np.ndarray:
+    """Heartbeats each system sends in ``[t0, t1)`` (s): 1 Hz at ``phase + k`` s, k >= 0."""
+    return np.ceil(t1 - phase - 1e-9).astype(np.int64) - np.ceil(t0 - phase - 1e-9).astype(np.int64)
+
+
+def _heartbeat_times(t0: float, t1: float, phase: np.ndarray):
+    """(system, time) of every heartbeat in ``[t0, t1)``, in time order."""
+    out = []
+    for k in range(math.ceil(t0 - 1.0 - 1e-9), math.ceil(t1 + 1e-9)):
+        times = k + phase
+        for i in np.flatnonzero((times >= t0 - 1e-9) & (times < t1 - 1e-9) & (times >= 0)).tolist():
+            out.append((i, float(times[i])))
+    return sorted(out, key=lambda it: it[1])
+
+
+def _due(link_start: np.ndarray, last_ok: np.ndarray, Ts: float) -> np.ndarray:
+    """Tick (s) at which each drone's pending sample became due: the first tick of its
+    link-on phase, or one period after its last good sample."""
+    return np.maximum(np.ceil(link_start / Ts - 1e-9) * Ts, last_ok + Ts)
 
 
 class _Accumulators:
@@ -572,7 +755,16 @@ class _Accumulators:
         self.link_ons = np.zeros(D, dtype=np.int64)
         self.link_offs = np.zeros(D, dtype=np.int64)
         self.telemetry_bytes = np.zeros(D, dtype=np.int64)
-        self.heartbeats = 0
+        self.answers = np.zeros(D, dtype=np.int64)  # samples the ground station answered
+        self.lost_telemetry = np.zeros(D, dtype=np.int64)
+        self.lost_commands = np.zeros(D, dtype=np.int64)
+        self.early_wakes = np.zeros(D, dtype=np.int64)
+        self.lost_bytes = 0  # bytes of the lost frames (they took airtime)
+        self.misses = np.zeros(D, dtype=np.int64)
+        self.miss_delay = np.zeros(D)
+        self.miss_max = np.zeros(D)
+        self.miss_delays: list[np.ndarray] = []
+        self.heartbeats = np.zeros(D + 1, dtype=np.int64)  # per system, ground station first
         self.outside_X0: set[int] = set()
         self.intervals: list[tuple[np.ndarray, str, np.ndarray, np.ndarray]] = []  # rows, phase, start, end
         self.link_intervals: list[tuple[int, float, float]] = []
@@ -584,6 +776,14 @@ class _Accumulators:
         capacity = steps // self.rec_every + 3
         self.rec_t = np.zeros(capacity)
         self.rec_x = np.zeros((capacity, n_rec, 2))
+
+    def end_misses(self, drones: np.ndarray, t: float, miss_from: np.ndarray) -> None:
+        """Close the deadline misses of ``drones`` at ``t`` (s); ``miss_from`` holds their deadlines."""
+        delay = t - miss_from[drones]
+        self.miss_delay[drones] += delay
+        np.maximum.at(self.miss_max, drones, delay)
+        self.miss_delays.append(delay)
+        miss_from[drones] = np.nan
 
     def record(self, t: float, x: np.ndarray) -> None:
         self.rec_t[self.rec_count] = t
@@ -632,16 +832,29 @@ class _FrameLog:
         for d, t in zip(ids.tolist(), np.asarray(times).tolist()):
             self._add(t, lambda d=d, t=t: self.mav.link_off(d, t))
 
-    def sample(self, ids, x_rows, t, plan) -> None:
-        """Telemetry from each sampled drone at ``t``; the ground station's command at ``t + latency``."""
+    def sample(self, ids, pos, vel, t, plan, delivered, lost, offsets) -> None:
+        """Telemetry from each sampled drone ``ids`` (fields ``pos``, ``vel``) at ``t`` +
+        its uplink offset; the ground station's command at ``t + latency``, written
+        where ``delivered``. Lost frames advance their sender's sequence number but
+        are not written (the receiver never saw them): ``lost`` drones' telemetry."""
         e = self.e
-        pos, vel = e._frame_fields(x_rows, ids.size)
         lat = e.sc.channel.latency
         t_apply = t + e.delay_ticks * e.Ts
+        zero = np.zeros(3)
+        for d in lost.tolist():
+            self._add(t, lambda d=d: self._drop(self.mav.telemetry(d, t, zero, zero)))
         for i, d in enumerate(ids.tolist()):
             a = self._accel(plan, d, t_apply)
-            self._add(t, lambda d=d, p=pos[i], v=vel[i]: [self.mav.telemetry(d, t, p, v)])
-            self._add(t + lat, lambda d=d, a=a: [self.mav.command(d, t + lat, a)])
+            ti = t + float(offsets[i])
+            self._add(ti, lambda d=d, p=pos[i], v=vel[i], ti=ti: [self.mav.telemetry(d, ti, p, v)])
+            if delivered[i]:
+                self._add(t + lat, lambda d=d, a=a: [self.mav.command(d, t + lat, a)])
+            else:
+                self._add(t + lat, lambda d=d, a=a: self._drop(self.mav.command(d, t + lat, a)))
+
+    @staticmethod
+    def _drop(frame) -> list:
+        return []
 
     def commands(self, axis_rows, times, plan) -> None:
         """A command frame per plan switch or arrival, with the acceleration after it."""
@@ -665,11 +878,9 @@ class _FrameLog:
         return acc
 
     def heartbeats(self, t0: float, t1: float) -> None:
-        for s in range(math.ceil(t0 - 1e-9), math.ceil(t1 - 1e-9)):
-            t = float(s)
-            for d in range(self.e.D):
-                self._add(t, lambda d=d, t=t: [self.mav.heartbeat(d, t)])
-            self._add(t, lambda t=t: [self.mav.heartbeat(None, t)])
+        for system, t in _heartbeat_times(t0, t1, self.e.hb_phase):
+            d = None if system == 0 else system - 1
+            self._add(t, lambda d=d, t=t: [self.mav.heartbeat(d, t)])
 
     def flush(self, until: float = math.inf) -> None:
         """Encode and write, in time order, the frames stamped before ``until`` (s).

@@ -67,6 +67,13 @@ def drones_frame(result, axes: pd.DataFrame | None = None) -> pd.DataFrame:
         "messages": pd_["messages"],
         "bytes": pd_["bytes"],
         "radio_energy_j": pd_["energy"],
+        "tx_airtime_s": pd_["tx_airtime"],
+        "rx_airtime_s": pd_["rx_airtime"],
+        "deadline_misses": pd_["deadline_misses"],
+        "miss_delay_s": pd_["miss_delay"],
+        "max_miss_delay_s": pd_["max_miss_delay"],
+        "early_wakes": pd_["early_wakes"],
+        "lost_frames": pd_["lost_frames"],
     })
     return df.join(per, on="drone")
 
@@ -100,6 +107,16 @@ def summary(result) -> dict:
     comm = float(result.per_drone["comm_time"].sum())
     bitrate = sc.channel.bitrate
     total_bytes = int(sum(result.frame_bytes.values()))
+    pdr, ch = result.per_drone, result.channel
+    constrained = ch["constrained"]
+    bt = ch["byte_time"]
+    airtime_by_type = None
+    if constrained:
+        airtime_by_type = {k: v * bt for k, v in result.frame_bytes.items()}
+        airtime_by_type["lost frames"] = ch["lost_bytes"] * bt
+        airtime_by_type["radio packet overhead"] = ch["overhead_bytes"] * bt
+    util = ch["utilisation"]
+    q = ch["delay_quantiles"]
     return {
         "scenario": sc.name,
         "seed": result.seed,
@@ -109,6 +126,8 @@ def summary(result) -> dict:
         "policy": sc.policy.kind,
         "wind": sc.wind.get("model", "none"),
         "channel": "unconstrained" if bitrate is None else f"{bitrate:g} bit/s",
+        "scheduler": sc.scheduler.kind if constrained else None,
+        "bitrate_bps": bitrate,
         "sample_rate_hz": sc.channel.sample_rate,
         "safety_violations": int(pa["excursions"].sum()),
         "violation_time_s": float(pa["time_outside"].sum()),
@@ -116,16 +135,32 @@ def summary(result) -> dict:
         "max_gauge": float(pa["max_gauge"].max(initial=0.0)),
         "axes_never_in_S_star": int((~pa["entered_S_star"]).sum()),
         "axes_outside_X0": len(result.totals.get("outside_X0", [])),
-        "deadline_misses": 0,
+        "deadline_misses": int(pdr["deadline_misses"].sum()),
+        "drones_with_misses": int((pdr["deadline_misses"] > 0).sum()),
+        "miss_delay_s": float(pdr["miss_delay"].sum()),
+        "max_miss_delay_s": float(pdr["max_miss_delay"].max(initial=0.0)),
+        "early_wakes": int(pdr["early_wakes"].sum()),
         "comm_time_s": comm,
         "link_duty": comm / (dur * sc.fleet.drones),
-        "airtime_s": None if bitrate is None else total_bytes * 8.0 / bitrate,
+        "airtime_s": ch["air_bytes"] * bt if constrained else None,
+        "utilisation_mean": float(util.mean()) if constrained and util.size else None,
+        "utilisation_peak": float(util.max()) if constrained and util.size else None,
+        "backlog_ticks": int(ch["backlog_ticks"]),
+        "queue_delay_s": {"mean": ch["delay_mean"], "p50": q[0.5], "p95": q[0.95], "p99": q[0.99],
+                          "max": ch["delay_max"]},
         "bytes": total_bytes,
         "messages": int(sum(result.frames.values())),
         "messages_by_type": dict(result.frames),
         "bytes_by_type": dict(result.frame_bytes),
+        "airtime_by_type_s": airtime_by_type,
+        "lost_frames": int(sum(result.lost.values())),
+        "lost_by_type": dict(result.lost),
         "offered_load_bps": total_bytes * 8.0 / dur,
-        "energy_j": float(result.per_drone["energy"].sum()),
+        "air_bytes": float(ch["air_bytes"]),
+        "air_load_bps": float(ch["air_bytes"]) * 8.0 / dur,
+        "energy_j": float(pdr["energy"].sum()),
+        "radio_tx_energy_j": float(sc.energy.tx_power * pdr["tx_airtime"].sum()) if constrained else None,
+        "radio_rx_energy_j": float(sc.energy.rx_power * pdr["rx_airtime"].sum()) if constrained else None,
         "control_effort": float(pa["control_effort"].sum()),
         "mean_on_time_s": _mean(on_l),
         "mean_off_time_s": _mean(off_l),

@@ -24,6 +24,7 @@ __all__ = [
     "AxisSpec",
     "FleetSpec",
     "ChannelSpec",
+    "SchedulerSpec",
     "PolicySpec",
     "EnergySpec",
     "Scenario",
@@ -86,18 +87,35 @@ class FleetSpec:
 
 @dataclass(frozen=True)
 class ChannelSpec:
-    """Feedback channel.
+    """Feedback channel: one shared half-duplex radio medium.
 
     Attributes
     ----------
     sample_rate : float
-        Feedback samples per second while a drone's link is on (Hz).
+        Feedback samples per second while a drone's link is on (Hz); the sample
+        ticks are one fleet-wide grid of period ``Ts = 1 / sample_rate``.
     latency : float
         One-way latency of a frame (s), at most half a sample period: telemetry
         up and the command down fit in one period, and a command acts at the
         next sample tick (the design's margins count a full period for it).
     bitrate : float or None
-        Air bitrate (bit/s); ``None`` for an unconstrained channel.
+        Air bitrate (bit/s); ``None`` for an unconstrained channel (every drone
+        that wants a sample gets one at every tick). With a bitrate, the frames of
+        one tick must fit in ``(Ts - 2 latency) * bitrate`` bits of airtime, and a
+        command always acts at the next tick.
+    packet_overhead : int
+        Airtime bytes added to every radio packet (preamble, sync word, packet
+        header and CRC). 12 is an assumed value for a SiK-class FSK radio; set it
+        from your radio.
+    max_packet : int
+        Most frame bytes one radio packet carries (SiK: 250).
+    packing : bool
+        A transmitter packs the frames it sends in one tick into as few radio
+        packets as ``max_packet`` allows (SiK's MAVLink framing); ``False``: one
+        packet per frame.
+    loss : float
+        Probability that a telemetry frame or a command frame answering it is
+        lost (independent draws from the scenario seed).
     signing : bool
         Sign every MAVLink 2 frame (13 bytes more each).
     """
@@ -106,6 +124,37 @@ class ChannelSpec:
     latency: float
     bitrate: float | None = None
     signing: bool = False
+    packet_overhead: int = 12
+    max_packet: int = 250
+    packing: bool = True
+    loss: float = 0.0
+
+    @property
+    def constrained(self) -> bool:
+        return self.bitrate is not None
+
+
+@dataclass(frozen=True)
+class SchedulerSpec:
+    """Feedback-slot scheduler of a constrained channel.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`SCHEDULERS`.
+    early_wake : bool
+        ``edf``: when capacity is free and the demand forecast over the next
+        ``lookahead`` seconds exceeds the channel, drones whose off-phase has not
+        expired yet are switched on early (safe: they are inside ``S*``).
+    lookahead : float or None
+        ``edf``: forecast horizon (s); ``None``: one sample period. Only drones
+        whose off-phase ends within it are woken early, so a free tick is spent
+        on a burst that is about to come, not on cutting off-phases short.
+    """
+
+    kind: str = "edf"
+    early_wake: bool = True
+    lookahead: float | None = None
 
 
 @dataclass(frozen=True)
@@ -145,12 +194,16 @@ class EnergySpec:
     """Radio power draw (W) used for the energy figures.
 
     ``tx_power``: an RFD900-class 1 W telemetry radio draws about 800 mA at 5 V
-    when transmitting (4.0 W, REFERENCES.md). On an unconstrained channel the
-    drone's radio is charged ``tx_power`` for the whole link-on time (an upper
-    bound: airtime is not modelled without a bitrate).
+    when transmitting (4.0 W). ``rx_power``: receiving, assumed 0.35 W (about
+    70 mA at 5 V; take it from your radio's datasheet). With a bitrate a drone's
+    radio energy is ``tx_power`` x the airtime of the frames it sends plus
+    ``rx_power`` x the airtime of the frames sent to it. On an unconstrained
+    channel there is no airtime, and the drone is charged ``tx_power`` for its
+    whole link-on time (an upper bound).
     """
 
     tx_power: float = 4.0
+    rx_power: float = 0.35
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,7 +218,7 @@ class Scenario:
     fleet: FleetSpec
     wind: Mapping[str, Any]
     channel: ChannelSpec
-    scheduler: str
+    scheduler: SchedulerSpec
     policy: PolicySpec
     energy: EnergySpec
     file: str | None = None
@@ -226,7 +279,7 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     sampling = Sampling(
         period=period,
         # a command acts at the sample tick after the one it answers (see the engine)
-        latency=0.5 * period if channel.latency > 0 else 0.0,
+        latency=0.5 * period if channel.latency > 0 or channel.constrained else 0.0,
         arrival_tolerance=policy.arrival_tolerance,
         lost_frames=policy.lost_frames,
     )
@@ -236,14 +289,13 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     axes = {n: _axis(axes_table.sub(n), n, sampling) for n in axes_table.names()}
     fleet = _fleet(top.sub("fleet"), axes)
     wind = _wind(top.sub("wind", {}), dt, file)
-    scheduler_table = top.sub("scheduler", {})
-    scheduler = scheduler_table.choice("kind", SCHEDULERS, "edf")
-    scheduler_table.finish()
-    if "scheduler" in data:  # it would have no effect: refuse rather than ignore it
-        raise top.error("scheduler", "a slot scheduler needs a constrained channel (bitrate), which is not "
-                                     "available in this version; remove [scheduler]")
+    scheduler = _scheduler(top.sub("scheduler", {}))
+    if "scheduler" in data and not channel.constrained:  # it would have no effect: refuse, never ignore
+        raise top.error("scheduler", "a slot scheduler shares a constrained channel: set channel.bitrate "
+                                     "(bit/s) or remove [scheduler]")
     energy_table = top.sub("energy", {})
-    energy = EnergySpec(tx_power=energy_table.number("tx_power", EnergySpec.tx_power, unit="W", minimum=0))
+    energy = EnergySpec(tx_power=energy_table.number("tx_power", EnergySpec.tx_power, unit="W", minimum=0),
+                        rx_power=energy_table.number("rx_power", EnergySpec.rx_power, unit="W", minimum=0))
     energy_table.finish()
     top.finish()
     if policy.kind == "periodic" and (policy.on_time is None or policy.off_time is None):
@@ -268,15 +320,35 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
                                  f"1/{sample_rate:g} s (a command acts at the next sample tick); "
                                  "lower the sample rate or the latency")
     bitrate = t.number("bitrate", None, unit="bit/s", positive=True) if "bitrate" in t else None
-    if bitrate is not None:
-        raise t.error(
-            "bitrate",
-            "a constrained shared channel (bitrate, scheduler) is not available in this version; "
-            "omit bitrate for an unconstrained channel",
-        )
+    if bitrate is not None and 2 * latency >= (1.0 / sample_rate) * (1 - 1e-9):
+        raise t.error("latency", f"with a bitrate the round trip 2 x {latency:g} s must leave airtime in the "
+                                 f"sample period 1/{sample_rate:g} s; lower the latency")
     signing = t.boolean("signing", False)
+    loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
+    if loss >= 1.0:
+        raise t.error("loss", "must be < 1 (every frame lost leaves no feedback)")
+    radio = {}
+    for key in ("packet_overhead", "max_packet", "packing"):
+        if key in t and bitrate is None:  # no airtime without a bitrate: refuse, never ignore
+            raise t.error(key, "only matters for airtime on a constrained channel: set channel.bitrate "
+                               "or remove it")
+    radio["packet_overhead"] = t.integer("packet_overhead", ChannelSpec.packet_overhead, minimum=0)
+    radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
+    radio["packing"] = t.boolean("packing", ChannelSpec.packing)
     t.finish()
-    return ChannelSpec(sample_rate, latency, bitrate, signing)
+    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, **radio)
+
+
+def _scheduler(t: Table) -> SchedulerSpec:
+    kind = t.choice("kind", SCHEDULERS, "edf")
+    if kind == "edf":
+        early = t.boolean("early_wake", True)
+        lookahead = t.number("lookahead", None, unit="s", positive=True) if "lookahead" in t else None
+        spec = SchedulerSpec(kind, early, lookahead)
+    else:
+        spec = SchedulerSpec(kind, early_wake=False)
+    t.finish(f"for scheduler '{kind}'")
+    return spec
 
 
 def _policy(t: Table) -> PolicySpec:

@@ -1,0 +1,207 @@
+"""The shared half-duplex radio: airtime per sample tick, packets, backlog, delays.
+
+Model
+-----
+Time is the engine's grid of sample ticks ``[t, t + Ts)``. In a tick the drones'
+radios send their frames (telemetry, COMMAND_ACK, HEARTBEAT), then the ground
+station's radio sends its frames (the commands answering the samples, COMMAND_LONG,
+its HEARTBEAT); one medium carries both directions, one transmitter at a time. A
+tick holds ``budget = (Ts - 2 latency) * bitrate / 8`` bytes of airtime (the round
+trip's two latencies leave the rest), so every command answering a sample is on
+the drone before the next tick, where it acts.
+
+A transmitter sends the frames it has in one tick in radio packets: with
+``packing`` as few packets as ``max_packet`` bytes each allow (``ceil(bytes /
+max_packet)``), otherwise one per frame; every packet adds ``packet_overhead``
+bytes of airtime. Airtime (s) = air bytes x 8 / bitrate.
+
+Frames that do not answer a sample (heartbeats, link switching, a plan's switch
+and arrival commands) are *reserved*: they go out first in their tick. The
+scheduler then grants samples into what is left (:meth:`Channel.fit`, which
+charges each sample as its own uplink packet and the commands packed together:
+never less than the exact airtime, so a granted sample always fits). Reserved
+frames beyond the budget stay queued and take the start of the next ticks (the
+backlog); no sample is granted while it lasts.
+
+Without a bitrate the channel is unconstrained: every request fits and no
+airtime is counted, but the air bytes (frames plus packet overhead) still are.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["Channel", "QUEUE_DELAY_BINS"]
+
+QUEUE_DELAY_BINS = 400
+"""Queueing-delay histogram: bins of ``Ts / 20`` up to ``20 Ts``, the last one open."""
+
+
+class Channel:
+    """Airtime accounting of one run.
+
+    Parameters
+    ----------
+    spec : ChannelSpec
+    drones : int
+    Ts : float
+        Sample period, s.
+    command_len : int
+        Bytes of one command frame (SET_POSITION_TARGET_LOCAL_NED, signature included).
+    ticks : int
+        Number of ticks of the run (sizes the utilisation record).
+    """
+
+    def __init__(self, spec, drones: int, Ts: float, command_len: int, ticks: int):
+        self.spec = spec
+        self.D = drones
+        self.Ts = Ts
+        self.cmd = command_len
+        self.oh = spec.packet_overhead
+        self.maxp = spec.max_packet
+        self.constrained = spec.bitrate is not None
+        self.budget = (Ts - 2 * spec.latency) * spec.bitrate / 8.0 if self.constrained else math.inf
+        self.byte_time = 8.0 / spec.bitrate if self.constrained else 0.0  # s per air byte
+        # frames of the current tick and of the next one (reserved)
+        self._now = _Frames(drones)
+        self._next = _Frames(drones)
+        self.backlog = 0.0  # air bytes still queued from earlier ticks
+        self.tx_air = np.zeros(drones)  # air bytes each drone's radio sent
+        self.rx_air = np.zeros(drones)  # air bytes of the frames sent to each drone
+        self.overhead = 0.0  # packet-overhead bytes in all
+        self.air_total = 0.0
+        self.utilisation = np.zeros(ticks, dtype=np.float32)
+        self.backlog_ticks = 0
+        self.delay_hist = np.zeros(QUEUE_DELAY_BINS, dtype=np.int64)
+        self.delay_max = 0.0
+        self.delay_sum = 0.0
+        self.delay_count = 0
+        self._tick = 0
+        self._reserved_air = 0.0
+        self._reserved_up = 0.0
+
+    # ------------------------------------------------------------ air bytes
+    def _air(self, nbytes, nframes):
+        """Air bytes of ``nbytes`` frame bytes in ``nframes`` frames from one transmitter."""
+        if self.spec.packing:
+            packets = np.ceil(np.asarray(nbytes, dtype=float) / self.maxp)
+        else:
+            packets = np.asarray(nframes, dtype=float)
+        return nbytes + self.oh * packets
+
+    # ------------------------------------------------------------- reserving
+    def reserve(self, *, up=None, down=None, next_tick: bool = False) -> None:
+        """Reserve frames: ``up = (drones, nbytes)`` sent by drones, ``down = (drones,
+        nbytes)`` sent by the ground station to ``drones`` (``None`` for a broadcast);
+        in this tick or, with ``next_tick``, in the next one."""
+        frames = self._next if next_tick else self._now
+        if up is not None:
+            drones, nbytes = up
+            np.add.at(frames.up_bytes, drones, nbytes)
+            np.add.at(frames.up_frames, drones, 1)
+        if down is not None:
+            drones, nbytes = down
+            nb = np.broadcast_to(np.asarray(nbytes, dtype=float), np.shape(drones) if drones is not None else ())
+            frames.down_bytes += float(np.sum(nb))
+            frames.down_frames += int(np.size(nb)) if drones is not None else 1
+            if drones is not None:
+                np.add.at(frames.rx_bytes, drones, nb)
+
+    def open_tick(self) -> float:
+        """Start a tick (after its reserved frames are in); returns the air bytes
+        left for samples (``inf`` when unconstrained)."""
+        f = self._now
+        self._reserved_up = float(self._air(f.up_bytes, f.up_frames).sum())
+        self._reserved_air = self._reserved_up + float(self._air(f.down_bytes, f.down_frames))
+        return self.budget - self.backlog - self._reserved_air
+
+    def fit(self, order: np.ndarray, tel_len: np.ndarray) -> int:
+        """How many of the drones ``order`` (taken from the front) fit in this tick.
+
+        ``tel_len`` (D,) are the bytes of each drone's telemetry frame now.
+        """
+        if not self.constrained or order.size == 0:
+            return int(order.size)
+        free = self.budget - self.backlog - self._reserved_air
+        if free <= 0:
+            return 0
+        k = np.arange(1, order.size + 1)
+        up = np.cumsum(tel_len[order] + self.oh)
+        down = k * self.cmd + self.oh * (np.ceil(k * self.cmd / self.maxp) if self.spec.packing else k)
+        return int(np.searchsorted(up + down, free * (1 + 1e-12), side="right"))
+
+    def uplink_offsets(self, granted: np.ndarray, tel_len: np.ndarray) -> np.ndarray:
+        """Time (s) from the tick until each granted drone's telemetry goes on air."""
+        if not self.constrained:
+            return np.zeros(granted.size)
+        ahead = self.backlog + self._reserved_up + np.concatenate([[0.0], np.cumsum(tel_len[granted] + self.oh)[:-1]])
+        return ahead * self.byte_time
+
+    def close_tick(self, granted: np.ndarray, tel_len: np.ndarray, answered: np.ndarray) -> None:
+        """End the tick: the granted drones sent their telemetry (``tel_len`` bytes),
+        and the ground station answered those flagged in ``answered`` with a command."""
+        f = self._now
+        np.add.at(f.up_bytes, granted, tel_len[granted])
+        np.add.at(f.up_frames, granted, 1)
+        answer = granted[answered]
+        f.down_bytes += answer.size * self.cmd
+        f.down_frames += answer.size
+        np.add.at(f.rx_bytes, answer, self.cmd)
+        up_air = self._air(f.up_bytes, f.up_frames)
+        down_air = float(self._air(f.down_bytes, f.down_frames))
+        self.tx_air += up_air
+        if f.down_bytes > 0:
+            self.rx_air += f.rx_bytes * (down_air / f.down_bytes)
+        tick_air = float(up_air.sum()) + down_air
+        self.overhead += tick_air - float(f.up_bytes.sum()) - f.down_bytes
+        self.air_total += tick_air
+        if self.constrained:
+            on_air = self.backlog + tick_air
+            carried = min(on_air, self.budget)
+            self.backlog = on_air - carried
+            self.backlog_ticks += self.backlog > 0
+            if self._tick < self.utilisation.size:
+                self.utilisation[self._tick] = carried / self.budget
+        self._tick += 1
+        self._now, self._next = self._next, f
+        f.clear()
+
+    # --------------------------------------------------------------- delays
+    def add_delays(self, delays: np.ndarray) -> None:
+        """Queueing delays (s) of the samples of this tick: from when each request
+        became due until its telemetry went on air."""
+        if not delays.size:
+            return
+        bins = np.minimum((delays / (self.Ts / 20.0)).astype(np.int64), QUEUE_DELAY_BINS - 1)
+        self.delay_hist += np.bincount(bins, minlength=QUEUE_DELAY_BINS)
+        self.delay_max = max(self.delay_max, float(delays.max()))
+        self.delay_sum += float(delays.sum())
+        self.delay_count += delays.size
+
+    def delay_quantile(self, q: float) -> float | None:
+        """Quantile ``q`` of the queueing delay, s (upper edge of its histogram bin)."""
+        if self.delay_count == 0:
+            return None
+        k = int(np.searchsorted(np.cumsum(self.delay_hist), q * self.delay_count))
+        return min((k + 1) * self.Ts / 20.0, self.delay_max)
+
+
+class _Frames:
+    """Frames of one tick: per-drone uplink bytes and frames, the downlink totals and
+    the downlink bytes addressed to each drone."""
+
+    def __init__(self, drones: int):
+        self.up_bytes = np.zeros(drones)
+        self.up_frames = np.zeros(drones, dtype=np.int64)
+        self.rx_bytes = np.zeros(drones)
+        self.down_bytes = 0.0
+        self.down_frames = 0
+
+    def clear(self) -> None:
+        self.up_bytes[:] = 0
+        self.up_frames[:] = 0
+        self.rx_bytes[:] = 0
+        self.down_bytes = 0.0
+        self.down_frames = 0
