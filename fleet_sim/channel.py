@@ -132,6 +132,19 @@ class Channel:
         down = k * self.cmd + self.oh * (np.ceil(k * self.cmd / self.maxp) if self.spec.packing else k)
         return int(np.searchsorted(up + down, free * (1 + 1e-12), side="right"))
 
+    def slots(self, tel_len: float, commands: int, background: float) -> int:
+        """Samples a tick always holds (at least 1): each with a ``tel_len``-byte
+        telemetry packet and ``commands`` command frames, next to ``background``
+        air bytes of other traffic; one spare downlink packet allows for the
+        reserved and the new commands starting separate packets."""
+        if not self.constrained:
+            return self.D
+        k = np.arange(1, self.D + 1)
+        down = k * commands * self.cmd
+        packets = np.ceil(down / self.maxp) + 1 if self.spec.packing else k * commands
+        need = k * (tel_len + self.oh) + down + self.oh * packets + background
+        return max(1, int(np.count_nonzero(need <= self.budget)))
+
     def uplink_offsets(self, granted: np.ndarray, tel_len: np.ndarray) -> np.ndarray:
         """Time (s) from the tick until each granted drone's telemetry goes on air."""
         if not self.constrained:
@@ -167,6 +180,12 @@ class Channel:
         self._tick += 1
         self._now, self._next = self._next, f
         f.clear()
+
+    def finish(self) -> None:
+        """Account the frames reserved for the tick after the last one (sent as the
+        run ends: they count in the airtime, not in the utilisation record)."""
+        self.open_tick()
+        self.close_tick(np.zeros(0, dtype=np.int64), np.zeros(self.D), np.zeros(0, dtype=bool))
 
     # --------------------------------------------------------------- delays
     def add_delays(self, delays: np.ndarray) -> None:

@@ -310,9 +310,14 @@ class Engine:
         chan = Channel(sc.channel, D, self.Ts, L["SET_POSITION_TARGET_LOCAL_NED"], ticks)
         self.chan = chan
         scheduler = None
+        self.samples_per_tick = None
         if chan.constrained:
-            per_sample = mavlink.TELEMETRY_MAX_LEN + (mavlink.SIGNATURE_LEN if self.signed else 0)
-            slots = chan.fit(np.arange(D), np.full(D, float(per_sample)))
+            longest = mavlink.TELEMETRY_MAX_LEN + (mavlink.SIGNATURE_LEN if self.signed else 0)
+            self.samples_per_tick = chan.fit(np.arange(D), np.full(D, float(longest)))
+            # a tdma slot also holds the switch and arrival commands its sample may bring,
+            # next to a tick's share of the heartbeats
+            beats = math.ceil((D + 1) * self.Ts) * (L["HEARTBEAT"] + sc.channel.packet_overhead)
+            slots = chan.slots(longest, 3, beats)
             scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts)
         slack = (1 + sc.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
         loss = sc.channel.loss
@@ -515,7 +520,6 @@ class Engine:
             if tel_len is None:
                 tel_len = np.zeros(D)
             acc.lost_bytes += int(tel_len[granted[~tel_ok]].sum())
-            chan.close_tick(granted, tel_len, tel_ok)
             # drones without a fresh plan keep the last one: its switch and arrival commands
             stale = np.flatnonzero(np.repeat(link_on & ~ok_mask, S) & on)
             if stale.size:
@@ -537,6 +541,7 @@ class Engine:
                 miss_from[late] = deadline[late]
                 acc.misses[late] += 1
             link_on = update_links(link_on, t0)
+            chan.close_tick(granted, tel_len, tel_ok)
             # -- 4. integrate the steps up to the next sample
             self._integrate(k0, n_steps, on)
             if frames is not None:
@@ -545,6 +550,7 @@ class Engine:
             if progress is not None:
                 progress(k0 + n_steps, steps)
         t_end = steps * dt
+        chan.finish()
         open_miss = np.flatnonzero(~np.isnan(miss_from))
         if open_miss.size:
             acc.end_misses(open_miss, t_end, miss_from)
@@ -666,7 +672,7 @@ class Engine:
         channel = {
             "constrained": chan.constrained, "budget_bytes": chan.budget, "byte_time": chan.byte_time,
             "air_bytes": chan.air_total, "overhead_bytes": chan.overhead, "utilisation": chan.utilisation,
-            "backlog_ticks": chan.backlog_ticks, "Ts": self.Ts,
+            "backlog_ticks": chan.backlog_ticks, "Ts": self.Ts, "samples_per_tick": self.samples_per_tick,
             "delay_hist": chan.delay_hist, "delay_mean": chan.delay_sum / chan.delay_count
             if chan.delay_count else None, "delay_max": chan.delay_max if chan.delay_count else None,
             "delay_quantiles": {q: chan.delay_quantile(q) for q in (0.5, 0.95, 0.99)},

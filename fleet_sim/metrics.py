@@ -146,6 +146,7 @@ def summary(result) -> dict:
         "utilisation_mean": float(util.mean()) if constrained and util.size else None,
         "utilisation_peak": float(util.max()) if constrained and util.size else None,
         "backlog_ticks": int(ch["backlog_ticks"]),
+        "samples_per_tick": ch["samples_per_tick"],
         "queue_delay_s": {"mean": ch["delay_mean"], "p50": q[0.5], "p95": q[0.95], "p99": q[0.99],
                           "max": ch["delay_max"]},
         "bytes": total_bytes,

@@ -42,8 +42,8 @@ def run_report(result, s: dict) -> str:
             ["mean on-phase (s)", s["mean_on_time_s"]],
             ["mean off-phase (s)", s["mean_off_time_s"]],
             ["MAVLink frames", s["messages"]],
-            ["bytes on air", s["bytes"]],
-            ["offered load (bit/s)", s["offered_load_bps"]],
+            ["MAVLink bytes", s["bytes"]],
+            ["air load with radio packet overhead (bit/s)", s["air_load_bps"]],
             ["airtime (s)", s["airtime_s"]],
             ["radio energy (J)", s["energy_j"]],
             ["control effort, integral of |u| dt", s["control_effort"]],
@@ -78,10 +78,76 @@ def run_report(result, s: dict) -> str:
         "",
         "![gauge](gauge.png)",
         "",
-        "Energy: radio power while the link is on (tx power "
-        f"{sc.energy.tx_power:g} W for the whole link-on time on an unconstrained channel).",
+        _energy_note(sc, s),
         "",
     ]
+    if s["scheduler"] is not None:  # the channel section goes before the axis table
+        at = parts.index("## Axis designs and measured phases")
+        parts[at:at] = _channel_section(result, s)
+    return _finish(parts, s)
+
+
+def _energy_note(sc, s: dict) -> str:
+    if s["scheduler"] is None:
+        return ("Energy: radio power while the link is on (tx power "
+                f"{sc.energy.tx_power:g} W for the whole link-on time on an unconstrained channel).")
+    return (f"Energy: each drone's radio at {sc.energy.tx_power:g} W for the airtime of the frames it sends "
+            f"({s['radio_tx_energy_j']:.4g} J in all) and {sc.energy.rx_power:g} W for the airtime of the frames "
+            f"sent to it ({s['radio_rx_energy_j']:.4g} J).")
+
+
+def _channel_section(result, s: dict) -> list[str]:
+    """The shared channel: capacity, utilisation, delays, misses, airtime by message type."""
+    sc = result.scenario
+    q = s["queue_delay_s"]
+    if s["deadline_misses"]:
+        verdict = (f"**{s['deadline_misses']} deadline miss(es)** on {s['drones_with_misses']} drone(s): "
+                   f"{s['miss_delay_s']:.4g} s late in all, the longest {s['max_miss_delay_s']:.4g} s. A drone "
+                   "without its sample keeps its last plan (u = 0 once it has arrived) and keeps asking; "
+                   "the guarantee no longer holds while it waits"
+                   + (f", and {s['safety_violations']} safety violation(s) followed." if s["safety_violations"]
+                      else "; no safety violation followed in this run."))
+    else:
+        verdict = "**No deadline miss**: every drone got each sample by its deadline."
+    if s["samples_per_tick"] == 0:
+        verdict = ("**The channel cannot carry one sample in a tick** (a tick holds "
+                   f"{result.channel['budget_bytes']:.0f} bytes of airtime): no drone can be served. " + verdict)
+    air = s["airtime_by_type_s"] or {}
+    return [
+        "## Shared channel",
+        "",
+        f"{sc.channel.bitrate:g} bit/s half-duplex, `{s['scheduler']}` scheduler, "
+        f"{sc.channel.packet_overhead} bytes of overhead per radio packet"
+        + (f" (frames packed into packets of up to {sc.channel.max_packet} bytes)" if sc.channel.packing else "")
+        + f", frame loss {sc.channel.loss:g}.",
+        "",
+        verdict,
+        "",
+        markdown_table(["quantity", "value"], [
+            ["capacity: samples per tick (longest telemetry, empty tick)", s["samples_per_tick"]],
+            ["airtime used (s)", s["airtime_s"]],
+            ["utilisation, mean / peak tick", f"{100 * s['utilisation_mean']:.1f} % / "
+                                               f"{100 * s['utilisation_peak']:.1f} %"],
+            ["ticks with a backlog", s["backlog_ticks"]],
+            ["queueing delay mean / p95 / max (s)", f"{_g(q['mean'])} / {_g(q['p95'])} / {_g(q['max'])}"],
+            ["drones switched on early (edf)", s["early_wakes"]],
+            ["lost frames", s["lost_frames"]],
+        ]),
+        "",
+        markdown_table(["airtime by message type", "s", "share"],
+                       [[k, v, f"{100 * v / s['airtime_s']:.1f} %" if s["airtime_s"] else "-"]
+                        for k, v in air.items()]),
+        "",
+        "![channel](channel.png)",
+        "",
+    ]
+
+
+def _g(v) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
+def _finish(parts: list[str], s: dict) -> str:
     if s["axes_outside_X0"]:
         parts.insert(6, f"**{s['axes_outside_X0']} axis state(s) were outside the null-controllable region "
                         "X_0**: no admissible feedback can bring them back (Lemma 12).\n")

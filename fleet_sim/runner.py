@@ -9,6 +9,7 @@ Writes into the output folder:
 ``trajectory.png`` the paper's Fig. 2 for the first drone: state path with ``W`` and ``S*``
 ``timeline.png``   on/off timeline per drone
 ``gauge.png``      distribution of ``||x||/alpha`` (the ``W``-gauge)
+``channel.png``    shared channel only: utilisation over time, queueing delays, deadline misses
 ``report.md``      a readable report with the figures
 """
 
@@ -72,6 +73,7 @@ def write_outputs(result, out: Path, elapsed: float | None = None) -> dict:
     plots.plot_trajectory(result, out / "trajectory.png")
     plots.plot_timeline(result, out / "timeline.png")
     plots.plot_gauge(result, out / "gauge.png")
+    plots.plot_channel(result, out / "channel.png")
     (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
     (out / "report.md").write_text(run_report(result, summ))
     return summ
@@ -104,10 +106,15 @@ def terminal_summary(s: dict, out: Path) -> str:
                               f"worst excess {f(s['worst_excess'])}, max ||x||/alpha {f(s['max_gauge'])})"),
         ("link on", f"{f(s['comm_time_s'], ' s')} in all, duty {f(100 * s['link_duty'], ' %', '{:.1f}')}"),
         ("mean on / off phase", f"{f(s['mean_on_time_s'], ' s')} / {f(s['mean_off_time_s'], ' s')}"),
-        ("traffic", f"{s['messages']} MAVLink frames, {s['bytes']} bytes, offered load "
-                    f"{f(s['offered_load_bps'] / 1000, ' kbit/s')}"),
+        ("traffic", f"{s['messages']} MAVLink frames, {s['bytes']} bytes, air load "
+                    f"{f(s['air_load_bps'] / 1000, ' kbit/s')} with radio overhead"),
         ("radio energy / effort", f"{f(s['energy_j'], ' J')} / {f(s['control_effort'], ' (units of u) s')}"),
     ]
+    if s["scheduler"] is not None:
+        rows.insert(4, ("shared channel", f"{s['scheduler']}: utilisation mean {f(100 * s['utilisation_mean'], ' %', '{:.1f}')}"
+                                          f", peak {f(100 * s['utilisation_peak'], ' %', '{:.1f}')}; "
+                                          f"{s['deadline_misses']} deadline misses ({s['drones_with_misses']} drones,"
+                                          f" longest {f(s['max_miss_delay_s'], ' s')}), {s['lost_frames']} lost frames"))
     if "axis_steps_per_s" in s:
         rows.append(("speed", f"{s['wall_time_s']:.2f} s wall, {s['axis_steps_per_s']:.3g} axis-steps/s"))
     width = max(len(r[0]) for r in rows)

@@ -18,7 +18,9 @@ grant never exceeds the channel's capacity.
   min-max feedback brings it home within ``t_max``.
 * ``tdma`` - a fixed slot per drone: ``slots`` drones per tick, drone ``d`` owns
   tick ``d // slots`` of every frame of ``ceil(D / slots)`` ticks; an unused slot
-  stays empty.
+  stays empty. ``slots`` is sized so that a tick holds them with the commands their
+  samples bring, but frames that answer no sample (link switching, the plan
+  commands of drones waiting for their slot) go first and can crowd a slot out.
 * ``round-robin`` - waiting drones in cyclic order, starting after the last one served.
 * ``fifo`` - waiting drones in the order their requests became due.
 """

@@ -1,0 +1,222 @@
+"""The shared channel: capacity, deadline misses, lost frames, airtime and energy.
+
+Runs of ``scenarios/fleet-30-shared.toml`` (30 quadrotors, two axes each, 50 Hz),
+shortened, against the same scenario on other channels.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fleet_sim.engine import Engine
+from fleet_sim.errors import InputError
+from fleet_sim.metrics import summary
+from fleet_sim.runner import simulate, write_outputs
+from fleet_sim.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT / "scenarios" / "fleet-30-shared.toml"
+
+
+def shared(**overrides):
+    base = {"duration": 6.0}
+    base.update({k.replace("__", "."): v for k, v in overrides.items()})
+    return load_scenario(SHARED, base)
+
+
+def run(**overrides) -> dict:
+    return summary(Engine(shared(**overrides)).run())
+
+
+@pytest.fixture(scope="module")
+def continuous_load() -> float:
+    """Air bit/s that continuous feedback of the fleet uses when nothing holds it back."""
+    return run(policy__kind="continuous", channel__bitrate=1e12)["air_load_bps"]
+
+
+def test_plenty_of_capacity_equals_the_unconstrained_run():
+    """A channel far faster than the traffic changes nothing but the airtime figures."""
+    wide = shared(channel__bitrate=1e12)
+    free = shared(channel__latency=0.004)  # unconstrained; commands act at the next tick as on any shared channel
+    free_data = dict(free.source)
+    free_data.pop("scheduler")
+    free_data["channel"] = {k: v for k, v in free_data["channel"].items() if k not in ("bitrate", "packet_overhead")}
+    from fleet_sim.scenario import parse_scenario
+
+    free = parse_scenario(free_data, file="free")
+    a, b = Engine(wide).run(), Engine(free).run()
+    sa, sb = summary(a), summary(b)
+    assert sa["deadline_misses"] == sb["deadline_misses"] == 0
+    assert sa["early_wakes"] == 0 and sa["backlog_ticks"] == 0
+    for key in ("safety_violations", "comm_time_s", "messages", "bytes", "messages_by_type", "control_effort",
+                "mean_on_time_s", "mean_off_time_s", "max_gauge"):
+        assert sa[key] == sb[key], key
+    pd.testing.assert_frame_equal(a.intervals, b.intervals)
+    assert sb["airtime_s"] is None and sa["airtime_s"] > 0
+
+
+def test_intermittent_fits_where_continuous_misses(tmp_path, continuous_load):
+    """At about 70 % of the bitrate continuous feedback uses, intermittent feedback with
+    edf meets every deadline without a violation; continuous feedback misses, and the
+    report says so."""
+    bitrate = 0.7 * continuous_load
+    inter = shared(channel__bitrate=bitrate, policy__lost_frames=0)
+    cont = shared(channel__bitrate=bitrate, policy__lost_frames=0, policy__kind="continuous")
+    si = write_outputs(simulate(inter), tmp_path / "intermittent")
+    sc = write_outputs(simulate(cont), tmp_path / "continuous")
+    assert si["deadline_misses"] == 0 and si["safety_violations"] == 0
+    assert si["utilisation_peak"] <= 1.0
+    assert sc["deadline_misses"] > 0 and sc["drones_with_misses"] > 0
+    report = (tmp_path / "continuous" / "report.md").read_text()
+    assert f"**{sc['deadline_misses']} deadline miss(es)**" in report
+    assert (tmp_path / "continuous" / "channel.png").stat().st_size > 0
+    drones = pd.read_csv(tmp_path / "continuous" / "drones.csv")
+    assert drones["deadline_misses"].sum() == sc["deadline_misses"]
+
+
+def test_starved_channel_reports_misses_and_violations(tmp_path):
+    """A channel too slow for a single sample per tick, in a strong wind: every drone
+    misses its first deadline and never gets a sample, and the violations that follow
+    are counted and reported."""
+    sc = shared(channel__bitrate=40_000.0, wind__intensity="severe", wind__mean=[4.0, 4.0, 0.0], duration=4.0)
+    s = write_outputs(simulate(sc), tmp_path)
+    assert s["samples_per_tick"] == 0
+    assert s["deadline_misses"] == s["drones_with_misses"] == sc.fleet.drones
+    assert s["max_miss_delay_s"] == pytest.approx(sc.duration - 2 * sc.channel.sample_rate ** -1)
+    assert s["safety_violations"] > 0 and s["violation_time_s"] > 0
+    report = (tmp_path / "report.md").read_text()
+    assert "cannot carry one sample in a tick" in report
+    assert f"**{s['deadline_misses']} deadline miss(es)**" in report
+    assert f"{s['safety_violations']} safety violation(s)" in report
+
+
+def test_overloaded_channel_keeps_serving_and_counts_late_samples():
+    """Room for a few samples per tick: every drone is still served now and then, the
+    misses are counted with their delays, and the queueing delays show the wait."""
+    s = run(channel__bitrate=2e5, duration=4.0)
+    assert 0 < s["samples_per_tick"] < 30
+    assert s["deadline_misses"] > 0 and s["drones_with_misses"] == 30
+    assert s["queue_delay_s"]["p95"] > 0.1 and s["utilisation_mean"] > 0.85
+
+
+@pytest.mark.parametrize("kind", ["edf", "tdma", "round-robin", "fifo"])
+def test_every_scheduler_respects_the_capacity(kind):
+    """Under overload no tick carries more than its airtime (apart from a backlog of
+    frames that answer no sample, which blocks new grants)."""
+    sc = shared(channel__bitrate=6e5, scheduler__kind=kind, duration=2.0)
+    eng = Engine(sc)
+    s = summary(eng.run())
+    util = eng.chan.utilisation
+    assert util.max() <= 1.0 + 1e-9
+    assert s["deadline_misses"] > 0
+    assert s["airtime_s"] <= sc.duration * (1 + 1e-9)
+
+
+def test_tdma_serves_each_drone_only_in_its_slot(monkeypatch):
+    """Drone d is only sampled in ticks d // slots (mod frame); every drone gets samples.
+    (Frames that answer no sample, such as the plan commands of the drones waiting for
+    their slot, go first and can crowd a slot out.)"""
+    import fleet_sim.engine as engine_module
+
+    grants, made = [], []
+
+    def recording(*args, **kwargs):
+        sched = make(*args, **kwargs)
+        grant = sched.grant
+
+        def record(req, fit):
+            out = grant(req, fit)
+            grants.append((req.tick, out.copy()))
+            return out
+        sched.grant = record
+        made.append(sched)
+        return sched
+
+    make = engine_module.make_scheduler
+    monkeypatch.setattr(engine_module, "make_scheduler", recording)
+    sc = shared(channel__bitrate=360_000.0, scheduler__kind="tdma", duration=1.0, policy__kind="continuous")
+    s = summary(Engine(sc).run())
+    tdma = made[0]
+    assert 1 < tdma.slots < 30 and tdma.frame == -(-30 // tdma.slots)
+    assert s["deadline_misses"] > 0  # continuous feedback needs every drone at every tick
+    served = np.zeros(30, dtype=int)
+    for tick, ids in grants:
+        assert np.all(ids // tdma.slots == tick % tdma.frame), (tick, ids)
+        served[ids] += 1
+    assert served.min() >= 1 and served.sum() > len(grants)
+
+
+def test_lost_frames_in_tlog_and_summary(tmp_path):
+    """Lost frames are charged airtime, missing from the tlog, and mavloss counts them."""
+    sc = shared(channel__loss=0.05, duration=3.0, fleet__drones=6)
+    tlog = tmp_path / "lossy.tlog"
+    r = simulate(sc, tlog_path=tlog)
+    s = summary(r)
+    assert s["lost_frames"] > 0 and s["lost_by_type"]["LOCAL_POSITION_NED"] > 0
+    assert s["lost_by_type"]["SET_POSITION_TARGET_LOCAL_NED"] > 0
+    from fleet_sim.mavlink import read_tlog
+
+    records = read_tlog(tlog)
+    assert len(records) == s["messages"]
+    assert sum(rec.length for rec in records) == s["bytes"]
+    tool = shutil.which("mavloss.py")
+    if tool is not None:
+        proc = subprocess.run([sys.executable, tool, str(tlog)], capture_output=True, text=True,
+                              env={"MAVLINK20": "1", "PATH": ""})
+        assert proc.returncode == 0, proc.stderr
+        assert f" {s['lost_frames']} lost " in proc.stdout, proc.stdout
+
+
+def test_radio_energy_follows_airtime():
+    """Each drone is charged tx power for what it sends and rx power for what it is sent."""
+    sc = shared(duration=2.0)
+    r = Engine(sc).run()
+    s = summary(r)
+    pd_ = r.per_drone
+    expected = sc.energy.tx_power * pd_["tx_airtime"] + sc.energy.rx_power * pd_["rx_airtime"]
+    np.testing.assert_allclose(pd_["energy"], expected)
+    assert s["energy_j"] == pytest.approx(expected.sum())
+    # the drones' own airtime is the whole airtime but the ground station's broadcast heartbeats
+    gcs_heartbeat = s["messages_by_type"]["HEARTBEAT"] / (sc.fleet.drones + 1) * 21 * 8 / sc.channel.bitrate
+    assert (pd_["tx_airtime"].sum() + pd_["rx_airtime"].sum()) <= s["airtime_s"] * (1 + 1e-9)
+    assert (pd_["tx_airtime"].sum() + pd_["rx_airtime"].sum()) >= s["airtime_s"] - 2 * gcs_heartbeat
+    parts = sum(s["airtime_by_type_s"].values())
+    assert parts == pytest.approx(s["airtime_s"])
+
+
+def test_packing_saves_overhead():
+    """Frames packed into radio packets cost less airtime than one packet per frame."""
+    packed = run(duration=2.0, channel__bitrate=1e8)  # room for all: the same frames either way
+    single = run(duration=2.0, channel__bitrate=1e8, channel__packing=False)
+    assert packed["messages"] == single["messages"]
+    assert packed["airtime_by_type_s"]["radio packet overhead"] < single["airtime_by_type_s"]["radio packet overhead"]
+    assert single["airtime_by_type_s"]["radio packet overhead"] == pytest.approx(
+        single["messages"] * 12 * 8 / 1e8)
+
+
+def test_same_seed_same_numbers_with_loss():
+    """Frame loss is drawn from the scenario seed: repeatable, and another seed differs."""
+    a = run(channel__loss=0.02, duration=2.0)
+    b = run(channel__loss=0.02, duration=2.0)
+    c = run(channel__loss=0.02, duration=2.0, seed=99)
+    assert a == b
+    assert a["lost_frames"] != c["lost_frames"] or a["messages"] != c["messages"]
+
+
+@pytest.mark.parametrize("change, key, fragment", [
+    ({"scheduler.kind": "tdma", "scheduler.lookahead": 0.1}, "scheduler.lookahead", "unknown key"),
+    ({"channel.latency": 0.01}, "channel.latency", "leave airtime"),
+    ({"channel.max_packet": 0}, "channel.max_packet", ">= 1"),
+    ({"channel.packet_overhead": -1}, "channel.packet_overhead", ">= 0"),
+])
+def test_bad_channel_settings(change, key, fragment):
+    with pytest.raises(InputError) as err:
+        load_scenario(SHARED, change)
+    assert err.value.key == key and fragment in err.value.message
