@@ -622,6 +622,54 @@ def plot_gauge(result, path: str | Path) -> None:
         fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
 
 
+def plot_channel(result, path: str | Path) -> bool:
+    """The shared channel: utilisation per sample tick over time (with the share of
+    ticks in a deadline miss), the queueing-delay distribution and the deadline
+    misses per drone. Returns False (and draws nothing) on an unconstrained channel."""
+    from matplotlib import rc_context
+
+    ch = result.channel
+    if not ch["constrained"]:
+        return False
+    util = np.asarray(ch["utilisation"], dtype=float)
+    Ts = ch["Ts"]
+    t = np.arange(util.size) * Ts
+    misses = result.per_drone["deadline_misses"]
+    with rc_context(STYLE):
+        fig, axes = _new_figure([2.0, 1.0, 1.0], width=3.6, height=3.4)
+        ax = axes[0]
+        ax.plot(t, 100 * util, color=COLORS["S"], lw=0.5, alpha=0.6, label="per tick")
+        window = max(1, int(round(1.0 / Ts)))  # one-second running mean
+        if util.size >= window:
+            mean = np.convolve(util, np.ones(window) / window, mode="valid")
+            ax.plot(t[window - 1:], 100 * mean, color="black", lw=1.2, label="1 s mean")
+        ax.axhline(100, color="#c0392b", lw=1.0, ls="--", label="capacity")
+        ax.set_ylim(0, 105)
+        ax.set_xlim(0, result.totals["duration"])
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("airtime used (% of the tick)")
+        ax.set_title("channel utilisation")
+        ax.legend(frameon=False, fontsize="small", loc="lower right")
+        ax = axes[1]
+        hist = np.asarray(ch["delay_hist"], dtype=float)
+        if hist.sum() > 0:
+            edges = np.arange(hist.size + 1) * Ts / 20.0 * 1000.0  # ms
+            last = int(np.flatnonzero(hist)[-1]) + 1
+            ax.bar(edges[:last], hist[:last] / hist.sum(), width=np.diff(edges)[:last], align="edge",
+                   color=COLORS["S"], alpha=0.85)
+        ax.set_xlabel("queueing delay (ms)")
+        ax.set_ylabel("share of samples")
+        ax.set_title("sample delay")
+        ax = axes[2]
+        ax.bar(np.arange(misses.size), misses, color="#c0392b", width=1.0)
+        ax.set_xlabel("drone")
+        ax.set_title(f"deadline misses: {int(misses.sum())}")
+        for a in axes:
+            a.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
+        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+    return True
+
+
 def plot_compare(table, path: str | Path) -> None:
     """Bar charts of a policy comparison (one bar per policy): link time, frames,
     radio energy, control effort, safety violations."""
@@ -670,3 +718,60 @@ def plot_sweep(summary, keys: Sequence[str], path: str | Path) -> bool:
             axes[0].legend(frameon=False, fontsize="small")
         fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
     return True
+
+
+def plot_sizing(table, path: str | Path) -> None:
+    """Minimum bitrate (bit/s) against fleet size, one colour per policy (solid, dots),
+    with that policy's necessary bound dashed (down triangles) and its worst-case bound
+    dotted (up triangles).
+
+    ``table`` is the sizing table of ``fleet-sim size`` (columns ``drones``, ``policy``,
+    ``min_bitrate``, ``necessary_bps``, ``worst_case_bps``; bit/s). A policy without a
+    found bitrate keeps its bounds. Log-log axes when the fleet sizes or the bitrates
+    span a factor of 4 or more, linear otherwise.
+    """
+    from matplotlib import rc_context
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import EngFormatter, FuncFormatter, NullFormatter
+
+    eng = EngFormatter(unit="bit/s")
+    _mantissa = lambda v: round(v / 10 ** np.floor(np.log10(v))) if v > 0 else 0  # noqa: E731
+
+    values = np.concatenate([np.asarray(table[c], float) for c in ("min_bitrate", "necessary_bps",
+                                                                    "worst_case_bps")])
+    values = values[np.isfinite(values) & (values > 0)]
+    drones = np.unique(np.asarray(table["drones"], float))
+    span = lambda v: v.max() / v.min() if v.size and v.min() > 0 else 1.0  # noqa: E731
+    log = span(drones) >= 4 or span(values) >= 4
+    with rc_context(STYLE):
+        fig = Figure(figsize=(6.4, 4.2), dpi=DPI, layout="constrained")
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        for i, (policy, part) in enumerate(table.groupby("policy", sort=False)):
+            part = part.sort_values("drones")
+            colour = f"C{i}"
+            ax.plot(part["drones"], part["min_bitrate"], "o-", color=colour, lw=1.6,
+                    label=f"{policy}: minimum bitrate")
+            ax.plot(part["drones"], part["necessary_bps"], "v--", color=colour, lw=1.0, ms=5, mfc="none",
+                    label=f"{policy}: necessary (average)")
+            ax.plot(part["drones"], part["worst_case_bps"], "^:", color=colour, lw=1.2, ms=5, mfc="none",
+                    label=f"{policy}: worst case (design)")
+        if log:
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        else:
+            ax.set_ylim(bottom=0)
+        ax.set_xticks(drones, [f"{d:g}" for d in drones])
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        if drones.size == 1:
+            ax.set_xlim(drones[0] / 1.5, drones[0] * 1.5)
+        ax.yaxis.set_major_formatter(eng)
+        ax.yaxis.set_minor_formatter(FuncFormatter(
+            lambda v, _: eng(v) if log and span(values) < 100 and _mantissa(v) in (2, 5) else ""))
+        ax.set_xlabel("fleet size (drones)")
+        ax.set_ylabel("air bitrate")
+        ax.set_title("smallest bitrate with no deadline miss and no safety violation")
+        ax.grid(True, which="both", color="#b0b0b0", lw=0.5, alpha=0.5)
+        ax.legend(frameon=False, fontsize="small")
+        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
