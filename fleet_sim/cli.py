@@ -79,6 +79,12 @@ def _compare(args) -> int:
     return run_compare(args.scenario, out=args.out, seed=args.seed)
 
 
+def _size(args) -> int:
+    from .sizing import size_command
+
+    return size_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -111,6 +117,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default: out/NAME-compare)")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.set_defaults(func=_compare)
+
+    p = sub.add_parser("size", help="the smallest bitrate that carries each fleet size safely (resumable)")
+    p.add_argument("scenario", help="scenario file (TOML)")
+    p.add_argument("--drones", required=True, help="fleet sizes, a comma list, e.g. 10,50,100")
+    p.add_argument("--policies", default=None, help="link policies, a comma list (default: intermittent,continuous)")
+    p.add_argument("--seeds", default="3", help="runs per bitrate, seeds seed+0, 1, ... (default: 3)")
+    p.add_argument("--tolerance", default="0.02", help="stop when hi/lo <= 1 + tolerance (default: 0.02)")
+    p.add_argument("--duration", default=None, metavar="S", help="override the scenario's duration (s)")
+    p.add_argument("--out", default=None, help="output folder (default: out/NAME-size)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", default=None, help="local processes (default: all cores)")
+    where.add_argument("--cluster", default=None, metavar="ADDRESS", help="an existing Dask scheduler")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_size)
     return parser
 
 

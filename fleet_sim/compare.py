@@ -17,9 +17,9 @@ from .scenario import POLICIES, load_scenario
 
 __all__ = ["compare", "policy_overrides", "run_compare"]
 
-COLUMNS = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
-           "bytes", "offered_load_bps", "airtime_s", "energy_j", "control_effort", "mean_on_time_s",
-           "mean_off_time_s", "max_gauge"]
+COLUMNS = ["policy", "safety_violations", "deadline_misses", "max_miss_delay_s", "comm_time_s", "link_duty",
+           "messages", "bytes", "air_load_bps", "airtime_s", "utilisation_mean", "lost_frames", "energy_j",
+           "control_effort", "mean_on_time_s", "mean_off_time_s", "max_gauge"]
 
 
 def policy_overrides(base, kind: str) -> dict:
@@ -75,8 +75,8 @@ def run_compare(path, out=None, seed=None) -> int:
     table = compare(path, seed=seed)
     table.to_csv(out / "compare.csv", index=False)
     plot_compare(table, out / "compare.png")
-    shown = ["policy", "safety_violations", "comm_time_s", "link_duty", "messages", "offered_load_bps",
-             "energy_j", "control_effort", "max_gauge"]
+    shown = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
+             "air_load_bps", "airtime_s", "energy_j", "control_effort", "max_gauge"]
     rows = table[shown].values.tolist()
     ref = table.set_index("policy")
     lines = [f"# {name}: link policies compared", "",
@@ -84,9 +84,13 @@ def run_compare(path, out=None, seed=None) -> int:
              markdown_table(shown, rows), ""]
     if "intermittent" in ref.index and "continuous" in ref.index:
         ratio = ref.loc["intermittent", "comm_time_s"] / ref.loc["continuous", "comm_time_s"]
+        air = ref.loc["intermittent", "air_load_bps"] / ref.loc["continuous", "air_load_bps"]
         lines += [f"Intermittent feedback keeps the link on {100 * ratio:.0f} % of the time continuous "
-                  f"feedback does, with {int(ref.loc['intermittent', 'safety_violations'])} safety "
-                  f"violation(s) against {int(ref.loc['continuous', 'safety_violations'])}.", ""]
+                  f"feedback does and puts {100 * air:.0f} % of its bits on air, with "
+                  f"{int(ref.loc['intermittent', 'safety_violations'])} safety violation(s) and "
+                  f"{int(ref.loc['intermittent', 'deadline_misses'])} deadline miss(es) against "
+                  f"{int(ref.loc['continuous', 'safety_violations'])} and "
+                  f"{int(ref.loc['continuous', 'deadline_misses'])}.", ""]
     lines += ["![comparison](compare.png)", ""]
     (out / "compare.md").write_text("\n".join(lines))
     print(markdown_table(shown, rows))

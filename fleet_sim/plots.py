@@ -671,13 +671,13 @@ def plot_channel(result, path: str | Path) -> bool:
 
 
 def plot_compare(table, path: str | Path) -> None:
-    """Bar charts of a policy comparison (one bar per policy): link time, frames,
-    radio energy, control effort, safety violations."""
+    """Bar charts of a policy comparison (one bar per policy): link time, air load,
+    radio energy, control effort, deadline misses, safety violations."""
     from matplotlib import rc_context
 
-    panels = [("comm_time_s", "link-on time (s)"), ("messages", "MAVLink frames"),
+    panels = [("comm_time_s", "link-on time (s)"), ("air_load_bps", "air load (bit/s)"),
               ("energy_j", "radio energy (J)"), ("control_effort", "control effort"),
-              ("safety_violations", "safety violations")]
+              ("deadline_misses", "deadline misses"), ("safety_violations", "safety violations")]
     with rc_context(STYLE):
         fig, axes = _new_figure([1.0] * len(panels), width=2.6, height=3.2)
         names = list(table["policy"])
