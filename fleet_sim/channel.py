@@ -93,21 +93,26 @@ class Channel:
 
     # ------------------------------------------------------------- reserving
     def reserve(self, *, up=None, down=None, next_tick: bool = False) -> None:
-        """Reserve frames: ``up = (drones, nbytes)`` sent by drones, ``down = (drones,
-        nbytes)`` sent by the ground station to ``drones`` (``None`` for a broadcast);
-        in this tick or, with ``next_tick``, in the next one."""
+        """Reserve frames of ``nbytes`` bytes each: ``up = (drones, nbytes)`` sent by
+        ``drones`` (one frame per entry), ``down = (drones, nbytes)`` sent by the ground
+        station to ``drones`` (``None``: one broadcast frame); in this tick or, with
+        ``next_tick``, in the next one."""
         frames = self._next if next_tick else self._now
         if up is not None:
-            drones, nbytes = up
-            np.add.at(frames.up_bytes, drones, nbytes)
-            np.add.at(frames.up_frames, drones, 1)
+            drones, nbytes = up  # nbytes: bytes of each frame (one length for all)
+            if len(drones):
+                count = np.bincount(drones, minlength=self.D)
+                frames.up_bytes += nbytes * count
+                frames.up_frames += count
         if down is not None:
             drones, nbytes = down
-            nb = np.broadcast_to(np.asarray(nbytes, dtype=float), np.shape(drones) if drones is not None else ())
-            frames.down_bytes += float(np.sum(nb))
-            frames.down_frames += int(np.size(nb)) if drones is not None else 1
-            if drones is not None:
-                np.add.at(frames.rx_bytes, drones, nb)
+            if drones is None:  # a broadcast
+                frames.down_bytes += nbytes
+                frames.down_frames += 1
+            elif len(drones):
+                frames.down_bytes += nbytes * len(drones)
+                frames.down_frames += len(drones)
+                frames.rx_bytes += nbytes * np.bincount(drones, minlength=self.D)
 
     def open_tick(self) -> float:
         """Start a tick (after its reserved frames are in); returns the air bytes

@@ -60,34 +60,3 @@ class AxisBatch:
         """``x = P xi`` for all axes (or the axes ``rows``), (N, n) -> (N, n)."""
         P = self.P if rows is None else self.P[rows]
         return np.einsum("kij,kj->ki", P, xi)
-
-    def advance(self, xi: np.ndarray, rows: np.ndarray, breaks: np.ndarray, inputs: np.ndarray,
-                span: float | np.ndarray) -> np.ndarray:
-        """Advance the axes ``rows`` over ``[0, span]`` with a piecewise-constant input.
-
-        Parameters
-        ----------
-        xi : ndarray (k, n)
-            Start states (eigen-coordinates) of the ``k`` axes ``rows``.
-        rows : ndarray of int (k,)
-        breaks : ndarray (k, m)
-            Instants in ``[0, span]`` (s, from the start), sorted per row, where the
-            input changes.
-        inputs : ndarray (k, m + 1)
-            Input on each of the ``m + 1`` pieces.
-        span : float or ndarray (k,)
-            Length of the stretch (s).
-
-        Returns
-        -------
-        ndarray (k, n)
-        """
-        lam = self.lam[rows]  # (k, n)
-        span = np.broadcast_to(np.asarray(span, dtype=float), (rows.shape[0],))
-        edges = np.concatenate([np.zeros((rows.shape[0], 1)), breaks, span[:, None]], axis=1)
-        out = np.exp(lam * span[:, None]) * xi
-        for p in range(inputs.shape[1]):
-            a, b = edges[:, p, None], edges[:, p + 1, None]
-            # int_a^b e^{lam (span - s)} ds = e^{lam (span - b)} psi(lam, b - a)
-            out += inputs[:, p, None] * np.exp(lam * (span[:, None] - b)) * psi(lam, b - a)
-        return out

@@ -49,7 +49,7 @@ from . import mavlink
 from .channel import Channel
 from .dynamics import AxisBatch, psi
 from .scheduler import Requests, make_scheduler
-from .kernels import integrate_tick
+from .kernels import integrate_tick, predict
 from .errors import InputError
 from .scenario import Scenario
 
@@ -590,14 +590,8 @@ class Engine:
         ``plan`` = (sign, t_switch, t_end) (absolute s, arrays over ``rows``) and a
         constant disturbance ``d`` (input units, over ``rows``)."""
         sign, t_sw, t_end = plan
-        span = t1 - t0
-        ts = np.clip(t_sw - t0, 0, span)
-        te = np.clip(t_end - t0, 0, span)
-        breaks = np.sort(np.stack([ts, te], 1), 1)
-        edges = np.concatenate([np.zeros((rows.size, 1)), breaks, np.full((rows.size, 1), span)], 1)
-        mid = t0 + 0.5 * (edges[:, :-1] + edges[:, 1:])
-        u = np.where(mid < t_sw[:, None], sign[:, None], -sign[:, None]) * (mid < t_end[:, None])
-        return self.batch.advance(xi_rows, rows, breaks, self.umax[rows, None] * u + d[:, None], span)
+        return predict(np.ascontiguousarray(xi_rows), self.batch.lam[rows], self.umax[rows],
+                       sign, t_sw, t_end, d, float(t0), float(t1))
 
     def _estimate_d(self, rows, xi_now, t0, prev_plan):
         """Ground-station disturbance estimate of the axes ``rows`` sampled at ``t0``:

@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["integrate_tick", "PARALLEL_WORK"]
+__all__ = ["integrate_tick", "predict", "PARALLEL_WORK"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
 
@@ -37,6 +37,31 @@ def _control(t, sign, ts, te):
     if t >= te:
         return 0.0
     return sign if t < ts else -sign
+
+
+@njit(cache=True, error_model="numpy")
+def predict(xi, lam, umax, sign, t_sw, t_end, d, t0, t1):
+    """Eigen-states (k, 2) at ``t1`` of axes at ``xi`` (k, 2) at ``t0`` (s) that follow
+    the plans (``sign``, ``t_sw``, ``t_end``: absolute s) with ``|u| = umax`` under a
+    constant disturbance ``d`` (input units); the ground station's prediction."""
+    out = np.empty_like(xi)
+    span = t1 - t0
+    for k in range(xi.shape[0]):
+        a = min(max(t_sw[k] - t0, 0.0), span)
+        b = min(max(t_end[k] - t0, 0.0), span)
+        if b < a:
+            a, b = b, a
+        for i in range(2):
+            lam_i = lam[k, i]
+            x = math.exp(lam_i * span) * xi[k, i]
+            lo = 0.0
+            for hi in (a, b, span):
+                if hi > lo:
+                    v = umax[k] * _control(t0 + 0.5 * (lo + hi), sign[k], t_sw[k], t_end[k]) + d[k]
+                    x += v * math.exp(lam_i * (span - hi)) * _psi(lam_i, hi - lo)
+                lo = max(lo, hi)
+            out[k, i] = x
+    return out
 
 
 @njit(cache=True, error_model="numpy")

@@ -7,6 +7,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import pytest
 
 from fleet_sim.engine import Engine
@@ -193,3 +195,29 @@ def test_latency_is_covered_by_the_margins():
     s = summary(Engine(sc).run())
     assert s["safety_violations"] == 0 and s["axes_never_in_S_star"] == 0
     assert s["comm_time_s"] < sc.duration * sc.fleet.drones
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-2.0, 2.0), st.floats(-0.9, 0.9), st.sampled_from([-1.0, 0.0, 1.0]),
+       st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-1.5, 1.5))
+def test_ground_station_prediction_is_exact(p0, v0, sign, ts, te, d):
+    """The compiled prediction of the state one period ahead along a plan (switch and
+    end anywhere, also before the start or after the end) equals exact integration."""
+    from conftest import propagate_piecewise
+    from fleet_sim.kernels import predict
+    from policies.model import AxisModel
+
+    model = AxisModel.build([[0.0, 1.0], [0.0, -0.4]], [0.0, 1.0], 4.0, 1.5, scales=[1.0, 1.5])
+    t0, t1 = 1.0, 1.02
+    x0 = np.array([p0, v0])
+    t_sw, t_end = t0 + 0.01 + ts, t0 + 0.01 + te
+    xi = predict((model.P_inv @ x0)[None, :], model.lam[None, :], np.array([4.0]), np.array([sign]),
+                 np.array([t_sw]), np.array([t_end]), np.array([d]), t0, t1)
+    cuts = sorted({t0, t1, *(t for t in (t_sw, t_end) if t0 < t < t1)})
+    values = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        mid = 0.5 * (a + b)
+        u = 0.0 if mid >= t_end else (sign if mid < t_sw else -sign)
+        values.append(4.0 * u + d)
+    expected = propagate_piecewise(model.A, model.B, x0, np.array(cuts) - t0, values)
+    np.testing.assert_allclose(model.P @ xi[0], expected, rtol=1e-10, atol=1e-12)
