@@ -161,12 +161,12 @@ class Channel:
         """End the tick: the granted drones sent their telemetry (``tel_len`` bytes),
         and the ground station answered those flagged in ``answered`` with a command."""
         f = self._now
-        np.add.at(f.up_bytes, granted, tel_len[granted])
-        np.add.at(f.up_frames, granted, 1)
+        f.up_bytes[granted] += tel_len[granted]  # a drone is granted once a tick
+        f.up_frames[granted] += 1
         answer = granted[answered]
         f.down_bytes += answer.size * self.cmd
         f.down_frames += answer.size
-        np.add.at(f.rx_bytes, answer, self.cmd)
+        f.rx_bytes[answer] += self.cmd
         up_air = self._air(f.up_bytes, f.up_frames)
         down_air = float(self._air(f.down_bytes, f.down_frames))
         self.tx_air += up_air

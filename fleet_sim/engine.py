@@ -424,9 +424,10 @@ class Engine:
                     chan.reserve(down=(None, L["HEARTBEAT"]))
             chan.open_tick()
             deadline = np.where(link_on, np.maximum(link_start, last_ok) + slack, np.inf)
-            ended = ~np.isnan(miss_from) & ~link_on  # the link went off during a miss
-            if ended.any():
-                acc.end_misses(np.flatnonzero(ended), t0, miss_from)
+            if scheduler is not None or loss > 0:
+                ended = ~np.isnan(miss_from) & ~link_on  # the link went off during a miss
+                if ended.any():
+                    acc.end_misses(np.flatnonzero(ended), t0, miss_from)
             if scheduler is None:
                 tel_len = None
                 granted = np.flatnonzero(link_on)
@@ -456,11 +457,14 @@ class Engine:
                 tel_ok = cmd_ok = np.ones(granted.size, dtype=bool)
             ok_mask = np.zeros(D, dtype=bool)
             ok_mask[granted[tel_ok & cmd_ok]] = True
+            # every drone that asked got a good sample: no stale plans, no deadline to miss
+            everyone = scheduler is None and loss == 0
             if granted.size:
                 acc.samples[granted] += 1
-                acc.lost_telemetry[granted[~tel_ok]] += 1
-                acc.lost_commands[granted[tel_ok & ~cmd_ok]] += 1
-                acc.lost_bytes += int(np.count_nonzero(tel_ok & ~cmd_ok)) * L["SET_POSITION_TARGET_LOCAL_NED"]
+                if loss > 0:
+                    acc.lost_telemetry[granted[~tel_ok]] += 1
+                    acc.lost_commands[granted[tel_ok & ~cmd_ok]] += 1
+                    acc.lost_bytes += int(np.count_nonzero(tel_ok & ~cmd_ok)) * L["SET_POSITION_TARGET_LOCAL_NED"]
                 ids = granted[tel_ok]  # the ground station has their fresh state
                 rows = (ids[:, None] * S + np.arange(S)).ravel()
                 x_rows = self.batch.to_state(self.xi[rows], rows)
@@ -488,9 +492,9 @@ class Engine:
                     now_plan = (self.plan_sign[plan_rows], self.plan_ts[plan_rows], self.plan_te[plan_rows])
                     x_plan = self.batch.to_state(
                         self._predict(xi_now, plan_rows, t0, t_apply, now_plan, d_hat), plan_rows)
-                fresh = rows[on[rows]]
-                self.gs_xi[fresh] = self.xi[fresh]
-                self.gs_t[fresh] = t0
+                    fresh = rows[on[rows]]
+                    self.gs_xi[fresh] = self.xi[fresh]
+                    self.gs_t[fresh] = t0
                 started = time.perf_counter()
                 left = self.plan_te[plan_rows] - t_apply  # warm start from the running plan
                 sg, tsw, tgo = self._plan(plan_rows, x_plan, np.where(left > 0, left, np.nan))
@@ -521,7 +525,7 @@ class Engine:
                 tel_len = np.zeros(D)
             acc.lost_bytes += int(tel_len[granted[~tel_ok]].sum())
             # drones without a fresh plan keep the last one: its switch and arrival commands
-            stale = np.flatnonzero(np.repeat(link_on & ~ok_mask, S) & on)
+            stale = np.zeros(0, dtype=np.int64) if everyone else np.flatnonzero(np.repeat(link_on & ~ok_mask, S) & on)
             if stale.size:
                 lo, hi = t0 + self.delay_ticks * self.Ts, t0 + (self.delay_ticks + 1) * self.Ts
                 ts_, te_ = self.plan_ts[stale], self.plan_te[stale]
@@ -531,15 +535,18 @@ class Engine:
                 extra_commands(stale[sw], ts_[sw], plan)
                 extra_commands(stale[ar], te_[ar], plan)
             # deadlines: a good sample ends a miss; none by the last tick starts one
-            if ok_mask.any():
-                done = ok_mask & ~np.isnan(miss_from)
-                if done.any():
-                    acc.end_misses(np.flatnonzero(done), t0, miss_from)
-                last_ok[ok_mask] = t0
-            late = link_on & ~ok_mask & (deadline <= t0 + 1e-9 * self.Ts) & np.isnan(miss_from)
-            if late.any():
-                miss_from[late] = deadline[late]
-                acc.misses[late] += 1
+            if everyone:
+                last_ok[granted] = t0
+            else:
+                if ok_mask.any():
+                    done = ok_mask & ~np.isnan(miss_from)
+                    if done.any():
+                        acc.end_misses(np.flatnonzero(done), t0, miss_from)
+                    last_ok[ok_mask] = t0
+                late = link_on & ~ok_mask & (deadline <= t0 + 1e-9 * self.Ts) & np.isnan(miss_from)
+                if late.any():
+                    miss_from[late] = deadline[late]
+                    acc.misses[late] += 1
             link_on = update_links(link_on, t0)
             chan.close_tick(granted, tel_len, tel_ok)
             # -- 4. integrate the steps up to the next sample

@@ -383,13 +383,31 @@ def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     drag = t.number("drag", default_drag, unit="1/s", minimum=0)
     t.finish()
     try:
-        axis_design = design(model, sampling)
+        axis_design = _design(model, sampling)
     except ModelError as exc:
         key = exc.key
         if key == "sample_rate":
             raise InputError(exc.message, file=t.file, key="channel.sample_rate") from None
         raise t.error(key, exc.message) from None
     return AxisSpec(name, model, component, drag, axis_design)
+
+
+_DESIGNS: dict = {}
+
+
+def _design(model: AxisModel, sampling: Sampling) -> Design:
+    """The offline design of ``model`` under ``sampling``, computed once per process
+    for each distinct pair (a sweep or a sizing study loads the same axes many times;
+    a design takes about 0.2 s)."""
+    key = (model.A.tobytes(), model.B.tobytes(), model.umax, model.dmax, repr(model.region.describe()),
+           sampling)
+    found = _DESIGNS.get(key)
+    if found is None:
+        found = design(model, sampling)
+        if len(_DESIGNS) >= 256:
+            _DESIGNS.clear()
+        _DESIGNS[key] = found
+    return found
 
 
 def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
