@@ -662,7 +662,9 @@ def plot_channel(result, path: str | Path) -> bool:
         ax.set_title("sample delay")
         ax = axes[2]
         ax.bar(np.arange(misses.size), misses, color="#c0392b", width=1.0)
+        ax.set_ylim(0, max(1.0, 1.1 * float(misses.max(initial=0))))
         ax.set_xlabel("drone")
+        ax.set_ylabel("episodes")
         ax.set_title(f"deadline misses: {int(misses.sum())}")
         for a in axes:
             a.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
