@@ -3,8 +3,8 @@
 Run:  python benchmarks/engine_bench.py [--quick] [--channel]
 Aims: >= 2e7 axis-steps/s at 1000 drones on a 2-core machine, and a flat cost per
 axis-step as the fleet grows; on a shared channel (``--channel``: the same Dryden
-runs with a bitrate that leaves room for everything, and with one 20 % short of the
-unconstrained air load) at least half the unconstrained throughput. Prints the
+runs with a bitrate that leaves room for everything, and with one 20 % short of
+that run's air load) at least half the unconstrained throughput. Prints the
 split of the wall time (planning, wind, dynamics kernel, the rest) and the peak memory.
 """
 
@@ -64,8 +64,9 @@ def main() -> None:
             r = measure(drones, duration, wind)
             show(wind, r)
             if args.channel and wind == "dryden":
-                show("dryden, plenty", measure(drones, duration, wind, bitrate=1e12))
-                show("dryden, 80 % of load", measure(drones, duration, wind, bitrate=0.8 * r["air_load_bps"]))
+                plenty = measure(drones, duration, wind, bitrate=1e12)
+                show("dryden, plenty", plenty)
+                show("dryden, 80 % of load", measure(drones, duration, wind, bitrate=0.8 * plenty["air_load_bps"]))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak memory (max RSS): {peak:.0f} MiB")
 

@@ -16,15 +16,16 @@ max_packet)``), otherwise one per frame; every packet adds ``packet_overhead``
 bytes of airtime. Airtime (s) = air bytes x 8 / bitrate.
 
 Frames that do not answer a sample (heartbeats, link switching, a plan's switch
-and arrival commands) are *reserved*: they go out first in their tick. The
-scheduler then grants samples into what is left (:meth:`Channel.fit`, which
-charges each sample as its own uplink packet and the commands packed together:
-never less than the exact airtime, so a granted sample always fits). Reserved
-frames beyond the budget stay queued and take the start of the next ticks (the
-backlog); no sample is granted while it lasts.
+and arrival commands) are *reserved*: their airtime is taken from the tick first
+(the reserved uplink frames go on air before the telemetry). The scheduler then
+grants samples into what is left (:meth:`Channel.fit`, which charges each sample's
+telemetry in packets of its own and the commands packed together: never less than
+the exact airtime, so a granted sample always fits). Reserved frames beyond the
+budget stay queued and take the start of the next ticks (the backlog); samples
+get only what the backlog leaves.
 
-Without a bitrate the channel is unconstrained: every request fits and no
-airtime is counted, but the air bytes (frames plus packet overhead) still are.
+Without a bitrate the channel is unconstrained: every request fits, and there
+is no radio (no airtime, packets or overhead) to account.
 """
 
 from __future__ import annotations
@@ -122,6 +123,11 @@ class Channel:
         self._reserved_air = self._reserved_up + float(self._air(f.down_bytes, f.down_frames))
         return self.budget - self.backlog - self._reserved_air
 
+    def _own_packets(self, tel_len):
+        """Air bytes of telemetry frames sent in packets of their own."""
+        packets = np.ceil(np.asarray(tel_len, dtype=float) / self.maxp) if self.spec.packing else 1.0
+        return tel_len + self.oh * packets
+
     def fit(self, order: np.ndarray, tel_len: np.ndarray) -> int:
         """How many of the drones ``order`` (taken from the front) fit in this tick.
 
@@ -133,7 +139,7 @@ class Channel:
         if free <= 0:
             return 0
         k = np.arange(1, order.size + 1)
-        up = np.cumsum(tel_len[order] + self.oh)
+        up = np.cumsum(self._own_packets(tel_len[order]))
         down = k * self.cmd + self.oh * (np.ceil(k * self.cmd / self.maxp) if self.spec.packing else k)
         return int(np.searchsorted(up + down, free * (1 + 1e-12), side="right"))
 
@@ -147,14 +153,15 @@ class Channel:
         k = np.arange(1, self.D + 1)
         down = k * commands * self.cmd
         packets = np.ceil(down / self.maxp) + 1 if self.spec.packing else k * commands
-        need = k * (tel_len + self.oh) + down + self.oh * packets + background
+        need = k * self._own_packets(float(tel_len)) + down + self.oh * packets + background
         return max(1, int(np.count_nonzero(need <= self.budget)))
 
     def uplink_offsets(self, granted: np.ndarray, tel_len: np.ndarray) -> np.ndarray:
         """Time (s) from the tick until each granted drone's telemetry goes on air."""
         if not self.constrained:
             return np.zeros(granted.size)
-        ahead = self.backlog + self._reserved_up + np.concatenate([[0.0], np.cumsum(tel_len[granted] + self.oh)[:-1]])
+        ahead = self.backlog + self._reserved_up + np.concatenate(
+            [[0.0], np.cumsum(self._own_packets(tel_len[granted]))[:-1]])
         return ahead * self.byte_time
 
     def close_tick(self, granted: np.ndarray, tel_len: np.ndarray, answered: np.ndarray) -> None:
@@ -179,9 +186,9 @@ class Channel:
             on_air = self.backlog + tick_air
             carried = min(on_air, self.budget)
             self.backlog = on_air - carried
-            self.backlog_ticks += self.backlog > 0
-            if self._tick < self.utilisation.size:
+            if self._tick < self.utilisation.size:  # not the frames sent as the run ends
                 self.utilisation[self._tick] = carried / self.budget
+                self.backlog_ticks += self.backlog > 0
         self._tick += 1
         self._now, self._next = self._next, f
         f.clear()
@@ -209,6 +216,8 @@ class Channel:
         if self.delay_count == 0:
             return None
         k = int(np.searchsorted(np.cumsum(self.delay_hist), q * self.delay_count))
+        if k >= QUEUE_DELAY_BINS - 1:  # the open last bin: all that is known is the maximum
+            return self.delay_max
         return min((k + 1) * self.Ts / 20.0, self.delay_max)
 
 

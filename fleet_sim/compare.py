@@ -18,7 +18,7 @@ from .scenario import POLICIES, load_scenario
 __all__ = ["compare", "policy_overrides", "run_compare"]
 
 COLUMNS = ["policy", "safety_violations", "deadline_misses", "max_miss_delay_s", "comm_time_s", "link_duty",
-           "messages", "bytes", "air_load_bps", "airtime_s", "utilisation_mean", "lost_frames", "energy_j",
+           "messages", "bytes", "offered_load_bps", "air_load_bps", "airtime_s", "utilisation_mean", "lost_frames", "energy_j",
            "control_effort", "mean_on_time_s", "mean_off_time_s", "max_gauge"]
 
 
@@ -76,7 +76,7 @@ def run_compare(path, out=None, seed=None) -> int:
     table.to_csv(out / "compare.csv", index=False)
     plot_compare(table, out / "compare.png")
     shown = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
-             "air_load_bps", "airtime_s", "energy_j", "control_effort", "max_gauge"]
+             "offered_load_bps", "air_load_bps", "energy_j", "control_effort", "max_gauge"]
     rows = table[shown].values.tolist()
     ref = table.set_index("policy")
     lines = [f"# {name}: link policies compared", "",
@@ -84,7 +84,8 @@ def run_compare(path, out=None, seed=None) -> int:
              markdown_table(shown, rows), ""]
     if "intermittent" in ref.index and "continuous" in ref.index:
         ratio = ref.loc["intermittent", "comm_time_s"] / ref.loc["continuous", "comm_time_s"]
-        air = ref.loc["intermittent", "air_load_bps"] / ref.loc["continuous", "air_load_bps"]
+        load = "air_load_bps" if ref["air_load_bps"].notna().all() else "offered_load_bps"
+        air = ref.loc["intermittent", load] / ref.loc["continuous", load]
         lines += [f"Intermittent feedback keeps the link on {100 * ratio:.0f} % of the time continuous "
                   f"feedback does and puts {100 * air:.0f} % of its bits on air, with "
                   f"{int(ref.loc['intermittent', 'safety_violations'])} safety violation(s) and "

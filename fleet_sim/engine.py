@@ -23,6 +23,9 @@ Per step ``[t, t + dt)`` (the engine owns ``t``; nothing else keeps time):
    the planned arrival instant, and the policy's off-time starts there;
 6. metrics accumulate.
 
+The ground station knows which plan each drone runs, also after a lost command
+(autopilots report their active target; that report is not simulated).
+
 A drone misses its deadline when no good sample came by the last tick at which
 one keeps the design's guarantee (its last good sample, or the moment its link
 switched on, plus ``1 + lost_frames`` sample periods); each such episode is one
@@ -415,6 +418,7 @@ class Engine:
                 live = on[rows]  # axes switched off meanwhile keep u = 0
                 install(rows[live], sg[live], ts_[live], te_[live], fin[live])
                 pending = None
+                link_on = update_links(link_on, t0)  # a plan that arrives now ends its on-phase
             # -- 3. the channel grants samples; the ground station plans from the fresh ones
             hb = _heartbeats_in(t0, t1, self.hb_phase)
             acc.heartbeats += hb
@@ -422,8 +426,8 @@ class Engine:
                 chan.reserve(up=(np.repeat(np.arange(D), hb[1:]), L["HEARTBEAT"]))
                 for _ in range(int(hb[0])):
                     chan.reserve(down=(None, L["HEARTBEAT"]))
-            chan.open_tick()
-            deadline = np.where(link_on, np.maximum(link_start, last_ok) + slack, np.inf)
+            chan.open_tick()  # the reserved frames are in: what is left goes to samples
+            deadline = np.where(link_on, _deadline(link_start, last_ok, slack, self.Ts), np.inf)
             if scheduler is not None or loss > 0:
                 ended = ~np.isnan(miss_from) & ~link_on  # the link went off during a miss
                 if ended.any():
@@ -431,6 +435,7 @@ class Engine:
             if scheduler is None:
                 tel_len = None
                 granted = np.flatnonzero(link_on)
+                offsets = np.zeros(granted.size)
             else:
                 x_all = self.batch.to_state(self.xi)
                 tel_len = np.zeros(D)
@@ -449,7 +454,8 @@ class Engine:
                     link_on = update_links(link_on, t0)
                     deadline[early] = t0 + slack
                 due = _due(link_start[granted], last_ok[granted], self.Ts)  # early ones: due now
-                chan.add_delays(t0 - due + chan.uplink_offsets(granted, tel_len))
+                offsets = chan.uplink_offsets(granted, tel_len)
+                chan.add_delays(t0 - due + offsets)
             if loss > 0 and granted.size:
                 tel_ok = self.rng_channel.random(granted.size) >= loss
                 cmd_ok = self.rng_channel.random(granted.size) >= loss
@@ -464,22 +470,20 @@ class Engine:
                 if loss > 0:
                     acc.lost_telemetry[granted[~tel_ok]] += 1
                     acc.lost_commands[granted[tel_ok & ~cmd_ok]] += 1
-                    acc.lost_bytes += int(np.count_nonzero(tel_ok & ~cmd_ok)) * L["SET_POSITION_TARGET_LOCAL_NED"]
                 ids = granted[tel_ok]  # the ground station has their fresh state
                 rows = (ids[:, None] * S + np.arange(S)).ravel()
                 x_rows = self.batch.to_state(self.xi[rows], rows)
                 pos, vel = self._frame_fields(x_rows, ids.size)
-                lens = mavlink.telemetry_lengths(pos, vel, signed=self.signed)
-                acc.telemetry_bytes[ids] += lens
                 if tel_len is None:  # unconstrained: the lengths of the frames sent
                     tel_len = np.zeros(D)
-                    tel_len[ids] = lens
+                    tel_len[ids] = mavlink.telemetry_lengths(pos, vel, signed=self.signed)
                     lost = granted[~tel_ok]
-                    if lost.size:
+                    if lost.size:  # lost frames took airtime too
                         rows_l = (lost[:, None] * S + np.arange(S)).ravel()
                         x_l = self.batch.to_state(self.xi[rows_l], rows_l)
                         tel_len[lost] = mavlink.telemetry_lengths(*self._frame_fields(x_l, lost.size),
                                                                   signed=self.signed)
+                acc.telemetry_bytes[ids] += tel_len[ids].astype(np.int64)
                 acc.answers[ids] += 1
                 delivered = np.repeat(cmd_ok[tel_ok], S)
                 keep = on[rows] & delivered
@@ -513,8 +517,7 @@ class Engine:
                 arrive = final & (tgo > 0)
                 plan = (plan_rows, sg, t_apply + tsw, t_apply + tgo)
                 if frames is not None:
-                    frames.sample(ids, pos, vel, t0, plan, cmd_ok[tel_ok], granted[~tel_ok],
-                                  chan.uplink_offsets(granted, tel_len)[tel_ok])
+                    frames.sample(ids, pos, vel, t0, plan, cmd_ok[tel_ok], granted[~tel_ok], offsets[tel_ok])
                 extra_commands(plan_rows[switch], t_apply + tsw[switch], plan)
                 extra_commands(plan_rows[arrive], t_apply + tgo[arrive], plan)
                 if self.delay_ticks:
@@ -523,7 +526,9 @@ class Engine:
                     install(plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
             if tel_len is None:
                 tel_len = np.zeros(D)
-            acc.lost_bytes += int(tel_len[granted[~tel_ok]].sum())
+            if loss > 0:  # lost frames took airtime: the telemetry, and the commands answering it
+                acc.lost_bytes += int(tel_len[granted[~tel_ok]].sum())
+                acc.lost_bytes += int(np.count_nonzero(tel_ok & ~cmd_ok)) * L["SET_POSITION_TARGET_LOCAL_NED"]
             # drones without a fresh plan keep the last one: its switch and arrival commands
             stale = np.zeros(0, dtype=np.int64) if everyone else np.flatnonzero(np.repeat(link_on & ~ok_mask, S) & on)
             if stale.size:
@@ -740,6 +745,12 @@ def _heartbeat_times(t0: float, t1: float, phase: np.ndarray):
     return sorted(out, key=lambda it: it[1])
 
 
+def _deadline(link_start: np.ndarray, last_ok: np.ndarray, slack: float, Ts: float) -> np.ndarray:
+    """Last tick (s) at which a sample keeps the guarantee: ``slack`` after the later of
+    the link's switch-on and the last good sample, rounded down to the tick grid."""
+    return np.floor((np.maximum(link_start, last_ok) + slack) / Ts + 1e-9) * Ts
+
+
 def _due(link_start: np.ndarray, last_ok: np.ndarray, Ts: float) -> np.ndarray:
     """Tick (s) at which each drone's pending sample became due: the first tick of its
     link-on phase, or one period after its last good sample."""
@@ -853,11 +864,12 @@ class _FrameLog:
         for i, d in enumerate(ids.tolist()):
             a = self._accel(plan, d, t_apply)
             ti = t + float(offsets[i])
+            tc = ti + lat  # the answer goes out once the telemetry is in
             self._add(ti, lambda d=d, p=pos[i], v=vel[i], ti=ti: [self.mav.telemetry(d, ti, p, v)])
             if delivered[i]:
-                self._add(t + lat, lambda d=d, a=a: [self.mav.command(d, t + lat, a)])
+                self._add(tc, lambda d=d, a=a, tc=tc: [self.mav.command(d, tc, a)])
             else:
-                self._add(t + lat, lambda d=d, a=a: self._drop(self.mav.command(d, t + lat, a)))
+                self._add(tc, lambda d=d, a=a, tc=tc: self._drop(self.mav.command(d, tc, a)))
 
     @staticmethod
     def _drop(frame) -> list:

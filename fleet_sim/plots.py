@@ -677,7 +677,7 @@ def plot_compare(table, path: str | Path) -> None:
     radio energy, control effort, deadline misses, safety violations."""
     from matplotlib import rc_context
 
-    panels = [("comm_time_s", "link-on time (s)"), ("air_load_bps", "air load (bit/s)"),
+    panels = [("comm_time_s", "link-on time (s)"), ("offered_load_bps", "MAVLink load (bit/s)"),
               ("energy_j", "radio energy (J)"), ("control_effort", "control effort"),
               ("deadline_misses", "deadline misses"), ("safety_violations", "safety violations")]
     with rc_context(STYLE):

@@ -106,8 +106,10 @@ def terminal_summary(s: dict, out: Path) -> str:
                               f"worst excess {f(s['worst_excess'])}, max ||x||/alpha {f(s['max_gauge'])})"),
         ("link on", f"{f(s['comm_time_s'], ' s')} in all, duty {f(100 * s['link_duty'], ' %', '{:.1f}')}"),
         ("mean on / off phase", f"{f(s['mean_on_time_s'], ' s')} / {f(s['mean_off_time_s'], ' s')}"),
-        ("traffic", f"{s['messages']} MAVLink frames, {s['bytes']} bytes, air load "
-                    f"{f(s['air_load_bps'] / 1000, ' kbit/s')} with radio overhead"),
+        ("traffic", f"{s['messages']} MAVLink frames, {s['bytes']} bytes, offered load "
+                    f"{f(s['offered_load_bps'] / 1000, ' kbit/s')}"
+                    + ("" if s["air_load_bps"] is None else
+                       f", {f(s['air_load_bps'] / 1000, ' kbit/s')} on air with radio overhead")),
         ("radio energy / effort", f"{f(s['energy_j'], ' J')} / {f(s['control_effort'], ' (units of u) s')}"),
     ]
     if s["scheduler"] is not None:

@@ -294,6 +294,9 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
         raise top.error("scheduler", "a slot scheduler shares a constrained channel: set channel.bitrate "
                                      "(bit/s) or remove [scheduler]")
     energy_table = top.sub("energy", {})
+    if "rx_power" in energy_table and not channel.constrained:
+        raise energy_table.error("rx_power", "only matters with channel.bitrate (receive airtime); an "
+                                             "unconstrained channel charges tx_power for the link-on time")
     energy = EnergySpec(tx_power=energy_table.number("tx_power", EnergySpec.tx_power, unit="W", minimum=0),
                         rx_power=energy_table.number("rx_power", EnergySpec.rx_power, unit="W", minimum=0))
     energy_table.finish()
@@ -320,9 +323,10 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
                                  f"1/{sample_rate:g} s (a command acts at the next sample tick); "
                                  "lower the sample rate or the latency")
     bitrate = t.number("bitrate", None, unit="bit/s", positive=True) if "bitrate" in t else None
-    if bitrate is not None and 2 * latency >= (1.0 / sample_rate) * (1 - 1e-9):
+    period = round(1.0 / (sample_rate * dt)) * dt  # the engine's tick: whole steps
+    if bitrate is not None and 2 * latency >= period * (1 - 1e-9):
         raise t.error("latency", f"with a bitrate the round trip 2 x {latency:g} s must leave airtime in the "
-                                 f"sample period 1/{sample_rate:g} s; lower the latency")
+                                 f"sample period ({period:g} s in whole steps of dt); lower the latency")
     signing = t.boolean("signing", False)
     loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
     if loss >= 1.0:
@@ -333,8 +337,10 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
             raise t.error(key, "only matters for airtime on a constrained channel: set channel.bitrate "
                                "or remove it")
     radio["packet_overhead"] = t.integer("packet_overhead", ChannelSpec.packet_overhead, minimum=0)
-    radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
     radio["packing"] = t.boolean("packing", ChannelSpec.packing)
+    if "max_packet" in t and not radio["packing"]:
+        raise t.error("max_packet", "only matters with packing = true (one packet per frame otherwise)")
+    radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
     t.finish()
     return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, **radio)
 
@@ -343,6 +349,8 @@ def _scheduler(t: Table) -> SchedulerSpec:
     kind = t.choice("kind", SCHEDULERS, "edf")
     if kind == "edf":
         early = t.boolean("early_wake", True)
+        if "lookahead" in t and not early:
+            raise t.error("lookahead", "only matters with early_wake = true")
         lookahead = t.number("lookahead", None, unit="s", positive=True) if "lookahead" in t else None
         spec = SchedulerSpec(kind, early, lookahead)
     else:

@@ -171,4 +171,6 @@ def make_scheduler(spec, drones: int, slots: int, lookahead: float) -> Scheduler
         return TDMA(drones, slots)
     if spec.kind == "round-robin":
         return RoundRobin(drones)
-    return FIFO()
+    if spec.kind == "fifo":
+        return FIFO()
+    raise ValueError(f"unknown scheduler {spec.kind!r}")

@@ -210,8 +210,56 @@ def test_same_seed_same_numbers_with_loss():
     assert a["lost_frames"] != c["lost_frames"] or a["messages"] != c["messages"]
 
 
+def test_deadline_is_the_last_tick_within_the_slack():
+    """A link that switches on between two ticks must be served at the first tick
+    after it (its sample is due within one period); after a good sample, one period
+    later (plus the lost-frame slack)."""
+    from fleet_sim.engine import _deadline
+
+    Ts = 0.02
+    got = _deadline(np.array([0.013, 0.02, 0.0]), np.array([-np.inf, -np.inf, 0.04]), Ts, Ts)
+    np.testing.assert_allclose(got, [0.02, 0.04, 0.06])
+    np.testing.assert_allclose(_deadline(np.array([0.013]), np.array([-np.inf]), 2 * Ts, Ts), [0.04])
+
+
+def test_only_drones_with_an_axis_on_are_sampled(monkeypatch):
+    """Every granted sample is planned for: a drone whose axes all arrived (a plan that
+    took effect at this tick) no longer asks for one."""
+    import fleet_sim.engine as engine_module
+
+    granted, planned = [], []
+    make = engine_module.make_scheduler
+
+    def recording(*args, **kwargs):
+        sched = make(*args, **kwargs)
+        grant = sched.grant
+
+        def record(req, fit):
+            out = grant(req, fit)
+            granted.append(set(out.tolist()))
+            return out
+        sched.grant = record
+        return sched
+
+    monkeypatch.setattr(engine_module, "make_scheduler", recording)
+    eng = Engine(shared(duration=2.0, channel__bitrate=1e12))
+    plan = eng._plan
+
+    def record_plan(rows, x, t_guess=None):
+        planned.append(set(eng.drone_of[rows].tolist()))
+        return plan(rows, x, t_guess)
+    eng._plan = record_plan
+    eng.run()
+    planned = planned[1:]  # the first call is the check of the initial states
+    granted = [g for g in granted if g]  # a tick without a grant plans nothing
+    assert len(granted) == len(planned) > 0 and granted == planned
+
+
 @pytest.mark.parametrize("change, key, fragment", [
     ({"scheduler.kind": "tdma", "scheduler.lookahead": 0.1}, "scheduler.lookahead", "unknown key"),
+    ({"scheduler.early_wake": False, "scheduler.lookahead": 0.1}, "scheduler.lookahead", "early_wake = true"),
+    ({"channel.packing": False, "channel.max_packet": 100}, "channel.max_packet", "packing = true"),
+    ({"channel.sample_rate": 220, "channel.latency": 0.00225}, "channel.latency", "whole steps"),
     ({"channel.latency": 0.01}, "channel.latency", "leave airtime"),
     ({"channel.max_packet": 0}, "channel.max_packet", ">= 1"),
     ({"channel.packet_overhead": -1}, "channel.packet_overhead", ">= 0"),

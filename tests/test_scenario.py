@@ -75,6 +75,7 @@ BAD = [
     ("scheduler.kind", "lottery", "scheduler.kind", "edf"),
     ("scheduler.kind", "edf", "scheduler", "set channel.bitrate"),
     ("energy.tx_power", -1.0, "energy.tx_power", ">= 0"),
+    ("energy.rx_power", 0.5, "energy.rx_power", "only matters with channel.bitrate"),
     ("extra", 1, "extra", "unknown key"),
 ]
 

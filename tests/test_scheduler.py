@@ -111,11 +111,12 @@ def test_edf_never_misses_when_the_demand_fits(case):
 
 @settings(max_examples=200, deadline=None)
 @given(st.integers(1, 40), st.booleans(), st.floats(2e4, 2e6), st.integers(0, 30),
-       st.lists(st.integers(13, 53), min_size=40, max_size=40), st.integers(0, 40))
-def test_granted_samples_never_exceed_the_tick(drones, packing, bitrate, overhead, lengths, reserved):
+       st.lists(st.integers(13, 53), min_size=40, max_size=40), st.integers(0, 40), st.integers(16, 250))
+def test_granted_samples_never_exceed_the_tick(drones, packing, bitrate, overhead, lengths, reserved, max_packet):
     """Samples granted through ``fit`` next to reserved frames never take a tick past
-    its airtime: the exact packing is never costlier than the estimate."""
-    spec = SimpleNamespace(bitrate=bitrate, latency=0.001, packet_overhead=overhead, max_packet=250,
+    its airtime: the exact packing is never costlier than the estimate (also with
+    radio packets smaller than a frame)."""
+    spec = SimpleNamespace(bitrate=bitrate, latency=0.001, packet_overhead=overhead, max_packet=max_packet,
                            packing=packing)
     chan = Channel(spec, drones, 0.02, 65, ticks=1)
     rng = np.random.default_rng(reserved)
@@ -133,3 +134,12 @@ def test_granted_samples_never_exceed_the_tick(drones, packing, bitrate, overhea
         assert chan.backlog == 0
     else:
         assert k == 0  # reserved frames alone overflow: nothing granted
+
+
+def test_queueing_delay_quantile_of_the_open_bin_is_the_maximum():
+    """Delays beyond the histogram (20 sample periods) are reported by their maximum."""
+    spec = SimpleNamespace(bitrate=1e6, latency=0.0, packet_overhead=12, max_packet=250, packing=True)
+    chan = Channel(spec, 4, 0.02, 65, ticks=1)
+    chan.add_delays(np.array([0.001, 0.002, 1.5, 2.5]))
+    assert chan.delay_quantile(0.5) <= 0.02 / 20 * 3
+    assert chan.delay_quantile(0.99) == chan.delay_max == 2.5
