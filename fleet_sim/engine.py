@@ -349,6 +349,9 @@ class Engine:
                 for d_, a, b in zip(ids.tolist(), link_start[ids].tolist(), last[ids].tolist()):
                     acc.link_intervals.append((d_, a, b))
                 acc.link_offs[ids] += 1
+                waiting = ids[~np.isnan(miss_from[ids])]
+                if waiting.size:  # the link went off during a deadline miss: it ends with it
+                    acc.end_misses(waiting, last[waiting], miss_from)
                 link_frames(ids)
                 if frames is not None:
                     frames.link_off(ids, last[ids])
@@ -428,10 +431,6 @@ class Engine:
                     chan.reserve(down=(None, L["HEARTBEAT"]))
             chan.open_tick()  # the reserved frames are in: what is left goes to samples
             deadline = np.where(link_on, _deadline(link_start, last_ok, slack, self.Ts), np.inf)
-            if scheduler is not None or loss > 0:
-                ended = ~np.isnan(miss_from) & ~link_on  # the link went off during a miss
-                if ended.any():
-                    acc.end_misses(np.flatnonzero(ended), t0, miss_from)
             if scheduler is None:
                 tel_len = None
                 granted = np.flatnonzero(link_on)
@@ -795,9 +794,10 @@ class _Accumulators:
         self.rec_t = np.zeros(capacity)
         self.rec_x = np.zeros((capacity, n_rec, 2))
 
-    def end_misses(self, drones: np.ndarray, t: float, miss_from: np.ndarray) -> None:
-        """Close the deadline misses of ``drones`` at ``t`` (s); ``miss_from`` holds their deadlines."""
-        delay = t - miss_from[drones]
+    def end_misses(self, drones: np.ndarray, t, miss_from: np.ndarray) -> None:
+        """Close the deadline misses of ``drones`` at ``t`` (s, one time or one per drone);
+        ``miss_from`` holds their deadlines."""
+        delay = np.maximum(t - miss_from[drones], 0.0)
         self.miss_delay[drones] += delay
         np.maximum.at(self.miss_max, drones, delay)
         self.miss_delays.append(delay)
