@@ -212,7 +212,7 @@ _plan_parallel = _njit(cache=True, error_model="numpy", parallel=True)(_plan_arr
 def plan_array(x, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
     """Plans of many states into ``sign``, ``t_switch``, ``t_go`` (in threads when many);
     ``guess`` (k,) estimates of ``t_go`` to start from (nan: none)."""
-    kernel = _plan_parallel if x.shape[0] >= 2000 else _plan_serial
+    kernel = _plan_parallel if x.shape[0] >= 500 else _plan_serial
     kernel(x, Z, la, lb, orient, span, guess, sign, t_switch, t_go)
 
 
