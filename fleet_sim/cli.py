@@ -106,10 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="a grid of scenario variants with replicates (resumable)")
     p.add_argument("sweep", help="sweep file (TOML)")
     p.add_argument("--out", required=True, help="output folder (results.csv, results.parquet, runs/)")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
-    where.add_argument("--cluster", default=None, metavar="ADDRESS", help="an existing Dask scheduler")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _where_and_quiet(p, workers_type=int)
     p.set_defaults(func=_sweep)
 
     p = sub.add_parser("compare", help="the scenario under every link policy, side by side")
@@ -126,12 +123,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance", default="0.02", help="stop when hi/lo <= 1 + tolerance (default: 0.02)")
     p.add_argument("--duration", default=None, metavar="S", help="override the scenario's duration (s)")
     p.add_argument("--out", default=None, help="output folder (default: out/NAME-size)")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", default=None, help="local processes (default: all cores)")
-    where.add_argument("--cluster", default=None, metavar="ADDRESS", help="an existing Dask scheduler")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _where_and_quiet(p, workers_type=str)  # checked by the sizing, which names the flag
     p.set_defaults(func=_size)
     return parser
+
+
+def _where_and_quiet(p: argparse.ArgumentParser, workers_type) -> None:
+    """``--workers N | --cluster ADDRESS`` and ``--quiet`` of the commands that run many simulations."""
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=workers_type, default=None, help="local processes (default: all cores)")
+    where.add_argument("--cluster", default=None, metavar="ADDRESS", help="an existing Dask scheduler")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def main(argv: list[str] | None = None) -> int:
