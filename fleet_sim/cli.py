@@ -51,7 +51,8 @@ def _design_table(scenario) -> str:
     lines.insert(1, "  ".join("-" * w for w in widths))
     ch = scenario.channel
     lines.append("")
-    lines.append(f"margins for feedback at {ch.sample_rate:g} Hz, latency {ch.latency:g} s, "
+    delay = (" (a command acts at the next sample tick)" if ch.latency > 0 or ch.constrained else "")
+    lines.append(f"margins for feedback at {ch.sample_rate:g} Hz, latency {ch.latency:g} s{delay}, "
                  f"{scenario.policy.lost_frames} lost frame(s), arrival tolerance "
                  f"{scenario.policy.arrival_tolerance:g}")
     lines.append("duty = t_max used / (t_max used + t_off used): worst-case fraction of time the link is on")
