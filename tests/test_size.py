@@ -117,6 +117,16 @@ def test_one_or_two_workers_give_identical_tables(sized, tmp_path):
         assert (out / name).read_text() == (sized / name).read_text()
 
 
+def test_dask_local_cluster_gives_the_same_tables(sized, tmp_path):
+    """On a real dask.distributed LocalCluster the sizing ends in exactly the local tables."""
+    distributed = pytest.importorskip("dask.distributed")
+    out = tmp_path / "dask"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+        assert main(["size", str(SCENARIO), *FAST, "--cluster", cluster.scheduler_address, "--out", str(out)]) == 0
+    for name in ("sizing.csv", "sizing_runs.csv"):
+        assert (out / name).read_text() == (sized / name).read_text()
+
+
 def test_folder_of_another_scenario_is_refused(sized):
     """Runs of another duration are never mixed in."""
     request = parse_request(SCENARIO, "6", seeds=1, tolerance=TOLERANCE, duration=3.0)
