@@ -112,8 +112,12 @@ def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
         s0, s1 = inv_scale[i, 0], inv_scale[i, 1]
         um, dm, flip, sign0 = umax[i], dmax[i], wc_flip[i], wc_sign0[i]
         g = gauge[i]
-        cuts = np.empty(5)
         drone, comp, gain = drone_of[i], wind_comp[i], wind_gain[i]
+        # per-axis state in locals (written back once): the same operations in the same order
+        is_box, has_entered, is_on, thr, slot = box[i], entered[i], on[i], threshold[i], rec_slot[i]
+        n_clip, eff, top, n_out, t_out, excess, was_out, trig = (
+            clipped[i], effort[i], max_gauge[i], excursions[i], time_outside[i], worst_excess[i],
+            outside_prev[i], trigger[i])
         for j in range(n_steps):
             t = (k0 + j) * dt
             tau_s, tau_e = ts - t, te - t
@@ -123,10 +127,10 @@ def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
                 d_wind = gain * wind[j, drone, comp]
                 if d_wind > dm:
                     d_wind = dm
-                    clipped[i] += 1
+                    n_clip += 1
                 elif d_wind < -dm:
                     d_wind = -dm
-                    clipped[i] += 1
+                    n_clip += 1
             if not ((0.0 < tau_s < dt) or (0.0 < tau_e < dt) or (0.0 < tau_w < dt)):
                 c = _control(t, s, ts, te)
                 d = _adversary(t, s, ts, te, dm, flip, sign0) if worst else d_wind
@@ -134,46 +138,52 @@ def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
                 a0 = E0 * a0 + F0 * w
                 a1 = E1 * a1 + F1 * w
             else:  # split the step where the control or the adversary switches
-                cuts[0] = 0.0
-                cuts[1] = min(max(tau_s, 0.0), dt)
-                cuts[2] = min(max(tau_e, 0.0), dt)
-                cuts[3] = min(max(tau_w, 0.0), dt) if worst else 0.0
-                cuts[4] = dt
-                cuts.sort()
-                for p in range(4):
-                    h = cuts[p + 1] - cuts[p]
-                    if h <= 0.0:
-                        continue
-                    mid = t + 0.5 * (cuts[p] + cuts[p + 1])
-                    c = _control(mid, s, ts, te)
-                    d = _adversary(mid, s, ts, te, dm, flip, sign0) if worst else d_wind
-                    w = um * c + d
-                    a0 = math.exp(l0 * h) * a0 + _psi(l0, h) * w
-                    a1 = math.exp(l1 * h) * a1 + _psi(l1, h) * w
-            effort[i] += um * min(max(tau_e, 0.0), dt)
+                c1 = min(max(tau_s, 0.0), dt)
+                c2 = min(max(tau_e, 0.0), dt)
+                c3 = min(max(tau_w, 0.0), dt) if worst else 0.0
+                if c1 > c2:  # sort the three cuts
+                    c1, c2 = c2, c1
+                if c2 > c3:
+                    c2, c3 = c3, c2
+                if c1 > c2:
+                    c1, c2 = c2, c1
+                lo = 0.0
+                for hi in (c1, c2, c3, dt):
+                    h = hi - lo
+                    if h > 0.0:
+                        mid = t + 0.5 * (lo + hi)
+                        c = _control(mid, s, ts, te)
+                        d = _adversary(mid, s, ts, te, dm, flip, sign0) if worst else d_wind
+                        w = um * c + d
+                        a0 = math.exp(l0 * h) * a0 + _psi(l0, h) * w
+                        a1 = math.exp(l1 * h) * a1 + _psi(l1, h) * w
+                    lo = hi
+            eff += um * min(max(tau_e, 0.0), dt)
             x0 = p00 * a0 + p01 * a1
             x1 = p10 * a0 + p11 * a1
             y0 = abs(x0 * s0)
             y1 = abs(x1 * s1)
-            g = max(y0, y1) if box[i] else math.sqrt(y0 * y0 + y1 * y1)
-            if entered[i]:
-                if g > max_gauge[i]:
-                    max_gauge[i] = g
+            g = max(y0, y1) if is_box else math.sqrt(y0 * y0 + y1 * y1)
+            if has_entered:
+                if g > top:
+                    top = g
                 out = g > 1.0 + GAUGE_TOL
                 if out:
-                    if not outside_prev[i]:
-                        excursions[i] += 1
-                    time_outside[i] += dt
-                    if g - 1.0 > worst_excess[i]:
-                        worst_excess[i] = g - 1.0
-                outside_prev[i] = out
-            if not on[i] and te <= t + dt and trigger[i] == math.inf and g >= threshold[i]:
-                trigger[i] = t + dt
-            if rec_slot[i] >= 0 and rec_index[j] >= 0:
-                rec_x[rec_index[j], rec_slot[i], 0] = x0
-                rec_x[rec_index[j], rec_slot[i], 1] = x1
+                    if not was_out:
+                        n_out += 1
+                    t_out += dt
+                    if g - 1.0 > excess:
+                        excess = g - 1.0
+                was_out = out
+            if not is_on and te <= t + dt and trig == math.inf and g >= thr:
+                trig = t + dt
+            if slot >= 0 and rec_index[j] >= 0:
+                rec_x[rec_index[j], slot, 0] = x0
+                rec_x[rec_index[j], slot, 1] = x1
         xi[i, 0], xi[i, 1] = a0, a1
         gauge[i] = g
+        clipped[i], effort[i], max_gauge[i], excursions[i] = n_clip, eff, top, n_out
+        time_outside[i], worst_excess[i], outside_prev[i], trigger[i] = t_out, excess, was_out, trig
 
 
 _serial = njit(cache=True, error_model="numpy")(_integrate_tick)
