@@ -250,6 +250,10 @@ class Engine:
             g[rows] = self.sc.axes[name].model.region.gauge(x[rows])
         return g
 
+    def _axis_rows(self, drones: np.ndarray) -> np.ndarray:
+        """Rows of every axis of ``drones`` (axes are stored drone by drone)."""
+        return (drones[:, None] * self.S + np.arange(self.S)).ravel()
+
     def _plan(self, rows: np.ndarray, x: np.ndarray, t_guess: np.ndarray | None = None):
         """Plans for axes ``rows`` from states ``x`` (k, 2): (sign, t_switch, t_go)."""
         sign = np.zeros(rows.size)
@@ -324,6 +328,8 @@ class Engine:
             scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts)
         slack = (1 + sc.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
         loss = sc.channel.loss
+        # every drone that asks gets a good sample: no stale plans, no deadline to miss
+        everyone = scheduler is None and loss == 0
 
         def close(rows, t_end, phase):
             if rows.size:
@@ -430,15 +436,15 @@ class Engine:
                 for _ in range(int(hb[0])):
                     chan.reserve(down=(None, L["HEARTBEAT"]))
             chan.open_tick()  # the reserved frames are in: what is left goes to samples
-            deadline = np.where(link_on, _deadline(link_start, last_ok, slack, self.Ts), np.inf)
+            if not everyone:
+                deadline = np.where(link_on, _deadline(link_start, last_ok, slack, self.Ts), np.inf)
             if scheduler is None:
-                tel_len = None
+                x_all = tel_len = None
                 granted = np.flatnonzero(link_on)
                 offsets = np.zeros(granted.size)
-            else:
+            else:  # the scheduler needs every drone's telemetry length
                 x_all = self.batch.to_state(self.xi)
-                tel_len = np.zeros(D)
-                tel_len[:] = mavlink.telemetry_lengths(*self._frame_fields(x_all, D), signed=self.signed)
+                tel_len = mavlink.telemetry_lengths(*self._frame_fields(x_all, D), signed=self.signed).astype(float)
                 due = _due(link_start, last_ok, self.Ts)
                 off_end = np.where(on, np.inf, off_until).reshape(D, S).min(axis=1)
                 req = Requests(t0, tick, link_on, deadline, np.where(link_on, due, np.inf),
@@ -446,7 +452,7 @@ class Engine:
                 granted = scheduler.grant(req, lambda order: chan.fit(order, tel_len))
                 early = granted[~link_on[granted]]
                 if early.size:  # early wake-up: every axis of these drones switches on now
-                    rows = (early[:, None] * S + np.arange(S)).ravel()
+                    rows = self._axis_rows(early)
                     rows = rows[~on[rows]]
                     wake(rows, np.full(rows.size, t0))
                     acc.early_wakes[early] += 1
@@ -462,26 +468,21 @@ class Engine:
                 tel_ok = cmd_ok = np.ones(granted.size, dtype=bool)
             ok_mask = np.zeros(D, dtype=bool)
             ok_mask[granted[tel_ok & cmd_ok]] = True
-            # every drone that asked got a good sample: no stale plans, no deadline to miss
-            everyone = scheduler is None and loss == 0
+            if tel_len is None:
+                tel_len = np.zeros(D)
             if granted.size:
                 acc.samples[granted] += 1
                 if loss > 0:
                     acc.lost_telemetry[granted[~tel_ok]] += 1
                     acc.lost_commands[granted[tel_ok & ~cmd_ok]] += 1
+                rows = self._axis_rows(granted)
+                x_rows = x_all[rows] if x_all is not None else self.batch.to_state(self.xi[rows], rows)
+                pos, vel = self._frame_fields(x_rows, granted.size)
+                if scheduler is None:  # the lengths of the frames sent (lost ones took airtime too)
+                    tel_len[granted] = mavlink.telemetry_lengths(pos, vel, signed=self.signed)
                 ids = granted[tel_ok]  # the ground station has their fresh state
-                rows = (ids[:, None] * S + np.arange(S)).ravel()
-                x_rows = self.batch.to_state(self.xi[rows], rows)
-                pos, vel = self._frame_fields(x_rows, ids.size)
-                if tel_len is None:  # unconstrained: the lengths of the frames sent
-                    tel_len = np.zeros(D)
-                    tel_len[ids] = mavlink.telemetry_lengths(pos, vel, signed=self.signed)
-                    lost = granted[~tel_ok]
-                    if lost.size:  # lost frames took airtime too
-                        rows_l = (lost[:, None] * S + np.arange(S)).ravel()
-                        x_l = self.batch.to_state(self.xi[rows_l], rows_l)
-                        tel_len[lost] = mavlink.telemetry_lengths(*self._frame_fields(x_l, lost.size),
-                                                                  signed=self.signed)
+                fresh_rows = np.repeat(tel_ok, S)
+                rows, x_rows, pos, vel = rows[fresh_rows], x_rows[fresh_rows], pos[tel_ok], vel[tel_ok]
                 acc.telemetry_bytes[ids] += tel_len[ids].astype(np.int64)
                 acc.answers[ids] += 1
                 delivered = np.repeat(cmd_ok[tel_ok], S)
@@ -523,8 +524,6 @@ class Engine:
                     pending = (plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
                 else:
                     install(plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
-            if tel_len is None:
-                tel_len = np.zeros(D)
             if loss > 0:  # lost frames took airtime: the telemetry, and the commands answering it
                 acc.lost_bytes += int(tel_len[granted[~tel_ok]].sum())
                 acc.lost_bytes += int(np.count_nonzero(tel_ok & ~cmd_ok)) * L["SET_POSITION_TARGET_LOCAL_NED"]
