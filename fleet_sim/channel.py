@@ -80,8 +80,8 @@ class Channel:
         self.delay_sum = 0.0
         self.delay_count = 0
         self._tick = 0
-        self._reserved_air = 0.0
         self._reserved_up = 0.0
+        self._free = self.budget
 
     # ------------------------------------------------------------ air bytes
     def _air(self, nbytes, nframes):
@@ -120,8 +120,9 @@ class Channel:
         left for samples (``inf`` when unconstrained)."""
         f = self._now
         self._reserved_up = float(self._air(f.up_bytes, f.up_frames).sum())
-        self._reserved_air = self._reserved_up + float(self._air(f.down_bytes, f.down_frames))
-        return self.budget - self.backlog - self._reserved_air
+        reserved = self._reserved_up + float(self._air(f.down_bytes, f.down_frames))
+        self._free = self.budget - self.backlog - reserved
+        return self._free
 
     def _own_packets(self, tel_len):
         """Air bytes of telemetry frames sent in packets of their own."""
@@ -135,7 +136,7 @@ class Channel:
         """
         if not self.constrained or order.size == 0:
             return int(order.size)
-        free = self.budget - self.backlog - self._reserved_air
+        free = self._free
         if free <= 0:
             return 0
         k = np.arange(1, order.size + 1)
