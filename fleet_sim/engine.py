@@ -46,7 +46,7 @@ from policies.event_triggered import EventTriggered
 from policies.intermittent import Intermittent
 from policies.link import LinkPolicy
 from policies.periodic import Periodic
-from policies.time_optimal import MinMaxFeedback
+from policies.time_optimal import MinMaxFeedback, PlanTable
 
 from . import mavlink
 from .channel import Channel
@@ -140,6 +140,7 @@ class Engine:
             return np.asarray(values)[self.slot_of]
 
         self.feedback = [MinMaxFeedback(s.model) for s in specs]
+        self.planner = PlanTable(self.feedback)
         self.batch = AxisBatch(per_axis([s.model.lam for s in specs]), per_axis([s.model.P for s in specs]),
                                per_axis([s.model.P_inv for s in specs]), self.dt)
         self.umax = per_axis([s.model.umax for s in specs])
@@ -256,16 +257,8 @@ class Engine:
 
     def _plan(self, rows: np.ndarray, x: np.ndarray, t_guess: np.ndarray | None = None):
         """Plans for axes ``rows`` from states ``x`` (k, 2): (sign, t_switch, t_go)."""
-        sign = np.zeros(rows.size)
-        t_sw = np.zeros(rows.size)
-        t_go = np.zeros(rows.size)
-        slots = self.slot_of[rows]
-        for slot, fb in enumerate(self.feedback):
-            sel = slots == slot
-            if sel.any():
-                p = fb.plan(x[sel], None if t_guess is None else t_guess[sel])
-                sign[sel], t_sw[sel], t_go[sel] = p.sign, p.t_switch, p.t_go
-        return sign, t_sw, t_go
+        p = self.planner.plan(self.slot_of[rows], x, t_guess)
+        return p.sign, p.t_switch, p.t_go
 
     # ------------------------------------------------------------------- run
     def run(self, progress=None) -> RunResult:

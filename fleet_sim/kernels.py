@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from policies._kernels import serial_and_parallel
+
 __all__ = ["integrate_tick", "predict", "PARALLEL_WORK"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
@@ -186,8 +188,7 @@ def _integrate_tick(xi, lam, E, F, P, umax, dmax, plan_sign, plan_ts, plan_te,
         time_outside[i], worst_excess[i], outside_prev[i], trigger[i] = t_out, excess, was_out, trig
 
 
-_serial = njit(cache=True, error_model="numpy")(_integrate_tick)
-_parallel = njit(cache=True, error_model="numpy", parallel=True)(_integrate_tick)
+_serial, _parallel = serial_and_parallel(_integrate_tick)
 PARALLEL_WORK = 20000  # axis-steps per tick from which threads pay for their start-up
 
 

@@ -10,6 +10,7 @@ eigen-coordinates ``zeta = P^-1 x / v_max`` (coordinate ``a`` has ``lam_a != 0``
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 from numba import njit as _njit, prange
@@ -18,6 +19,19 @@ from numba import njit as _njit, prange
 def njit(fn):
     """Compile with numpy's floating-point semantics (no Python division checks)."""
     return _njit(cache=True, error_model="numpy")(fn)
+
+
+def serial_and_parallel(fn):
+    """``fn`` (a loop over ``prange``) compiled twice: one thread, and all cores.
+
+    numba's on-disk cache is keyed by the function's name, not by ``parallel``, so
+    the threaded build is made from a renamed copy; otherwise whichever build ran
+    first would be loaded for both.
+    """
+    twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_parallel",
+                              fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = fn.__qualname__ + "_parallel"
+    return njit(fn), _njit(cache=True, error_model="numpy", parallel=True)(twin)
 
 
 __all__ = ["sign_array", "inside_array", "plan_array"]
@@ -97,8 +111,32 @@ def _t1(T, wa, la):
 
 
 @njit
-def _H(T, t1, wb, lb, orient):
-    return orient * (_phi(lb, T) - 2.0 * _phi(lb, t1) - wb)
+def _eval(T, wa, wb, la, lb, orient):
+    """``H(T)``, ``dH/dT`` and ``t_1(T)`` with four transcendental calls.
+
+    ``t_1 = phi_a^-1(y)``, ``y = (phi_a(T) - w_a) / 2``, gives ``e^{-lam_a t_1} = 1 - lam_a y``,
+    so ``dH/dT = orient (e^{-lam_b T} - e^{-lam_a T} e^{-lam_b t_1} / e^{-lam_a t_1})``
+    reuses the exponentials of ``H`` (``lam_a != 0``).
+    """
+    em_a = math.expm1(-la * T)  # e^{-lam_a T} - 1
+    y = 0.5 * (-em_a / la - wa)
+    t1, e_a1 = 0.0, 1.0  # t_1 and e^{-lam_a t_1}
+    if y > 0.0 and -la * y > -1.0:
+        t1 = -math.log1p(-la * y) / la
+        e_a1 = 1.0 - la * y
+        if not t1 > 0.0:
+            t1, e_a1 = 0.0, 1.0
+        elif t1 > T:
+            t1, e_a1 = T, 1.0 + em_a
+    if lb == 0.0:
+        phi_bT, e_bT, phi_b1, e_b1 = T, 1.0, t1, 1.0
+    else:
+        em_b = math.expm1(-lb * T)
+        em_b1 = math.expm1(-lb * t1)
+        phi_bT, e_bT, phi_b1, e_b1 = -em_b / lb, 1.0 + em_b, -em_b1 / lb, 1.0 + em_b1
+    h = orient * (phi_bT - 2.0 * phi_b1 - wb)
+    dh = orient * (e_bT - (1.0 + em_a) * e_b1 / e_a1)
+    return h, dh, t1
 
 
 @njit
@@ -114,9 +152,18 @@ def _plan_one(za, zb, la, lb, orient, span, guess):
     lo = _phi_inv(la, abs(wa))
     if not math.isfinite(lo):
         lo = 0.0
-    h_lo = _H(lo, _t1(lo, wa, la), wb, lb, orient)
+    warm = guess > lo and guess < span  # a warm start: the previous plan's time to go
+    if warm:
+        h, dh, t1 = _eval(guess, wa, wb, la, lb, orient)
+        if h < 0.0:  # then H(lo) < 0 too (H increases): not a single arc
+            t_sw, t_go = _root(guess, h, dh, t1, lo, wa, wb, la, lb, orient, span)
+            return side, t_sw, t_go
+    h_lo = _eval(lo, wa, wb, la, lb, orient)[0]
     if h_lo >= 0.0:  # on the curve: a single arc
         return side, (lo if wa < 0 else 0.0), lo
+    if warm:
+        t_sw, t_go = _root(guess, h, dh, t1, lo, wa, wb, la, lb, orient, span)
+        return side, t_sw, t_go
     # Start near the root. With w_a < 0, t_1(T_lo) = T_lo and dH/dT = 0 there:
     # H ~ h_lo + c (T - T_lo)^2, c = |lam_a - lam_b| e^{-lam_b T_lo} / 4. Otherwise
     # the small-time estimate phi_i(T) ~ T - lam_i T^2 / 2.
@@ -129,49 +176,57 @@ def _plan_one(za, zb, la, lb, orient, span, guess):
         T0 = -m + math.sqrt(max(2.0 * m * m + 2.0 * q, 0.0))
         if T0 * max(abs(la), abs(lb)) > 1.0:  # beyond the small-time regime of the estimate
             T0 = 2.0 * lo + 1e-12
-    if guess > lo and guess < span:  # a warm start: the previous plan's time to go
-        T0 = guess
     if not (math.isfinite(T0) and T0 > lo):
         T0 = 2.0 * lo + 1e-12
-    T0 = min(T0, span)
-    if _H(T0, _t1(T0, wa, la), wb, lb, orient) >= 0.0:
-        hi = T0
-    else:
-        lo = T0
-        hi = min(2.0 * T0, span)
+    T = min(T0, span)
+    h, dh, t1 = _eval(T, wa, wb, la, lb, orient)
+    t_sw, t_go = _root(T, h, dh, t1, lo, wa, wb, la, lb, orient, span)
+    return side, t_sw, t_go
+
+
+@njit
+def _root(T, h, dh, t1, lo, wa, wb, la, lb, orient, span):
+    """(t_switch, t_go): the root of ``H`` above ``lo`` (where ``H < 0``), from ``T``
+    with ``h, dh, t1`` evaluated there; (inf, inf) past ``span``."""
+    if h >= 0.0:
+        hi = T
+    else:  # widen the bracket [lo, hi] to a sign change of H
+        lo = T
+        hi = min(2.0 * T, span)
         for _ in range(200):
-            if _H(hi, _t1(hi, wa, la), wb, lb, orient) >= 0.0 or hi >= span:
+            h, dh, t1 = _eval(hi, wa, wb, la, lb, orient)
+            if h >= 0.0 or hi >= span:
                 break
             lo = hi
             hi = min(2.0 * hi, span)
-        if _H(hi, _t1(hi, wa, la), wb, lb, orient) < 0.0:
-            return side, math.inf, math.inf  # beyond the horizon the exponentials allow
+        if h < 0.0:
+            return math.inf, math.inf  # beyond the horizon the exponentials allow
+        T = hi
     # Safeguarded Newton on the monotone H: a Newton step that leaves the bracket,
     # or that did not halve |H| the step before, gives way to bisection.
-    T = min(max(T0, lo), hi)
     h_prev = math.inf
     for _ in range(400):
-        t1 = _t1(T, wa, la)
-        h = _H(T, t1, wb, lb, orient)
         if h == 0.0:
             break
         if h < 0.0:
             lo = T
         else:
             hi = T
-        dh = orient * math.exp(-la * T) * (math.exp((la - lb) * T) - math.exp((la - lb) * t1))
         newton = T - h / dh if dh > 0 else math.nan
         if lo <= newton <= hi and abs(h) <= 0.5 * h_prev:
             step = T - newton
             T = newton
             if abs(step) <= 1e-9 * T:  # quadratic convergence: the next error is ~1e-18
+                t1 = _t1(T, wa, la)
                 break
         else:
             T = 0.5 * (lo + hi)
         h_prev = abs(h)
         if hi - lo <= 4e-16 * T:
+            t1 = _t1(T, wa, la)
             break
-    return side, min(_t1(T, wa, la), T), T
+        h, dh, t1 = _eval(T, wa, wb, la, lb, orient)
+    return min(t1, T), T
 
 
 # Array entry points: ``x`` has shape (k, 2) (states), ``Z`` (2, 2) maps a state to
@@ -198,22 +253,26 @@ def inside_array(x, Z, la, lb, orient, out):
         out[i] = (not math.isnan(s)) and _inside(za, zb, s, la, lb, orient)
 
 
-def _plan_array(x, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
+def _plan_array(x, model, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
     for i in prange(x.shape[0]):
-        za = Z[0, 0] * x[i, 0] + Z[0, 1] * x[i, 1]
-        zb = Z[1, 0] * x[i, 0] + Z[1, 1] * x[i, 1]
-        sign[i], t_switch[i], t_go[i] = _plan_one(za, zb, la, lb, orient, span, guess[i])
+        m = model[i]
+        za = Z[m, 0, 0] * x[i, 0] + Z[m, 0, 1] * x[i, 1]
+        zb = Z[m, 1, 0] * x[i, 0] + Z[m, 1, 1] * x[i, 1]
+        sign[i], t_switch[i], t_go[i] = _plan_one(za, zb, la[m], lb[m], orient[m], span[m], guess[i])
 
 
-_plan_serial = njit(_plan_array)
-_plan_parallel = _njit(cache=True, error_model="numpy", parallel=True)(_plan_array)
+_plan_serial, _plan_parallel = serial_and_parallel(_plan_array)
 
 
-def plan_array(x, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
-    """Plans of many states into ``sign``, ``t_switch``, ``t_go`` (in threads when many);
-    ``guess`` (k,) estimates of ``t_go`` to start from (nan: none)."""
+def plan_array(x, model, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
+    """Plans of many states into ``sign``, ``t_switch``, ``t_go`` (in threads when many).
+
+    State ``i`` is of axis model ``m = model[i]``, with ``Z[m]`` (2, 2) and the scalars
+    ``la[m]``, ``lb[m]``, ``orient[m]``, ``span[m]``; ``guess`` (k,): estimates of
+    ``t_go`` to start from (nan: none).
+    """
     kernel = _plan_parallel if x.shape[0] >= 500 else _plan_serial
-    kernel(x, Z, la, lb, orient, span, guess, sign, t_switch, t_go)
+    kernel(x, model, Z, la, lb, orient, span, guess, sign, t_switch, t_go)
 
 
 def as_states(x: np.ndarray) -> np.ndarray:

@@ -37,7 +37,7 @@ import numpy as np
 from . import _kernels
 from .model import AxisModel, ModelError
 
-__all__ = ["Plan", "MinMaxFeedback"]
+__all__ = ["Plan", "MinMaxFeedback", "PlanTable"]
 
 
 def _phi(lam: float, s):
@@ -104,6 +104,7 @@ class MinMaxFeedback:
         self._Z = model.P_inv / model.v_max  # zeta = Z x
         self._Zab = np.ascontiguousarray(self._Z[[self.a, self.b]])  # x -> (zeta_a, zeta_b)
         self._span = 700.0 / max(abs(self.lam_a), abs(self.lam_b))  # e^{lam T} stays finite below (s)
+        self._table = PlanTable([self])
 
     # -- coordinates -------------------------------------------------------
     def zeta(self, x: np.ndarray) -> np.ndarray:
@@ -147,14 +148,11 @@ class MinMaxFeedback:
         min-max time to start the root search from (e.g. what the previous plan
         has left); they change the work, not the result.
         """
-        xs = _kernels.as_states(x)
         shape = np.shape(x)[:-1]
-        guess = np.full(xs.shape[0], np.nan) if t_guess is None else (
-            np.ascontiguousarray(np.broadcast_to(t_guess, shape), dtype=float).ravel())
-        sign, t_switch, t_go = (np.empty(xs.shape[0]) for _ in range(3))
-        _kernels.plan_array(xs, self._Zab, self.lam_a, self.lam_b, self.orient, self._span, guess,
-                            sign, t_switch, t_go)
-        return Plan(sign.reshape(shape), t_switch.reshape(shape), t_go.reshape(shape))
+        if t_guess is not None:
+            t_guess = np.broadcast_to(t_guess, shape).ravel()
+        p = self._table.plan(np.zeros(int(np.prod(shape)), dtype=np.int64), x, t_guess)
+        return Plan(p.sign.reshape(shape), p.t_switch.reshape(shape), p.t_go.reshape(shape))
 
     def min_time(self, x: np.ndarray) -> np.ndarray:
         """Min-max time ``t*(x)`` to the origin (s); ``inf`` outside ``X_0``."""
@@ -171,3 +169,31 @@ class MinMaxFeedback:
         zeta = np.stack([_phi(lam[0], s), _phi(lam[1], s)], axis=-1)
         minus = self.model.v_max * self.model.from_eigen(zeta)
         return np.concatenate([-minus[::-1], minus[1:]])
+
+
+class PlanTable:
+    """Plans of states of several axis models, in one compiled call.
+
+    Parameters
+    ----------
+    feedbacks : sequence of MinMaxFeedback
+        Model ``m`` of :meth:`plan` is ``feedbacks[m]``.
+    """
+
+    def __init__(self, feedbacks):
+        self._Z = np.ascontiguousarray([f._Zab for f in feedbacks])
+        self._la, self._lb, self._orient, self._span = (
+            np.array([getattr(f, k) for f in feedbacks], dtype=float)
+            for k in ("lam_a", "lam_b", "orient", "_span"))
+
+    def plan(self, model: np.ndarray, x: np.ndarray, t_guess: np.ndarray | None = None) -> Plan:
+        """Plans from states ``x`` (k, 2) of models ``model`` (k,) (see :meth:`MinMaxFeedback.plan`);
+        flat arrays (k,)."""
+        xs = _kernels.as_states(x)
+        k = xs.shape[0]
+        guess = np.full(k, np.nan) if t_guess is None else (
+            np.ascontiguousarray(np.broadcast_to(t_guess, (k,)), dtype=float))
+        sign, t_switch, t_go = (np.empty(k) for _ in range(3))
+        _kernels.plan_array(xs, np.ascontiguousarray(model, dtype=np.int64), self._Z, self._la, self._lb,
+                            self._orient, self._span, guess, sign, t_switch, t_go)
+        return Plan(sign, t_switch, t_go)
