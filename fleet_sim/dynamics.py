@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 __all__ = ["psi", "AxisBatch"]
 
@@ -54,9 +55,30 @@ class AxisBatch:
 
     def to_eigen(self, x: np.ndarray) -> np.ndarray:
         """``xi = P^-1 x``, (N, n) -> (N, n)."""
-        return np.einsum("kij,kj->ki", self.P_inv, x)
+        every = np.arange(self.P.shape[0])
+        return _apply(self.P_inv, every, np.ascontiguousarray(x, dtype=float), every)
 
     def to_state(self, xi: np.ndarray, rows=None) -> np.ndarray:
-        """``x = P xi`` for all axes (or the axes ``rows``), (N, n) -> (N, n)."""
-        P = self.P if rows is None else self.P[rows]
-        return np.einsum("kij,kj->ki", P, xi)
+        """``x = P xi`` for all axes, or for the axes ``rows`` (``xi`` then holds theirs): (k, n) -> (k, n)."""
+        rows = np.arange(self.P.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
+        return _apply(self.P, rows, np.ascontiguousarray(xi, dtype=float), np.arange(rows.size))
+
+    def rows_state(self, xi: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``x = P xi`` of the axes ``rows`` from ``xi`` of all axes: (N, n) -> (k, n)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        return _apply(self.P, rows, np.ascontiguousarray(xi, dtype=float), rows)
+
+
+@njit(cache=True)
+def _apply(M, rows, v, v_rows):
+    """``M[rows[k]] @ v[v_rows[k]]`` for every k: (k, n)."""
+    n = v.shape[1]
+    out = np.zeros((rows.size, n))
+    for k in range(rows.size):
+        r, q = rows[k], v_rows[k]
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += M[r, i, j] * v[q, j]
+            out[k, i] = acc
+    return out

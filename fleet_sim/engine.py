@@ -331,29 +331,28 @@ class Engine:
 
         def update_links(link_on, t0):
             """A drone's link is on while any of its axes is: record starts and stops."""
-            want = on.reshape(D, S).any(axis=1)  # axes are stored drone by drone
-            started = want & ~link_on
-            if started.any():  # at the earliest switch-on of its axes
-                first = np.minimum(np.where(on, phase_start, np.inf).reshape(D, S).min(axis=1), t0)
-                ids = np.flatnonzero(started)
-                link_start[ids] = first[ids]
-                acc.link_ons[ids] += 1
-                link_frames(ids)
+            want = _by_drone(np.logical_or, on, S)
+            started = np.flatnonzero(want & ~link_on)
+            if started.size:  # at the earliest switch-on of its axes
+                rows = self._axis_rows(started)
+                first = np.minimum(_by_drone(np.minimum, np.where(on[rows], phase_start[rows], np.inf), S), t0)
+                link_start[started] = first
+                acc.link_ons[started] += 1
+                link_frames(started)
                 if frames is not None:
-                    frames.link_on(ids, first[ids])
-            stopped = link_on & ~want
-            if stopped.any():  # at the latest switch-off of its axes
-                last = np.where(on, -np.inf, phase_start).reshape(D, S).max(axis=1)
-                ids = np.flatnonzero(stopped)
-                for d_, a, b in zip(ids.tolist(), link_start[ids].tolist(), last[ids].tolist()):
-                    acc.link_intervals.append((d_, a, b))
-                acc.link_offs[ids] += 1
-                waiting = ids[~np.isnan(miss_from[ids])]
-                if waiting.size:  # the link went off during a deadline miss: it ends with it
-                    acc.end_misses(waiting, last[waiting], miss_from)
-                link_frames(ids)
+                    frames.link_on(started, first)
+            stopped = np.flatnonzero(link_on & ~want)
+            if stopped.size:  # at the latest switch-off of its axes
+                rows = self._axis_rows(stopped)
+                last = _by_drone(np.maximum, np.where(on[rows], -np.inf, phase_start[rows]), S)
+                acc.link_intervals.append((stopped, link_start[stopped], last))
+                acc.link_offs[stopped] += 1
+                waiting = ~np.isnan(miss_from[stopped])
+                if waiting.any():  # the link went off during a deadline miss: it ends with it
+                    acc.end_misses(stopped[waiting], last[waiting], miss_from)
+                link_frames(stopped)
                 if frames is not None:
-                    frames.link_off(ids, last[ids])
+                    frames.link_off(stopped, last)
             return want
 
         def link_frames(ids):
@@ -398,7 +397,7 @@ class Engine:
             wake_at = np.minimum(off_until, self.trigger)
             waking = ~on & ((wake_at <= t0 + 1e-12) | self.policy.turn_on(t0, self.gauge))
             if wake_together:  # a drone whose link starts brings all its axes along
-                starting = waking.reshape(D, S).any(axis=1) & ~link_on
+                starting = _by_drone(np.logical_or, waking, S) & ~link_on
                 waking |= ~on & np.repeat(starting, S)
             if waking.any():
                 rows = np.flatnonzero(waking)
@@ -439,7 +438,7 @@ class Engine:
                 x_all = self.batch.to_state(self.xi)
                 tel_len = mavlink.telemetry_lengths(*self._frame_fields(x_all, D), signed=self.signed).astype(float)
                 due = _due(link_start, last_ok, self.Ts)
-                off_end = np.where(on, np.inf, off_until).reshape(D, S).min(axis=1)
+                off_end = _by_drone(np.minimum, np.where(on, np.inf, off_until), S)
                 req = Requests(t0, tick, link_on, deadline, np.where(link_on, due, np.inf),
                                np.where(link_on, np.inf, off_end))
                 granted = scheduler.grant(req, lambda order: chan.fit(order, tel_len))
@@ -469,20 +468,21 @@ class Engine:
                     acc.lost_telemetry[granted[~tel_ok]] += 1
                     acc.lost_commands[granted[tel_ok & ~cmd_ok]] += 1
                 rows = self._axis_rows(granted)
-                x_rows = x_all[rows] if x_all is not None else self.batch.to_state(self.xi[rows], rows)
+                x_rows = x_all[rows] if x_all is not None else self.batch.rows_state(self.xi, rows)
                 pos, vel = self._frame_fields(x_rows, granted.size)
                 if scheduler is None:  # the lengths of the frames sent (lost ones took airtime too)
                     tel_len[granted] = mavlink.telemetry_lengths(pos, vel, signed=self.signed)
-                ids = granted[tel_ok]  # the ground station has their fresh state
-                fresh_rows = np.repeat(tel_ok, S)
-                rows, x_rows, pos, vel = rows[fresh_rows], x_rows[fresh_rows], pos[tel_ok], vel[tel_ok]
+                if loss > 0:  # the ground station has the fresh state of ids, and answers those
+                    ids = granted[tel_ok]
+                    rows, pos, vel = rows[np.repeat(tel_ok, S)], pos[tel_ok], vel[tel_ok]
+                    keep = on[rows] & np.repeat(cmd_ok[tel_ok], S)
+                else:
+                    ids = granted
+                    keep = on[rows]
                 acc.telemetry_bytes[ids] += tel_len[ids].astype(np.int64)
                 acc.answers[ids] += 1
-                delivered = np.repeat(cmd_ok[tel_ok], S)
-                keep = on[rows] & delivered
                 plan_rows = rows[keep]
                 t_apply = t0 + self.delay_ticks * self.Ts
-                x_plan = x_rows[keep]
                 if self.delay_ticks:  # plan from the state predicted for when the command acts
                     xi_now = self.xi[plan_rows]
                     d_hat = self._estimate_d(plan_rows, xi_now, t0, prev_plan)
@@ -492,6 +492,8 @@ class Engine:
                     fresh = rows[on[rows]]
                     self.gs_xi[fresh] = self.xi[fresh]
                     self.gs_t[fresh] = t0
+                else:
+                    x_plan = self.batch.rows_state(self.xi, plan_rows)
                 started = time.perf_counter()
                 left = self.plan_te[plan_rows] - t_apply  # warm start from the running plan
                 sg, tsw, tgo = self._plan(plan_rows, x_plan, np.where(left > 0, left, np.nan))
@@ -559,8 +561,8 @@ class Engine:
             acc.end_misses(open_miss, t_end, miss_from)
         close(np.flatnonzero(on), t_end, "on")
         close(np.flatnonzero(~on), t_end, "off")
-        for d_ in np.flatnonzero(link_on).tolist():
-            acc.link_intervals.append((d_, float(link_start[d_]), t_end))
+        still = np.flatnonzero(link_on)
+        acc.link_intervals.append((still, link_start[still], np.full(still.size, t_end)))
         if frames is not None:
             frames.flush()
         return self._result()
@@ -627,9 +629,10 @@ class Engine:
     def _result(self) -> RunResult:
         sc, D, acc = self.sc, self.D, self.acc
         dur = sc.steps * sc.dt
-        link_time = np.zeros(D)
-        for dr, a, b in acc.link_intervals:
-            link_time[dr] += b - a
+        chunks = acc.link_intervals or [(np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))]
+        link_drone, link_a, link_b = (np.concatenate(c) for c in zip(*chunks))
+        link_time = np.bincount(link_drone, weights=link_b - link_a, minlength=D)
+        link_intervals = list(zip(link_drone.tolist(), link_a.tolist(), link_b.tolist()))
         tel = acc.samples - acc.lost_telemetry  # telemetry frames delivered
         n_cmd = acc.answers - acc.lost_commands + acc.commands  # command frames delivered
         links = acc.link_ons + acc.link_offs  # one COMMAND_LONG and one COMMAND_ACK each
@@ -687,7 +690,7 @@ class Engine:
         rec = acc.rec_x[:n_rec]
         return RunResult(
             scenario=sc, seed=self.seed, axis_names=self.names, drone_of=self.drone_of,
-            slot_of=self.slot_of, intervals=intervals, link_intervals=acc.link_intervals,
+            slot_of=self.slot_of, intervals=intervals, link_intervals=link_intervals,
             per_axis=per_axis, per_drone=per_drone,
             totals={"duration": dur, "outside_X0": sorted(acc.outside_X0)},
             trajectories={int(r): rec[:, i] for i, r in enumerate(self.rec_rows)},
@@ -709,16 +712,29 @@ def _interval_table(chunks, drone_of, slot_of, names) -> pd.DataFrame:
     if not chunks:
         return pd.DataFrame({"drone": [], "axis": [], "phase": [], "start": [], "end": []})
     rows = np.concatenate([c[0] for c in chunks])
-    phase = np.concatenate([np.full(c[0].size, c[1] == "on") for c in chunks])
-    df = pd.DataFrame({
-        "drone": drone_of[rows],
-        "axis": np.asarray(names, dtype=object)[slot_of[rows]],
-        "phase": np.where(phase, "on", "off"),
-        "start": np.concatenate([c[2] for c in chunks]),
-        "end": np.concatenate([c[3] for c in chunks]),
+    on = np.concatenate([np.full(c[0].size, c[1] == "on") for c in chunks])
+    start = np.concatenate([c[2] for c in chunks])
+    end = np.concatenate([c[3] for c in chunks])
+    name_rank = np.argsort(np.argsort(np.asarray(names)))  # sort axes by name
+    keep = np.flatnonzero(end > start)
+    keep = keep[np.lexsort((start[keep], name_rank[slot_of[rows[keep]]], drone_of[rows[keep]]))]  # stable
+    return pd.DataFrame({
+        "drone": drone_of[rows[keep]],
+        "axis": np.asarray(names, dtype=object)[slot_of[rows[keep]]],
+        "phase": np.where(on[keep], "on", "off").astype(object),
+        "start": start[keep],
+        "end": end[keep],
     })
-    df = df[df["end"] > df["start"]].sort_values(["drone", "axis", "start"], kind="stable")
-    return df.reset_index(drop=True)
+
+
+def _by_drone(ufunc, values: np.ndarray, S: int) -> np.ndarray:
+    """``ufunc`` (``np.logical_or``, ``np.minimum``, ...) over each drone's ``S`` axes:
+    (k S,) -> (k,), axes stored drone by drone (column by column: numpy reduces a
+    short last axis slowly)."""
+    out = values[0::S].copy()
+    for s in range(1, S):
+        ufunc(out, values[s::S], out=out)
+    return out
 
 
 def _heartbeats_in(t0: float, t1: float, phase: np.ndarray) -> np.ndarray:
@@ -776,7 +792,7 @@ class _Accumulators:
         self.heartbeats = np.zeros(D + 1, dtype=np.int64)  # per system, ground station first
         self.outside_X0: set[int] = set()
         self.intervals: list[tuple[np.ndarray, str, np.ndarray, np.ndarray]] = []  # rows, phase, start, end
-        self.link_intervals: list[tuple[int, float, float]] = []
+        self.link_intervals: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # drones, start, end (s)
         self.edges = np.linspace(0.0, 1.5, 151)  # W-gauge bins; the last one holds >= 1.5
         self.hist = np.zeros(self.edges.size, dtype=np.int64)
         self.rec_every = max(1, steps // 20000)

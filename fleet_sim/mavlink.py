@@ -85,6 +85,7 @@ MAVLink 1 mode. Importing this module has no such side effect.
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 from collections.abc import Mapping
@@ -93,6 +94,7 @@ from types import TracebackType
 from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit
 from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = [
@@ -595,20 +597,50 @@ def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = Fals
     if p.shape != v.shape:
         raise ValueError(f"'position' {p.shape} and 'velocity' {v.shape} differ in shape")
     k = p.shape[0]
-    pv = np.concatenate([p, v], axis=1)
-    with np.errstate(invalid="ignore"):
-        in_range = not np.any(np.abs(pv[np.isfinite(pv)]) > np.finfo(np.float32).max)
-    if in_range and isinstance(time_boot_ms, (int, np.integer)) and 0 <= time_boot_ms < 2**32:
-        # Fast path (the engine's, every sample tick): the wire layout is uint32
-        # time_boot_ms then six float32, so the payload is one (k, 7) uint32 array.
-        words = np.empty((k, 7), dtype="<u4")
-        words[:, 0] = time_boot_ms
-        words[:, 1:] = pv.astype("<f4").view("<u4")
-        return _lengths_from_payload(words.view(np.uint8).reshape(k, _TELEMETRY_DTYPE.itemsize), signed)
+    if isinstance(time_boot_ms, (int, np.integer)) and 0 <= time_boot_ms < 2**32:
+        # Fast path (the engine's, every sample tick), compiled; it declines values
+        # beyond float32, which the general path reports.
+        out = np.empty(k, dtype=np.int64)
+        overhead = HEADER_LEN + CRC_LEN + (SIGNATURE_LEN if signed else 0)
+        if _telemetry_lengths(p, v, int(time_boot_ms), overhead, out):
+            return out
     values = {"time_boot_ms": np.broadcast_to(time_boot_ms, (k,)),
               "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
               "vx": v[:, 0], "vy": v[:, 1], "vz": v[:, 2]}
     return _frame_lengths(_TELEMETRY_DTYPE, k, values, signed)
+
+
+@njit(cache=True)
+def _telemetry_lengths(p, v, time_boot_ms, overhead, out):
+    """LOCAL_POSITION_NED frame lengths into ``out``: the payload is uint32
+    ``time_boot_ms`` then the six float32 ``p, v``; MAVLink 2 strips its trailing
+    zero bytes (at least one byte stays). False if a finite value is beyond float32."""
+    words = np.empty(6, dtype=np.float32)
+    bits = words.view(np.uint32)
+    top = np.finfo(np.float32).max
+    for i in range(p.shape[0]):
+        for j in range(3):
+            if abs(p[i, j]) > top and math.isfinite(p[i, j]) or abs(v[i, j]) > top and math.isfinite(v[i, j]):
+                return False
+            words[j] = p[i, j]
+            words[3 + j] = v[i, j]
+        last = _bytes_used(time_boot_ms)  # 1-based position of the last non-zero byte
+        for j in range(5, -1, -1):
+            if bits[j] != 0:
+                last = 4 + 4 * j + _bytes_used(bits[j])
+                break
+        out[i] = max(last, 1) + overhead
+    return True
+
+
+@njit(cache=True)
+def _bytes_used(word):
+    """Bytes of a little-endian 32-bit word up to its last non-zero one (0 for 0)."""
+    n = 0
+    while word != 0:
+        word >>= 8
+        n += 1
+    return n
 
 
 def command_lengths(accel, time_boot_ms=0, target_system=1, *, signed: bool = False) -> np.ndarray:

@@ -49,9 +49,11 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import scipy.linalg
-from numba import njit
+from numba import njit, prange
 
+from fleet_sim.streams import ZIG_F, ZIG_K, ZIG_W, DroneStreams, next_normal
 from fleet_sim.tables import Table
+from policies._kernels import serial_and_parallel
 
 __all__ = [
     "WIND_MODELS",
@@ -567,8 +569,11 @@ class DrydenWind:
     component is its sigma at every step. Each drone gets independent turbulence:
     drones are assumed far apart compared with the length scales.
 
-    Each step draws ``standard_normal((drones, 5))`` (columns: u, two for v, two for
-    w); a block of n steps draws ``(n, drones, 5)`` at once, the same numbers. The
+    The initial states are drawn from ``rng``; after that every drone has its own
+    random stream (:class:`fleet_sim.streams.DroneStreams`, seeded from ``rng``)
+    and takes five standard normal numbers from it per step (u, two for v, two for
+    w), inside the compiled filter loop, so blocks of any length and any number
+    of threads give the same numbers. The
     filter of v (likewise w), x' = A x + B eta with a double pole at -1/T, T = L/V,
     runs in the Jordan coordinates p = x_1, q = x_2 + x_1/T, where the exact
     transition expm(A dt) becomes lam [[1, dt], [0, 1]], lam = exp(-dt/T):
@@ -649,23 +654,18 @@ class DrydenWind:
             s[3 + i] = P0[0, 0] * a + P0[0, 1] * b
             s[1 + i] = P0[1, 0] * a + P0[1, 1] * b
         self._s = s
+        self.streams = DroneStreams(rng, drones)
+        """Each drone's random stream, advanced five normal numbers per step."""
         self._k = 0
         self._now = np.empty((drones, 3))
         _dryden_ned(s, self._c_z, self.axes, self._mean, self._now)
 
-    def _recur(self, xi: np.ndarray, out: np.ndarray | None) -> None:
-        """Advance len(xi) steps driven by xi (shape (n, drones, 5)), writing the wind
-        (m/s, NED) of each step into out (n, drones, 3) if given; keep the last state."""
-        _dryden_steps(xi, self._s, self._G, self._lam[:, 0], self._lam_dt[:, 0], self._c_z, self.axes,
-                      self._mean, out if out is not None else np.empty((0, self.drones, 3)))
-
     def _advance(self, n: int, out: np.ndarray | None) -> None:
         """Advance n steps; write their wind (m/s, NED) into out (n, drones, 3) if given."""
-        per_chunk = max(1, _CHUNK // (5 * self.drones))
-        for start in range(0, n, per_chunk):
-            m = min(per_chunk, n - start)
-            self._recur(self._rng.standard_normal((m, self.drones, 5)),
-                        out[start:start + m] if out is not None else None)
+        kernel = _dryden_parallel if n * self.drones >= DRYDEN_PARALLEL_WORK else _dryden_serial
+        kernel(n, self.streams.state, self._s, self._G, self._lam[:, 0], self._lam_dt[:, 0], self._c_z,
+               self.axes, self._mean, out if out is not None else np.empty((0, self.drones, 3)),
+               ZIG_K, ZIG_W, ZIG_F)
         self._k += n
         if out is not None and n:
             self._now = out[-1].copy()
@@ -865,27 +865,32 @@ def make_wind(table: Mapping[str, Any], *, drones: int, dt: float,
     return _MODELS[config.name](config, drones=drones, dt=dt, rng=rng)
 
 
-@njit(cache=True, error_model="numpy")
-def _dryden_steps(xi, s, G, lam, lam_dt, c_z, axes, mean, out):
-    """The Dryden filter steps of :class:`DrydenWind`, compiled.
+def _dryden_steps(n, streams, s, G, lam, lam_dt, c_z, axes, mean, out, K, W, F):
+    """The Dryden filter steps of :class:`DrydenWind`, compiled, drone by drone.
 
-    ``xi`` (n, drones, 5) unit normals; ``s`` (5, drones) state (rows u, q_v, q_w,
-    p_v, p_w), updated in place; ``G`` (5, 5) noise gains; ``lam`` (5,) and
-    ``lam_dt`` (2,) the exact transition; ``out`` (n, drones, 3) wind (m/s, NED),
-    or of length 0 to skip it. Per step: ``s_k = lam s_{k-1} + G xi_k``, plus
-    ``lam dt q_{k-1}`` into the p rows.
+    ``n`` steps; ``streams`` (drones, 4) the drones' random streams and ``s`` (5,
+    drones) the filter state (rows u, q_v, q_w, p_v, p_w), both updated in place;
+    ``G`` (5, 5) noise gains; ``lam`` (5,) and ``lam_dt`` (2,) the exact transition;
+    ``out`` (n, drones, 3) wind (m/s, NED), or of length 0 to skip it; ``K, W, F``
+    the ziggurat tables. Per step: five normals ``x`` from the drone's stream,
+    ``s_k = lam s_{k-1} + G x``, plus ``lam dt q_{k-1}`` into the p rows.
     """
-    n, drones = xi.shape[0], xi.shape[1]
+    drones = s.shape[1]
     write = out.shape[0] > 0
-    for d in range(drones):
+    for d in prange(drones):
+        r0, r1, r2, r3 = streams[d, 0], streams[d, 1], streams[d, 2], streams[d, 3]
         u, qv, qw, pv, pw = s[0, d], s[1, d], s[2, d], s[3, d], s[4, d]
         for k in range(n):
-            x = xi[k, d]
-            nu = G[0, 0] * x[0]
-            nqv = G[1, 1] * x[1] + G[1, 2] * x[2]
-            nqw = G[2, 3] * x[3] + G[2, 4] * x[4]
-            npv = G[3, 1] * x[1] + G[3, 2] * x[2]
-            npw = G[4, 3] * x[3] + G[4, 4] * x[4]
+            x0, r0, r1, r2, r3 = next_normal(r0, r1, r2, r3, K, W, F)
+            x1, r0, r1, r2, r3 = next_normal(r0, r1, r2, r3, K, W, F)
+            x2, r0, r1, r2, r3 = next_normal(r0, r1, r2, r3, K, W, F)
+            x3, r0, r1, r2, r3 = next_normal(r0, r1, r2, r3, K, W, F)
+            x4, r0, r1, r2, r3 = next_normal(r0, r1, r2, r3, K, W, F)
+            nu = G[0, 0] * x0
+            nqv = G[1, 1] * x1 + G[1, 2] * x2
+            nqw = G[2, 3] * x3 + G[2, 4] * x4
+            npv = G[3, 1] * x1 + G[3, 2] * x2
+            npw = G[4, 3] * x3 + G[4, 4] * x4
             u, qv_new, qw_new = nu + lam[0] * u, nqv + lam[1] * qv, nqw + lam[2] * qw
             pv = npv + lam[3] * pv + lam_dt[0] * qv
             pw = npw + lam[4] * pw + lam_dt[1] * qw
@@ -893,6 +898,11 @@ def _dryden_steps(xi, s, G, lam, lam_dt, c_z, axes, mean, out):
             if write:
                 _ned_into(u, qv, qw, pv, pw, c_z, axes, mean, out[k, d])
         s[0, d], s[1, d], s[2, d], s[3, d], s[4, d] = u, qv, qw, pv, pw
+        streams[d, 0], streams[d, 1], streams[d, 2], streams[d, 3] = r0, r1, r2, r3
+
+
+_dryden_serial, _dryden_parallel = serial_and_parallel(_dryden_steps)
+DRYDEN_PARALLEL_WORK = 4000  # drone-steps per call from which threads pay for their start-up
 
 
 @njit(cache=True, error_model="numpy")

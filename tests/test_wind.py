@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from fleet_sim.errors import InputError
+from fleet_sim.streams import DroneStreams
 from fleet_sim.wind import WIND_MODELS, WindModel, make_wind
 
 FT = 0.3048  # m
@@ -335,7 +336,8 @@ W20 = {"light": 15 * KT, "moderate": 30 * KT, "severe": 45 * KT}
 
 
 def dryden_state_space_reference(table, drones, dt, steps, seed):
-    """The textbook recurrence, drawing like the model: x_{k+1} = A_d x_k + G_d xi_k with
+    """The textbook recurrence, drawing like the model (initial states from the
+    generator, then five normals per step from each drone's stream): x_{k+1} = A_d x_k + G_d xi_k with
     A_d = expm(A dt), G_d = chol(Q_d) (Van Loan), x_0 = chol(P) xi_0, for u (first order)
     and v, w (H(s) = sigma sqrt(L/(pi V)) (1 + sqrt3 T s)/(1 + T s)^2 in controllable
     canonical form, noise intensity pi); NED wind, shape (steps, drones, 3)."""
@@ -347,6 +349,7 @@ def dryden_state_space_reference(table, drones, dt, steps, seed):
     A, G, C, x = [], [], [], []
     rng = np.random.default_rng(seed)
     xi = rng.standard_normal((drones, 5))
+    streams = DroneStreams(rng, drones)
     for i, cols in enumerate([[0], [1, 2], [3, 4]]):
         T, K = L[i] / V, sigma[i] * math.sqrt(L[i] / (math.pi * V))
         if i == 0:  # u: x' = -x/T + white noise of intensity 1, y = sigma sqrt(2/T) x
@@ -369,7 +372,7 @@ def dryden_state_space_reference(table, drones, dt, steps, seed):
     for _ in range(steps):
         turbulence = np.column_stack([x[i] @ C[i] for i in range(3)])
         out.append(mean + turbulence @ axes.T)
-        xi = rng.standard_normal((drones, 5))
+        xi = streams.standard_normal(1, 5)[0]
         x = [x[i] @ A[i].T + xi[:, cols] @ G[i].T
              for i, cols in enumerate([[0], [1, 2], [3, 4]])]
     return np.stack(out)
