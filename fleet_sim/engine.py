@@ -52,7 +52,7 @@ from . import mavlink
 from .channel import Channel
 from .dynamics import AxisBatch, psi
 from .scheduler import Requests, make_scheduler
-from .kernels import integrate_tick, predict
+from .kernels import integrate_tick, link_changes, predict
 from .errors import InputError
 from .scenario import Scenario
 
@@ -255,9 +255,9 @@ class Engine:
         """Rows of every axis of ``drones`` (axes are stored drone by drone)."""
         return (drones[:, None] * self.S + np.arange(self.S)).ravel()
 
-    def _plan(self, rows: np.ndarray, x: np.ndarray, t_guess: np.ndarray | None = None):
+    def _plan(self, rows: np.ndarray, x: np.ndarray):
         """Plans for axes ``rows`` from states ``x`` (k, 2): (sign, t_switch, t_go)."""
-        p = self.planner.plan(self.slot_of[rows], x, t_guess)
+        p = self.planner.plan(self.slot_of[rows], x)
         return p.sign, p.t_switch, p.t_go
 
     # ------------------------------------------------------------------- run
@@ -331,20 +331,14 @@ class Engine:
 
         def update_links(link_on, t0):
             """A drone's link is on while any of its axes is: record starts and stops."""
-            want = _by_drone(np.logical_or, on, S)
-            started = np.flatnonzero(want & ~link_on)
+            want, started, first, stopped, last = link_changes(on, link_on, phase_start, t0, S)
             if started.size:  # at the earliest switch-on of its axes
-                rows = self._axis_rows(started)
-                first = np.minimum(_by_drone(np.minimum, np.where(on[rows], phase_start[rows], np.inf), S), t0)
                 link_start[started] = first
                 acc.link_ons[started] += 1
                 link_frames(started)
                 if frames is not None:
                     frames.link_on(started, first)
-            stopped = np.flatnonzero(link_on & ~want)
             if stopped.size:  # at the latest switch-off of its axes
-                rows = self._axis_rows(stopped)
-                last = _by_drone(np.maximum, np.where(on[rows], -np.inf, phase_start[rows]), S)
                 acc.link_intervals.append((stopped, link_start[stopped], last))
                 acc.link_offs[stopped] += 1
                 waiting = ~np.isnan(miss_from[stopped])
@@ -495,8 +489,7 @@ class Engine:
                 else:
                     x_plan = self.batch.rows_state(self.xi, plan_rows)
                 started = time.perf_counter()
-                left = self.plan_te[plan_rows] - t_apply  # warm start from the running plan
-                sg, tsw, tgo = self._plan(plan_rows, x_plan, np.where(left > 0, left, np.nan))
+                sg, tsw, tgo = self._plan(plan_rows, x_plan)
                 self.timing["plan"] += time.perf_counter() - started
                 far = ~np.isfinite(tgo) & (sg != 0)
                 if far.any():  # in X_0 but past the plan horizon: the first arc until the next sample
@@ -715,16 +708,25 @@ def _interval_table(chunks, drone_of, slot_of, names) -> pd.DataFrame:
     on = np.concatenate([np.full(c[0].size, c[1] == "on") for c in chunks])
     start = np.concatenate([c[2] for c in chunks])
     end = np.concatenate([c[3] for c in chunks])
-    name_rank = np.argsort(np.argsort(np.asarray(names)))  # sort axes by name
     keep = np.flatnonzero(end > start)
-    keep = keep[np.lexsort((start[keep], name_rank[slot_of[rows[keep]]], drone_of[rows[keep]]))]  # stable
+    # Each axis's phases were recorded as they ended, so in time order: a stable
+    # sort by drone and axis name keeps it.
+    S = len(names)
+    name_rank = np.argsort(np.argsort(np.asarray(names)))
+    key = drone_of[rows[keep]] * S + name_rank[slot_of[rows[keep]]]
+    keep = keep[np.argsort(key.astype(np.uint16) if S * (drone_of.max() + 1) <= 1 << 16 else key, kind="stable")]
     return pd.DataFrame({
         "drone": drone_of[rows[keep]],
-        "axis": np.asarray(names, dtype=object)[slot_of[rows[keep]]],
-        "phase": np.where(on[keep], "on", "off").astype(object),
+        "axis": _strings(names, slot_of[rows[keep]]),
+        "phase": _strings(["off", "on"], on[keep].astype(np.int64)),
         "start": start[keep],
         "end": end[keep],
     })
+
+
+def _strings(values, codes: np.ndarray) -> pd.Series:
+    """The strings ``values[codes]`` as a pandas string column (built by index, not one by one)."""
+    return pd.Series(pd.array(list(values), dtype="str").take(codes))
 
 
 def _by_drone(ufunc, values: np.ndarray, S: int) -> np.ndarray:
@@ -818,12 +820,12 @@ class _Accumulators:
 
     def rec_rows_for(self, k0: int, n_steps: int, dt: float) -> np.ndarray:
         """Row of the trajectory buffer for the state after each step of a tick (-1: none)."""
-        k = k0 + np.arange(n_steps)
-        keep = (k % self.rec_every == 0) | (k == self.steps - 1)
         index = np.full(n_steps, -1, dtype=np.int64)
-        index[keep] = self.rec_count + np.arange(np.count_nonzero(keep))
-        self.rec_t[index[keep]] = (k[keep] + 1) * dt
-        self.rec_count += int(np.count_nonzero(keep))
+        for j, k in enumerate(range(k0, k0 + n_steps)):  # a tick has a few steps
+            if k % self.rec_every == 0 or k == self.steps - 1:
+                index[j] = self.rec_count
+                self.rec_t[self.rec_count] = (k + 1) * dt
+                self.rec_count += 1
         return index
 
     def add_gauges(self, gauge: np.ndarray) -> None:

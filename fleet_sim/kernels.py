@@ -21,7 +21,7 @@ from numba import njit, prange
 
 from policies._kernels import serial_and_parallel
 
-__all__ = ["integrate_tick", "predict", "PARALLEL_WORK"]
+__all__ = ["integrate_tick", "predict", "link_changes", "PARALLEL_WORK"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
 
@@ -197,3 +197,37 @@ def integrate_tick(xi, *args):
     n_steps = args[10]
     kernel = _parallel if xi.shape[0] * n_steps >= PARALLEL_WORK else _serial
     kernel(xi, *args)
+
+
+@njit(cache=True)
+def link_changes(on, link_on, phase_start, t0, S):
+    """Links to switch, from the axes' phases (a drone's link is on while any of its
+    ``S`` axes is; axes stored drone by drone).
+
+    Returns ``want`` (D,) the links that should be on; ``started`` (drones whose
+    link is off with an axis on) with ``first``, the earliest switch-on of their
+    on-axes but at most ``t0`` (s); ``stopped`` (link on, no axis on) with
+    ``last``, the latest switch-off of their axes (s).
+    """
+    D = link_on.size
+    want = np.zeros(D, dtype=np.bool_)
+    started, stopped = np.empty(D, dtype=np.int64), np.empty(D, dtype=np.int64)
+    first, last = np.empty(D), np.empty(D)
+    n_start = n_stop = 0
+    for d in range(D):
+        any_on = False
+        lo, hi = math.inf, -math.inf
+        for i in range(d * S, (d + 1) * S):
+            if on[i]:
+                any_on = True
+                lo = min(lo, phase_start[i])
+            else:
+                hi = max(hi, phase_start[i])
+        want[d] = any_on
+        if any_on and not link_on[d]:
+            started[n_start], first[n_start] = d, min(lo, t0)
+            n_start += 1
+        elif link_on[d] and not any_on:
+            stopped[n_stop], last[n_stop] = d, hi
+            n_stop += 1
+    return want, started[:n_start], first[:n_start], stopped[:n_stop], last[:n_stop]

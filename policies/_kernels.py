@@ -140,9 +140,8 @@ def _eval(T, wa, wb, la, lb, orient):
 
 
 @njit
-def _plan_one(za, zb, la, lb, orient, span, guess):
-    """(sign, t_switch, t_go) of one state; t_go = inf outside X_0. ``guess``: an
-    estimate of t_go (e.g. the previous plan's time left), or nan."""
+def _plan_one(za, zb, la, lb, orient, span):
+    """(sign, t_switch, t_go) of one state; t_go = inf outside X_0."""
     side = _side(za, zb, la, lb, orient)
     if math.isnan(side) or not _inside(za, zb, side, la, lb, orient):
         return 0.0, 0.0, math.inf
@@ -152,21 +151,14 @@ def _plan_one(za, zb, la, lb, orient, span, guess):
     lo = _phi_inv(la, abs(wa))
     if not math.isfinite(lo):
         lo = 0.0
-    warm = guess > lo and guess < span  # a warm start: the previous plan's time to go
-    if warm:
-        h, dh, t1 = _eval(guess, wa, wb, la, lb, orient)
-        if h < 0.0:  # then H(lo) < 0 too (H increases): not a single arc
-            t_sw, t_go = _root(guess, h, dh, t1, lo, wa, wb, la, lb, orient, span)
-            return side, t_sw, t_go
     h_lo = _eval(lo, wa, wb, la, lb, orient)[0]
     if h_lo >= 0.0:  # on the curve: a single arc
         return side, (lo if wa < 0 else 0.0), lo
-    if warm:
-        t_sw, t_go = _root(guess, h, dh, t1, lo, wa, wb, la, lb, orient, span)
-        return side, t_sw, t_go
     # Start near the root. With w_a < 0, t_1(T_lo) = T_lo and dH/dT = 0 there:
     # H ~ h_lo + c (T - T_lo)^2, c = |lam_a - lam_b| e^{-lam_b T_lo} / 4. Otherwise
-    # the small-time estimate phi_i(T) ~ T - lam_i T^2 / 2.
+    # the small-time estimate phi_i(T) ~ T - lam_i T^2 / 2. (Both start the search
+    # better than the time the previous plan has left, which is ~10 % off in a
+    # simulation: benchmarks/README.md.)
     if wa < 0:
         c = abs(la - lb) * math.exp(-lb * lo) / 4.0
         T0 = lo + math.sqrt(-h_lo / c)
@@ -180,28 +172,20 @@ def _plan_one(za, zb, la, lb, orient, span, guess):
         T0 = 2.0 * lo + 1e-12
     T = min(T0, span)
     h, dh, t1 = _eval(T, wa, wb, la, lb, orient)
-    t_sw, t_go = _root(T, h, dh, t1, lo, wa, wb, la, lb, orient, span)
-    return side, t_sw, t_go
-
-
-@njit
-def _root(T, h, dh, t1, lo, wa, wb, la, lb, orient, span):
-    """(t_switch, t_go): the root of ``H`` above ``lo`` (where ``H < 0``), from ``T``
-    with ``h, dh, t1`` evaluated there; (inf, inf) past ``span``."""
     if h >= 0.0:
         hi = T
-    else:  # widen the bracket [lo, hi] to a sign change of H
-        lo = T
+    else:  # widen the bracket [lo, hi] to a sign change of H, then start from lo
+        lo, h_lo, dh_lo, t1_lo = T, h, dh, t1
         hi = min(2.0 * T, span)
         for _ in range(200):
             h, dh, t1 = _eval(hi, wa, wb, la, lb, orient)
-            if h >= 0.0 or hi >= span:
+            if h >= 0.0:
                 break
-            lo = hi
+            if hi >= span:
+                return side, math.inf, math.inf  # beyond the horizon the exponentials allow
+            lo, h_lo, dh_lo, t1_lo = hi, h, dh, t1
             hi = min(2.0 * hi, span)
-        if h < 0.0:
-            return math.inf, math.inf  # beyond the horizon the exponentials allow
-        T = hi
+        T, h, dh, t1 = lo, h_lo, dh_lo, t1_lo
     # Safeguarded Newton on the monotone H: a Newton step that leaves the bracket,
     # or that did not halve |H| the step before, gives way to bisection.
     h_prev = math.inf
@@ -226,7 +210,7 @@ def _root(T, h, dh, t1, lo, wa, wb, la, lb, orient, span):
             t1 = _t1(T, wa, la)
             break
         h, dh, t1 = _eval(T, wa, wb, la, lb, orient)
-    return min(t1, T), T
+    return side, min(t1, T), T
 
 
 # Array entry points: ``x`` has shape (k, 2) (states), ``Z`` (2, 2) maps a state to
@@ -253,26 +237,25 @@ def inside_array(x, Z, la, lb, orient, out):
         out[i] = (not math.isnan(s)) and _inside(za, zb, s, la, lb, orient)
 
 
-def _plan_array(x, model, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
+def _plan_array(x, model, Z, la, lb, orient, span, sign, t_switch, t_go):
     for i in prange(x.shape[0]):
         m = model[i]
         za = Z[m, 0, 0] * x[i, 0] + Z[m, 0, 1] * x[i, 1]
         zb = Z[m, 1, 0] * x[i, 0] + Z[m, 1, 1] * x[i, 1]
-        sign[i], t_switch[i], t_go[i] = _plan_one(za, zb, la[m], lb[m], orient[m], span[m], guess[i])
+        sign[i], t_switch[i], t_go[i] = _plan_one(za, zb, la[m], lb[m], orient[m], span[m])
 
 
 _plan_serial, _plan_parallel = serial_and_parallel(_plan_array)
 
 
-def plan_array(x, model, Z, la, lb, orient, span, guess, sign, t_switch, t_go):
+def plan_array(x, model, Z, la, lb, orient, span, sign, t_switch, t_go):
     """Plans of many states into ``sign``, ``t_switch``, ``t_go`` (in threads when many).
 
     State ``i`` is of axis model ``m = model[i]``, with ``Z[m]`` (2, 2) and the scalars
-    ``la[m]``, ``lb[m]``, ``orient[m]``, ``span[m]``; ``guess`` (k,): estimates of
-    ``t_go`` to start from (nan: none).
+    ``la[m]``, ``lb[m]``, ``orient[m]``, ``span[m]``.
     """
     kernel = _plan_parallel if x.shape[0] >= 500 else _plan_serial
-    kernel(x, model, Z, la, lb, orient, span, guess, sign, t_switch, t_go)
+    kernel(x, model, Z, la, lb, orient, span, sign, t_switch, t_go)
 
 
 def as_states(x: np.ndarray) -> np.ndarray:

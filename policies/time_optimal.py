@@ -141,17 +141,10 @@ class MinMaxFeedback:
         return -self.model.dmax * self.sign(x)
 
     # -- min-max time and plan -------------------------------------------------
-    def plan(self, x: np.ndarray, t_guess: np.ndarray | None = None) -> Plan:
-        """Time-optimal plan (first-arc sign, switch time, min-max time) from ``x``.
-
-        ``t_guess`` (the states' batch shape, s), optional: estimates of the
-        min-max time to start the root search from (e.g. what the previous plan
-        has left); they change the work, not the result.
-        """
+    def plan(self, x: np.ndarray) -> Plan:
+        """Time-optimal plan (first-arc sign, switch time, min-max time) from ``x``."""
         shape = np.shape(x)[:-1]
-        if t_guess is not None:
-            t_guess = np.broadcast_to(t_guess, shape).ravel()
-        p = self._table.plan(np.zeros(int(np.prod(shape)), dtype=np.int64), x, t_guess)
+        p = self._table.plan(np.zeros(int(np.prod(shape)), dtype=np.int64), x)
         return Plan(p.sign.reshape(shape), p.t_switch.reshape(shape), p.t_go.reshape(shape))
 
     def min_time(self, x: np.ndarray) -> np.ndarray:
@@ -186,14 +179,12 @@ class PlanTable:
             np.array([getattr(f, k) for f in feedbacks], dtype=float)
             for k in ("lam_a", "lam_b", "orient", "_span"))
 
-    def plan(self, model: np.ndarray, x: np.ndarray, t_guess: np.ndarray | None = None) -> Plan:
+    def plan(self, model: np.ndarray, x: np.ndarray) -> Plan:
         """Plans from states ``x`` (k, 2) of models ``model`` (k,) (see :meth:`MinMaxFeedback.plan`);
         flat arrays (k,)."""
         xs = _kernels.as_states(x)
         k = xs.shape[0]
-        guess = np.full(k, np.nan) if t_guess is None else (
-            np.ascontiguousarray(np.broadcast_to(t_guess, (k,)), dtype=float))
         sign, t_switch, t_go = (np.empty(k) for _ in range(3))
         _kernels.plan_array(xs, np.ascontiguousarray(model, dtype=np.int64), self._Z, self._la, self._lb,
-                            self._orient, self._span, guess, sign, t_switch, t_go)
+                            self._orient, self._span, sign, t_switch, t_go)
         return Plan(sign, t_switch, t_go)

@@ -245,9 +245,9 @@ def test_only_drones_with_an_axis_on_are_sampled(monkeypatch):
     eng = Engine(shared(duration=2.0, channel__bitrate=1e12))
     plan = eng._plan
 
-    def record_plan(rows, x, t_guess=None):
+    def record_plan(rows, x):
         planned.append(set(eng.drone_of[rows].tolist()))
-        return plan(rows, x, t_guess)
+        return plan(rows, x)
     eng._plan = record_plan
     eng.run()
     planned = planned[1:]  # the first call is the check of the initial states
