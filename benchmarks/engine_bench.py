@@ -47,8 +47,10 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="shorter runs")
     parser.add_argument("--channel", action="store_true", help="also on a shared channel (Dryden wind)")
     args = parser.parse_args()
-    # compile the kernels once, outside the timings
-    Engine(load_scenario(SCENARIO, {"fleet.drones": 2, "duration": 0.1})).run()
+    # load the compiled kernels once, outside the timings: their one-thread and
+    # threaded builds (threads from about 200 drones)
+    for drones in (2, 300):
+        Engine(load_scenario(SCENARIO, {"fleet.drones": drones, "duration": 0.1})).run()
     budget = 2e6 if args.quick else 2e7  # axis-steps per configuration
     print(f"{'wind / channel':<20} {'drones':>6} {'axes':>6} {'steps':>6} {'wall s':>7} {'axis-steps/s':>13} "
           f"{'ns/axis-step':>12} {'plan':>5} {'wind':>5} {'dyn':>5}")

@@ -25,7 +25,8 @@ budget stay queued and take the start of the next ticks (the backlog); samples
 get only what the backlog leaves.
 
 Without a bitrate the channel is unconstrained: every request fits, and there
-is no radio (no airtime, packets or overhead) to account.
+is no radio (no airtime, packets or overhead) to account, so reserving and
+closing a tick do nothing.
 """
 
 from __future__ import annotations
@@ -98,6 +99,8 @@ class Channel:
         ``drones`` (one frame per entry), ``down = (drones, nbytes)`` sent by the ground
         station to ``drones`` (``None``: one broadcast frame); in this tick or, with
         ``next_tick``, in the next one."""
+        if not self.constrained:
+            return
         frames = self._next if next_tick else self._now
         if up is not None:
             drones, nbytes = up  # nbytes: bytes of each frame (one length for all)
@@ -118,6 +121,8 @@ class Channel:
     def open_tick(self) -> float:
         """Start a tick (after its reserved frames are in); returns the air bytes
         left for samples (``inf`` when unconstrained)."""
+        if not self.constrained:
+            return self._free
         f = self._now
         self._reserved_up = float(self._air(f.up_bytes, f.up_frames).sum())
         reserved = self._reserved_up + float(self._air(f.down_bytes, f.down_frames))
@@ -168,6 +173,9 @@ class Channel:
     def close_tick(self, granted: np.ndarray, tel_len: np.ndarray, answered: np.ndarray) -> None:
         """End the tick: the granted drones sent their telemetry (``tel_len`` bytes),
         and the ground station answered those flagged in ``answered`` with a command."""
+        if not self.constrained:
+            self._tick += 1
+            return
         f = self._now
         f.up_bytes[granted] += tel_len[granted]  # a drone is granted once a tick
         f.up_frames[granted] += 1

@@ -417,7 +417,7 @@ class Engine:
             # -- 3. the channel grants samples; the ground station plans from the fresh ones
             hb = _heartbeats_in(t0, t1, self.hb_phase)
             acc.heartbeats += hb
-            if hb.any():
+            if chan.constrained and hb.any():
                 chan.reserve(up=(np.repeat(np.arange(D), hb[1:]), L["HEARTBEAT"]))
                 for _ in range(int(hb[0])):
                     chan.reserve(down=(None, L["HEARTBEAT"]))
