@@ -52,7 +52,7 @@ from . import mavlink
 from .channel import Channel
 from .dynamics import AxisBatch, psi
 from .scheduler import Requests, make_scheduler
-from .kernels import integrate_tick, link_changes, predict
+from .kernels import estimate_d, integrate_tick, link_changes, predict
 from .errors import InputError
 from .scenario import Scenario
 
@@ -153,6 +153,9 @@ class Engine:
         self.policy = make_policy(scenario, t_off, self.drone_of)
         self.period_steps = int(round(1.0 / (scenario.channel.sample_rate * self.dt)))
         self.Ts = self.period_steps * self.dt
+        self.e_Ts = np.exp(self.batch.lam * self.Ts)  # (N, 2): for the ground station's prediction
+        self.psi_Ts = psi(self.batch.lam, self.Ts)
+        self.psi_Ts_sq = np.sum(self.psi_Ts * self.psi_Ts, 1)
         # Telemetry up and the command down take 2 latency <= one sample period (the
         # scenario checks it), with their airtime on a shared channel: a command then
         # acts at the next sample tick.
@@ -478,11 +481,8 @@ class Engine:
                 plan_rows = rows[keep]
                 t_apply = t0 + self.delay_ticks * self.Ts
                 if self.delay_ticks:  # plan from the state predicted for when the command acts
-                    xi_now = self.xi[plan_rows]
-                    d_hat = self._estimate_d(plan_rows, xi_now, t0, prev_plan)
-                    now_plan = (self.plan_sign[plan_rows], self.plan_ts[plan_rows], self.plan_te[plan_rows])
-                    x_plan = self.batch.to_state(
-                        self._predict(xi_now, plan_rows, t0, t_apply, now_plan, d_hat), plan_rows)
+                    d_hat = self._estimate_d(plan_rows, t0, prev_plan)
+                    x_plan = self.batch.to_state(self._predict(plan_rows, t0, d_hat), plan_rows)
                     fresh = rows[on[rows]]
                     self.gs_xi[fresh] = self.xi[fresh]
                     self.gs_t[fresh] = t0
@@ -583,30 +583,22 @@ class Engine:
         self.timing["dynamics"] += time.perf_counter() - started
 
     # ------------------------------------------------------------- details
-    def _predict(self, xi_rows, rows, t0, t1, plan, d):
-        """Eigen-state at ``t1`` of the axes ``rows`` from ``xi_rows`` at ``t0`` (s) under
-        ``plan`` = (sign, t_switch, t_end) (absolute s, arrays over ``rows``) and a
-        constant disturbance ``d`` (input units, over ``rows``)."""
-        sign, t_sw, t_end = plan
-        return predict(np.ascontiguousarray(xi_rows), self.batch.lam[rows], self.umax[rows],
-                       sign, t_sw, t_end, d, float(t0), float(t1))
+    def _predict(self, rows, t0, d):
+        """The ground station's prediction: eigen-states (k, 2) of the axes ``rows`` one
+        sample period after ``t0`` (s), when the command sent now acts, along their
+        running plans under the constant disturbances ``d`` ((k,), input units)."""
+        return predict(rows, self.xi, self.batch.lam, self.umax, self.plan_sign, self.plan_ts, self.plan_te,
+                       d, float(t0), float(t0 + self.Ts), self.e_Ts, self.psi_Ts)
 
-    def _estimate_d(self, rows, xi_now, t0, prev_plan):
+    def _estimate_d(self, rows, t0, prev_plan):
         """Ground-station disturbance estimate of the axes ``rows`` sampled at ``t0``:
         the constant ``d`` (clipped to ``dmax``) that best explains, by least squares,
         how the state moved since a sample one period before under the plan then
-        running; 0 without such a sample. Any ``|d| <= dmax`` keeps the prediction
-        error within the design's ``2 A_D(horizon)`` margin."""
-        d = np.zeros(rows.size)
-        prev = np.flatnonzero(np.abs(self.gs_t[rows] - (t0 - self.Ts)) < 1e-9 * self.Ts)
-        if prev.size:
-            r = rows[prev]
-            plan = tuple(a[r] for a in prev_plan)
-            nominal = self._predict(self.gs_xi[r], r, t0 - self.Ts, t0, plan, np.zeros(r.size))
-            psi_ = psi(self.batch.lam[r], self.Ts)  # response of the eigen-state to a unit constant d
-            est = np.sum(psi_ * (xi_now[prev] - nominal), 1) / np.sum(psi_ * psi_, 1)
-            d[prev] = np.clip(est, -self.dmax[r], self.dmax[r])
-        return d
+        running (``prev_plan``, arrays over all axes); 0 without such a sample. Any
+        ``|d| <= dmax`` keeps the prediction error within the design's ``2 A_D(horizon)``
+        margin."""
+        return estimate_d(rows, self.xi, self.gs_xi, self.gs_t, self.batch.lam, self.umax, self.dmax,
+                          *prev_plan, self.e_Ts, self.psi_Ts, self.psi_Ts_sq, float(t0), self.Ts)
 
     def _frame_fields(self, x_rows: np.ndarray, drones: int):
         """LOCAL_POSITION_NED position/velocity (k, 3) of the sampled drones."""

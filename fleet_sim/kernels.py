@@ -21,7 +21,7 @@ from numba import njit, prange
 
 from policies._kernels import serial_and_parallel
 
-__all__ = ["integrate_tick", "predict", "link_changes", "PARALLEL_WORK"]
+__all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "PARALLEL_WORK"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
 
@@ -42,28 +42,64 @@ def _control(t, sign, ts, te):
 
 
 @njit(cache=True, error_model="numpy")
-def predict(xi, lam, umax, sign, t_sw, t_end, d, t0, t1):
-    """Eigen-states (k, 2) at ``t1`` of axes at ``xi`` (k, 2) at ``t0`` (s) that follow
-    the plans (``sign``, ``t_sw``, ``t_end``: absolute s) with ``|u| = umax`` under a
-    constant disturbance ``d`` (input units); the ground station's prediction."""
-    out = np.empty_like(xi)
+def _follow(x, lam, umax, sign, t_sw, t_end, d, t0, t1, e_span, psi_span):
+    """Eigen-mode ``x`` (eigenvalue ``lam``, 1/s) carried from ``t0`` to ``t1`` (s) along
+    the plan (``sign``, ``t_sw``, ``t_end``: absolute s) with ``|u| = umax``, under a
+    constant disturbance ``d``: exact, in up to three stretches of constant input.
+    ``e_span``, ``psi_span``: ``e^{lam (t1 - t0)}`` and ``psi(lam, t1 - t0)``."""
     span = t1 - t0
-    for k in range(xi.shape[0]):
-        a = min(max(t_sw[k] - t0, 0.0), span)
-        b = min(max(t_end[k] - t0, 0.0), span)
-        if b < a:
-            a, b = b, a
-        for i in range(2):
-            lam_i = lam[k, i]
-            x = math.exp(lam_i * span) * xi[k, i]
-            lo = 0.0
-            for hi in (a, b, span):
-                if hi > lo:
-                    v = umax[k] * _control(t0 + 0.5 * (lo + hi), sign[k], t_sw[k], t_end[k]) + d[k]
-                    x += v * math.exp(lam_i * (span - hi)) * _psi(lam_i, hi - lo)
-                lo = max(lo, hi)
-            out[k, i] = x
+    a = min(max(t_sw - t0, 0.0), span)
+    b = min(max(t_end - t0, 0.0), span)
+    if b < a:
+        a, b = b, a
+    if a >= span:  # the control does not change in the span (the usual case)
+        return e_span * x + (umax * _control(t0 + 0.5 * span, sign, t_sw, t_end) + d) * psi_span
+    out = e_span * x
+    lo = 0.0
+    for hi in (a, b, span):
+        if hi > lo:
+            v = umax * _control(t0 + 0.5 * (lo + hi), sign, t_sw, t_end) + d
+            out += v * math.exp(lam * (span - hi)) * _psi(lam, hi - lo)
+        lo = max(lo, hi)
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def predict(rows, xi, lam, umax, sign, t_sw, t_end, d, t0, t1, e_span, psi_span):
+    """Eigen-states (k, 2) at ``t1`` of the axes ``rows`` from ``xi`` at ``t0`` (s) when
+    they follow their plans (``sign``, ``t_sw``, ``t_end``: absolute s) with ``|u| = umax``
+    under constant disturbances ``d`` ((k,), input units): the ground station's
+    prediction. Arrays over all axes but ``d``; ``e_span``, ``psi_span`` (N, 2):
+    ``e^{lam (t1 - t0)}`` and ``psi(lam, t1 - t0)``."""
+    out = np.empty((rows.size, 2))
+    for k in range(rows.size):
+        r = rows[k]
+        for i in range(2):
+            out[k, i] = _follow(xi[r, i], lam[r, i], umax[r], sign[r], t_sw[r], t_end[r], d[k], t0, t1,
+                                e_span[r, i], psi_span[r, i])
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def estimate_d(rows, xi, gs_xi, gs_t, lam, umax, dmax, sign, t_sw, t_end, e_Ts, psi_Ts, psi_sq, t0, Ts):
+    """The ground station's estimate of a constant disturbance on the axes ``rows``
+    (input units, (k,)): the least-squares ``d``, clipped to ``dmax``, that explains how
+    each eigen-state moved from its sample ``gs_xi`` one period ``Ts`` before (at
+    ``gs_t``) to ``xi`` now (``t0``, s) under the plan then running (``sign``,
+    ``t_sw``, ``t_end``); 0 without such a sample. Arrays over all axes; ``e_Ts``,
+    ``psi_Ts`` (N, 2): ``e^{lam Ts}`` and the response to a unit ``d`` over ``Ts``;
+    ``psi_sq`` the squared norm of the latter."""
+    d = np.zeros(rows.size)
+    for k in range(rows.size):
+        r = rows[k]
+        if abs(gs_t[r] - (t0 - Ts)) < 1e-9 * Ts:
+            e = 0.0
+            for i in range(2):
+                nominal = _follow(gs_xi[r, i], lam[r, i], umax[r], sign[r], t_sw[r], t_end[r], 0.0, t0 - Ts, t0,
+                                  e_Ts[r, i], psi_Ts[r, i])
+                e += psi_Ts[r, i] * (xi[r, i] - nominal)
+            d[k] = min(max(e / psi_sq[r], -dmax[r]), dmax[r])
+    return d
 
 
 @njit(cache=True, error_model="numpy")

@@ -204,6 +204,7 @@ def test_ground_station_prediction_is_exact(p0, v0, sign, ts, te, d):
     """The compiled prediction of the state one period ahead along a plan (switch and
     end anywhere, also before the start or after the end) equals exact integration."""
     from conftest import propagate_piecewise
+    from fleet_sim.dynamics import psi
     from fleet_sim.kernels import predict
     from policies.model import AxisModel
 
@@ -211,8 +212,10 @@ def test_ground_station_prediction_is_exact(p0, v0, sign, ts, te, d):
     t0, t1 = 1.0, 1.02
     x0 = np.array([p0, v0])
     t_sw, t_end = t0 + 0.01 + ts, t0 + 0.01 + te
-    xi = predict((model.P_inv @ x0)[None, :], model.lam[None, :], np.array([4.0]), np.array([sign]),
-                 np.array([t_sw]), np.array([t_end]), np.array([d]), t0, t1)
+    lam = model.lam[None, :]
+    xi = predict(np.array([0]), (model.P_inv @ x0)[None, :], lam, np.array([4.0]), np.array([sign]),
+                 np.array([t_sw]), np.array([t_end]), np.array([d]), t0, t1,
+                 np.exp(lam * (t1 - t0)), psi(lam, t1 - t0))
     cuts = sorted({t0, t1, *(t for t in (t_sw, t_end) if t0 < t < t1)})
     values = []
     for a, b in zip(cuts[:-1], cuts[1:]):
