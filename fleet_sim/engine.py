@@ -52,7 +52,8 @@ from . import mavlink
 from .channel import Channel
 from .dynamics import AxisBatch, psi
 from .scheduler import Requests, make_scheduler
-from .kernels import estimate_d, integrate_tick, link_changes, predict
+from .kernels import (estimate_d, install_plans, integrate_tick, link_changes, predict, settle_plans,
+                      wake_rows, waking_axes)
 from .errors import InputError
 from .scenario import Scenario
 
@@ -329,7 +330,7 @@ class Engine:
 
         def close(rows, t_end, phase):
             if rows.size:
-                acc.intervals.append((rows.copy(), phase, phase_start[rows].copy(),
+                acc.intervals.append((rows.copy(), phase, phase_start[rows],
                                       np.broadcast_to(t_end, rows.shape).astype(float)))
 
         def update_links(link_on, t0):
@@ -368,22 +369,14 @@ class Engine:
         def install(rows, sg, ts_, te_, final):
             """Plans take effect; an on-phase whose plan reaches the origin before the
             next command ends at the planned arrival, and its off-time starts there."""
-            self.plan_sign[rows], self.plan_ts[rows], self.plan_te[rows] = sg, ts_, te_
-            ends = rows[final & (off_time[rows] > 0)]
+            ends, start, end = install_plans(rows, sg, ts_, te_, final, off_time, self.plan_sign, self.plan_ts,
+                                             self.plan_te, self.entered, on, phase_start, off_until)
             if ends.size:
-                te = self.plan_te[ends]
-                self.entered[ends] = True
-                close(ends, te, "on")
-                on[ends] = False
-                phase_start[ends] = te
-                off_until[ends] = te + off_time[ends]
+                acc.intervals.append((ends, "on", start, end))
 
         def wake(rows, at):
-            close(rows, at, "off")
-            on[rows] = True
-            phase_start[rows] = at
-            off_until[rows] = np.inf
-            self.trigger[rows] = np.inf
+            began = wake_rows(rows, at, on, phase_start, off_until, self.trigger)
+            acc.intervals.append((rows, "off", began, at))
 
         pending = None
         for tick, k0 in enumerate(range(0, steps, m)):
@@ -391,14 +384,10 @@ class Engine:
             n_steps = min(m, steps - k0)
             t1 = t0 + n_steps * dt
             # -- 1. link policy: wake-ups (timer, onboard trigger, policy window)
-            wake_at = np.minimum(off_until, self.trigger)
-            waking = ~on & ((wake_at <= t0 + 1e-12) | self.policy.turn_on(t0, self.gauge))
-            if wake_together:  # a drone whose link starts brings all its axes along
-                starting = _by_drone(np.logical_or, waking, S) & ~link_on
-                waking |= ~on & np.repeat(starting, S)
-            if waking.any():
-                rows = np.flatnonzero(waking)
-                wake(rows, np.clip(wake_at[rows], phase_start[rows], t0))
+            rows, at = waking_axes(on, off_until, self.trigger, self.policy.turn_on(t0, self.gauge), link_on,
+                                   wake_together, t0, S, phase_start)  # a starting link brings all axes along
+            if rows.size:
+                wake(rows, at)
             force = on & self.policy.turn_off(t0)
             if force.any():
                 rows = np.flatnonzero(force)
@@ -491,27 +480,21 @@ class Engine:
                 started = time.perf_counter()
                 sg, tsw, tgo = self._plan(plan_rows, x_plan)
                 self.timing["plan"] += time.perf_counter() - started
-                far = ~np.isfinite(tgo) & (sg != 0)
-                if far.any():  # in X_0 but past the plan horizon: the first arc until the next sample
-                    tsw[far] = tgo[far] = 1.000001 * self.Ts
-                gone = ~np.isfinite(tgo)
-                if gone.any():  # outside X_0: nothing brings it back (Lemma 12); u = 0
+                # the plans' switch and arrival times become absolute (s)
+                gone, final, switch, arrive = settle_plans(plan_rows, sg, tsw, tgo, self.Ts, self.t_max_used,
+                                                           self.entered, t_apply)
+                if gone.any():
                     acc.outside_X0.update(plan_rows[gone].tolist())
-                    sg[gone], tsw[gone], tgo[gone] = 0.0, 0.0, 0.0
-                self.entered[plan_rows] |= tgo <= self.t_max_used[plan_rows] * (1 + 1e-12)
-                final = tgo <= self.Ts * (1 + 1e-9)  # the plan arrives before the next command
-                # extra commands: a switch or an arrival (u -> 0) between two samples
-                switch = (tsw > 0) & (tsw < tgo) & (tsw < self.Ts)
-                arrive = final & (tgo > 0)
-                plan = (plan_rows, sg, t_apply + tsw, t_apply + tgo)
+                plan = (plan_rows, sg, tsw, tgo)
                 if frames is not None:
                     frames.sample(ids, pos, vel, t0, plan, cmd_ok[tel_ok], granted[~tel_ok], offsets[tel_ok])
-                extra_commands(plan_rows[switch], t_apply + tsw[switch], plan)
-                extra_commands(plan_rows[arrive], t_apply + tgo[arrive], plan)
+                # extra commands: a switch or an arrival (u -> 0) between two samples
+                extra_commands(plan_rows[switch], tsw[switch], plan)
+                extra_commands(plan_rows[arrive], tgo[arrive], plan)
                 if self.delay_ticks:
-                    pending = (plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
+                    pending = (plan_rows, sg, tsw, tgo, final)
                 else:
-                    install(plan_rows, sg, t_apply + tsw, t_apply + tgo, final)
+                    install(plan_rows, sg, tsw, tgo, final)
             if loss > 0:  # lost frames took airtime: the telemetry, and the commands answering it
                 acc.lost_bytes += int(tel_len[granted[~tel_ok]].sum())
                 acc.lost_bytes += int(np.count_nonzero(tel_ok & ~cmd_ok)) * L["SET_POSITION_TARGET_LOCAL_NED"]

@@ -267,3 +267,102 @@ def link_changes(on, link_on, phase_start, t0, S):
             stopped[n_stop], last[n_stop] = d, hi
             n_stop += 1
     return want, started[:n_start], first[:n_start], stopped[:n_stop], last[:n_stop]
+
+
+@njit(cache=True)
+def settle_plans(rows, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply):
+    """Read fresh plans of the axes ``rows`` ((k,) arrays, changed in place).
+
+    A plan past the horizon (``t_go = inf`` with a sign: in ``X_0`` but far) keeps
+    its first arc until the next sample; outside ``X_0`` (no sign) the control is 0
+    (Lemma 12: nothing brings it back). An axis whose min-max time is within
+    ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). Then the
+    switch and arrival times become absolute (``t_apply`` + relative, s).
+
+    Returns
+    -------
+    gone, final, switch, arrive : (k,) bool
+        Outside ``X_0``; the plan arrives before the next command (``Ts``, s); it
+        switches, or arrives with a control to stop, between two samples.
+    """
+    k = rows.size
+    gone, final = np.zeros(k, dtype=np.bool_), np.zeros(k, dtype=np.bool_)
+    switch, arrive = np.zeros(k, dtype=np.bool_), np.zeros(k, dtype=np.bool_)
+    for j in range(k):
+        if not math.isfinite(t_go[j]):
+            if sign[j] != 0.0:
+                t_switch[j] = t_go[j] = 1.000001 * Ts
+            else:
+                gone[j] = True
+                sign[j] = t_switch[j] = t_go[j] = 0.0
+        if t_go[j] <= t_max_used[rows[j]] * (1 + 1e-12):
+            entered[rows[j]] = True
+        final[j] = t_go[j] <= Ts * (1 + 1e-9)
+        switch[j] = t_switch[j] > 0 and t_switch[j] < t_go[j] and t_switch[j] < Ts
+        arrive[j] = final[j] and t_go[j] > 0
+        t_switch[j] = t_apply + t_switch[j]
+        t_go[j] = t_apply + t_go[j]
+    return gone, final, switch, arrive
+
+
+@njit(cache=True)
+def install_plans(rows, sign, t_switch, t_end, final, off_time, plan_sign, plan_ts, plan_te, entered, on,
+                  phase_start, off_until):
+    """Plans (absolute times, s) take effect on the axes ``rows``; an on-phase whose
+    plan arrives before the next command (``final``, with an off-time) ends at the
+    arrival, and its off-time starts there (arrays over all axes changed in place).
+
+    Returns the rows whose on-phase ended, with its start and end (s).
+    """
+    ends = np.empty(rows.size, dtype=np.int64)
+    starts, stops = np.empty(rows.size), np.empty(rows.size)
+    n = 0
+    for j in range(rows.size):
+        r = rows[j]
+        plan_sign[r], plan_ts[r], plan_te[r] = sign[j], t_switch[j], t_end[j]
+        if final[j] and off_time[r] > 0:
+            ends[n], starts[n], stops[n] = r, phase_start[r], t_end[j]
+            n += 1
+            entered[r] = True
+            on[r] = False
+            phase_start[r] = t_end[j]
+            off_until[r] = t_end[j] + off_time[r]
+    return ends[:n], starts[:n], stops[:n]
+
+
+@njit(cache=True)
+def waking_axes(on, off_until, trigger, turn_on, link_on, together, t0, S, phase_start):
+    """Axes that switch on at the tick ``t0`` (s), and when (s, at most ``t0``): off
+    axes whose off-time is over, whose onboard trigger fired or that the policy
+    turns on (``turn_on``); with ``together``, all off axes of a drone whose link
+    starts now. Arrays over all axes (``link_on`` over drones)."""
+    rows = np.empty(on.size, dtype=np.int64)
+    at = np.empty(on.size)
+    n = 0
+    for d in range(link_on.size):
+        starting = False
+        for i in range(d * S, (d + 1) * S):
+            if not on[i] and (min(off_until[i], trigger[i]) <= t0 + 1e-12 or turn_on[i]):
+                starting = True
+        starting = starting and together and not link_on[d]
+        for i in range(d * S, (d + 1) * S):
+            wake_at = min(off_until[i], trigger[i])
+            if not on[i] and (wake_at <= t0 + 1e-12 or turn_on[i] or starting):
+                rows[n] = i
+                at[n] = min(max(wake_at, phase_start[i]), t0)
+                n += 1
+    return rows[:n], at[:n]
+
+
+@njit(cache=True)
+def wake_rows(rows, at, on, phase_start, off_until, trigger):
+    """Switch the axes ``rows`` on at the times ``at`` (s); returns when their off-phase began (s)."""
+    began = np.empty(rows.size)
+    for j in range(rows.size):
+        r = rows[j]
+        began[j] = phase_start[r]
+        on[r] = True
+        phase_start[r] = at[j]
+        off_until[r] = math.inf
+        trigger[r] = math.inf
+    return began

@@ -704,7 +704,8 @@ class DrydenWind:
             out[0] = self._now
             self._advance(steps - 1, out[1:])
         else:
-            self._advance(k - self._k - 1, None)
+            if k > self._k + 1:
+                self._advance(k - self._k - 1, None)
             self._advance(steps, out)
         return out
 
