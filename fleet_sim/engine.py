@@ -700,8 +700,8 @@ def _interval_table(chunks, drone_of, slot_of, names) -> pd.DataFrame:
 
 
 def _strings(values, codes: np.ndarray) -> pd.Series:
-    """The strings ``values[codes]`` as a pandas string column (built by index, not one by one)."""
-    return pd.Series(pd.array(list(values), dtype="str").take(codes))
+    """The strings ``values[codes]`` as a pandas column (taken by index, not converted one by one)."""
+    return pd.Series(list(values)).take(codes).reset_index(drop=True)
 
 
 def _by_drone(ufunc, values: np.ndarray, S: int) -> np.ndarray:
