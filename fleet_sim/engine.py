@@ -52,8 +52,8 @@ from . import mavlink
 from .channel import Channel
 from .dynamics import AxisBatch, psi
 from .scheduler import Requests, make_scheduler
-from .kernels import (estimate_d, install_plans, integrate_tick, link_changes, predict, settle_plans,
-                      wake_rows, waking_axes)
+from .kernels import (count_gauges, estimate_d, install_plans, integrate_tick, link_changes, predict,
+                      settle_plans, wake_rows, waking_axes)
 from .errors import InputError
 from .scenario import Scenario
 
@@ -562,7 +562,7 @@ class Engine:
             self.inv_scale, self.box_axis, self.entered, on, self.trigger, self.threshold,
             self.gauge, acc.max_gauge, acc.excursions, acc.time_outside, acc.worst_excess, acc.effort,
             acc.outside_prev, self.rec_slot, rec_index, acc.rec_x)
-        acc.add_gauges(self.gauge[self.entered])
+        acc.add_gauges(self.gauge, self.entered)
         self.timing["dynamics"] += time.perf_counter() - started
 
     # ------------------------------------------------------------- details
@@ -803,10 +803,10 @@ class _Accumulators:
                 self.rec_count += 1
         return index
 
-    def add_gauges(self, gauge: np.ndarray) -> None:
-        """Add W-gauges (once per sample tick) to the histogram (bins of 0.01)."""
-        bins = np.minimum((gauge / 0.01).astype(np.int64), self.edges.size - 1)
-        self.hist += np.bincount(bins, minlength=self.edges.size)
+    def add_gauges(self, gauge: np.ndarray, entered: np.ndarray) -> None:
+        """Add the W-gauges of the axes that entered S* (once per sample tick) to the
+        histogram (bins of 0.01)."""
+        count_gauges(gauge, entered, 0.01, self.hist)
 
 
 class _FrameLog:

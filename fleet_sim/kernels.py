@@ -366,3 +366,13 @@ def wake_rows(rows, at, on, phase_start, off_until, trigger):
         off_until[r] = math.inf
         trigger[r] = math.inf
     return began
+
+
+@njit(cache=True)
+def count_gauges(gauge, entered, width, hist):
+    """Add the W-gauges of the axes that have entered ``S*`` to ``hist`` (bins of
+    ``width``; the last bin holds everything beyond)."""
+    top = hist.size - 1
+    for i in range(gauge.size):
+        if entered[i]:
+            hist[min(np.int64(gauge[i] / width), top)] += 1
