@@ -1,11 +1,13 @@
 """Engine throughput: axis-steps per second for 10 ... 10,000 drones x 3 axes.
 
-Run:  python benchmarks/engine_bench.py [--quick] [--channel]
+Run:  python benchmarks/engine_bench.py [--quick] [--channel] [--repeat N]
 Aims: >= 2e7 axis-steps/s at 1000 drones on a 2-core machine, and a flat cost per
 axis-step as the fleet grows; on a shared channel (``--channel``: the same Dryden
 runs with a bitrate that leaves room for everything, and with one 20 % short of
-that run's air load) at least half the unconstrained throughput. Prints the
-split of the wall time (planning, wind, dynamics kernel, the rest) and the peak memory.
+that run's air load) at least half the unconstrained throughput. Each figure is
+the fastest of ``--repeat`` runs (default 3: a shared machine's other work only
+ever slows a run down). Prints the split of the wall time (planning, wind,
+dynamics kernel, the rest) and the peak memory.
 """
 
 from __future__ import annotations
@@ -22,17 +24,22 @@ from fleet_sim.scenario import load_scenario
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "fleet-1000.toml"
 
 
-def measure(drones: int, duration: float, wind: str, bitrate: float | None = None) -> dict:
+def measure(drones: int, duration: float, wind: str, bitrate: float | None = None, repeat: int = 1) -> dict:
+    """The fastest of ``repeat`` runs (the same seed, so the same work)."""
     overrides = {"fleet.drones": drones, "duration": duration}
     if wind == "worst-case":
         overrides["wind"] = {"model": "worst-case"}
     if bitrate is not None:
         overrides["channel.bitrate"] = bitrate
     sc = load_scenario(SCENARIO, overrides)
-    engine = Engine(sc)
-    t0 = time.perf_counter()
-    result = engine.run()
-    wall = time.perf_counter() - t0
+    wall = float("inf")
+    for _ in range(repeat):
+        candidate = Engine(sc)
+        t0 = time.perf_counter()
+        outcome = candidate.run()
+        elapsed = time.perf_counter() - t0
+        if elapsed < wall:
+            wall, engine, result = elapsed, candidate, outcome
     axis_steps = sc.steps * engine.N
     row = {"drones": drones, "axes": engine.N, "steps": sc.steps, "wall_s": wall,
            "axis_steps_per_s": axis_steps / wall, "ns_per_axis_step": 1e9 * wall / axis_steps,
@@ -46,6 +53,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs")
     parser.add_argument("--channel", action="store_true", help="also on a shared channel (Dryden wind)")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per figure, the fastest counts")
     args = parser.parse_args()
     # load the compiled kernels once, outside the timings: their one-thread and
     # threaded builds (threads from about 200 drones)
@@ -63,12 +71,13 @@ def main() -> None:
     for wind in ("dryden", "worst-case"):
         for drones in (10, 100, 1000, 10000):
             duration = max(0.2, min(20.0, budget / (drones * 3) * 0.002))
-            r = measure(drones, duration, wind)
+            r = measure(drones, duration, wind, repeat=args.repeat)
             show(wind, r)
             if args.channel and wind == "dryden":
-                plenty = measure(drones, duration, wind, bitrate=1e12)
+                plenty = measure(drones, duration, wind, bitrate=1e12, repeat=args.repeat)
                 show("dryden, plenty", plenty)
-                show("dryden, 80 % of load", measure(drones, duration, wind, bitrate=0.8 * plenty["air_load_bps"]))
+                show("dryden, 80 % of load", measure(drones, duration, wind, repeat=args.repeat,
+                                                     bitrate=0.8 * plenty["air_load_bps"]))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak memory (max RSS): {peak:.0f} MiB")
 
