@@ -12,7 +12,7 @@ on how drones are split over threads or steps over blocks.
 * Normals: the ziggurat method of Marsaglia & Tsang ("The ziggurat method for
   generating random variables", J. Stat. Softw. 5(8), 2000) with 256 layers and
   52-bit abscissae, as in NumPy's ``standard_normal``: one 64-bit draw gives the
-  layer (8 bits), the sign (1 bit) and the abscissa (52 bits); about 1 % of draws
+  layer (8 bits), the sign (1 bit) and the abscissa (52 bits); about 1.5 % of draws
   go on to the wedge or tail tests.
 """
 
@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["DroneStreams", "next_normal"]
+__all__ = ["DroneStreams", "next_normal", "ZIG_K", "ZIG_W", "ZIG_F"]
 
 _LAYERS = 256
 _R = 3.6541528853610088  # start of the tail, for 256 layers

@@ -605,7 +605,6 @@ class DrydenWind:
         self.config = config
         self.drones = drones
         self.dt = dt
-        self._rng = rng
         self._mean = np.asarray(config.mean, dtype=float)
         self.sigma, self.length_scale, self.altitude_ft = _low_altitude_scales(
             config.altitude, config.w20)
