@@ -38,14 +38,6 @@ __all__ = ["sign_array", "inside_array", "plan_array"]
 
 
 @njit
-def _phi(lam, s):
-    """(1 - e^{-lam s}) / lam, s at lam = 0."""
-    if lam == 0.0:
-        return s
-    return -math.expm1(-lam * s) / lam
-
-
-@njit
 def _phi_inv(lam, y):
     """Inverse of phi for lam != 0 (nan past its range)."""
     arg = -lam * y
@@ -100,34 +92,28 @@ def _inside(za, zb, side, la, lb, orient):
 
 
 @njit
-def _t1(T, wa, la):
-    y = 0.5 * (_phi(la, T) - wa)
-    if y < 0.0:
-        y = 0.0
-    t1 = _phi_inv(la, y)
-    if not t1 > 0.0:  # also nan
-        t1 = 0.0
-    return min(t1, T)
+def _t1(T, em_a, wa, la):
+    """The switch time ``t_1(T)`` of the plan that arrives at ``T`` (``0 <= t_1 <= T``)
+    and ``e^{-lam_a t_1}``, from ``em_a = e^{-lam_a T} - 1``: ``t_1 = phi_a^-1(y)``,
+    ``y = (phi_a(T) - w_a) / 2``, so ``e^{-lam_a t_1} = 1 - lam_a y`` (``lam_a != 0``)."""
+    y = 0.5 * (-em_a / la - wa)
+    if y > 0.0 and -la * y > -1.0:
+        t1 = -math.log1p(-la * y) / la
+        if t1 > T:
+            return T, 1.0 + em_a
+        if t1 > 0.0:
+            return t1, 1.0 - la * y
+    return 0.0, 1.0  # also where phi_a^-1 is undefined (nan)
 
 
 @njit
 def _eval(T, wa, wb, la, lb, orient):
-    """``H(T)``, ``dH/dT`` and ``t_1(T)`` with four transcendental calls.
-
-    ``t_1 = phi_a^-1(y)``, ``y = (phi_a(T) - w_a) / 2``, gives ``e^{-lam_a t_1} = 1 - lam_a y``,
-    so ``dH/dT = orient (e^{-lam_b T} - e^{-lam_a T} e^{-lam_b t_1} / e^{-lam_a t_1})``
-    reuses the exponentials of ``H`` (``lam_a != 0``).
+    """``H(T)``, ``dH/dT`` and ``t_1(T)`` with four transcendental calls:
+    ``dH/dT = orient (e^{-lam_b T} - e^{-lam_a T} e^{-lam_b t_1} / e^{-lam_a t_1})``
+    reuses the exponentials of ``H`` and of :func:`_t1` (``lam_a != 0``).
     """
     em_a = math.expm1(-la * T)  # e^{-lam_a T} - 1
-    y = 0.5 * (-em_a / la - wa)
-    t1, e_a1 = 0.0, 1.0  # t_1 and e^{-lam_a t_1}
-    if y > 0.0 and -la * y > -1.0:
-        t1 = -math.log1p(-la * y) / la
-        e_a1 = 1.0 - la * y
-        if not t1 > 0.0:
-            t1, e_a1 = 0.0, 1.0
-        elif t1 > T:
-            t1, e_a1 = T, 1.0 + em_a
+    t1, e_a1 = _t1(T, em_a, wa, la)
     if lb == 0.0:
         phi_bT, e_bT, phi_b1, e_b1 = T, 1.0, t1, 1.0
     else:
@@ -201,13 +187,13 @@ def _plan_one(za, zb, la, lb, orient, span):
             step = T - newton
             T = newton
             if abs(step) <= 1e-9 * T:  # quadratic convergence: the next error is ~1e-18
-                t1 = _t1(T, wa, la)
+                t1 = _t1(T, math.expm1(-la * T), wa, la)[0]
                 break
         else:
             T = 0.5 * (lo + hi)
         h_prev = abs(h)
         if hi - lo <= 4e-16 * T:
-            t1 = _t1(T, wa, la)
+            t1 = _t1(T, math.expm1(-la * T), wa, la)[0]
             break
         h, dh, t1 = _eval(T, wa, wb, la, lb, orient)
     return side, min(t1, T), T
