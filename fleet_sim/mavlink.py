@@ -88,6 +88,7 @@ from __future__ import annotations
 import math
 import os
 import struct
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
@@ -564,12 +565,26 @@ def _frame_lengths(dtype: np.dtype, k: int, values: Mapping[str, Any], signed: b
 
 
 def _lengths_from_payload(raw: np.ndarray, signed: bool) -> np.ndarray:
-    """Frame lengths from payload bytes (k, payload_len): MAVLink 2 strips trailing zeros."""
-    # 1-based position of the last non-zero byte, 0 if all zero (payloads <= 255 bytes)
-    position = np.arange(1, raw.shape[1] + 1, dtype=np.uint8)
-    last = np.where(raw != 0, position, np.uint8(0)).max(axis=1, initial=0)
+    """Frame lengths from payload bytes (k, payload_len)."""
     overhead = HEADER_LEN + CRC_LEN + (SIGNATURE_LEN if signed else 0)
-    return np.maximum(last, 1).astype(np.int64) + overhead
+    out = np.empty(raw.shape[0], dtype=np.int64)
+    _payload_lengths(np.ascontiguousarray(raw), overhead, out)
+    return out
+
+
+@njit(cache=True)
+def _sent_bytes(payload):
+    """Payload bytes a MAVLink 2 frame carries: up to the last non-zero one, at least one."""
+    for j in range(payload.size - 1, 0, -1):
+        if payload[j] != 0:
+            return j + 1
+    return 1
+
+
+@njit(cache=True)
+def _payload_lengths(raw, overhead, out):
+    for i in range(raw.shape[0]):
+        out[i] = _sent_bytes(raw[i]) + overhead
 
 
 def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = False) -> np.ndarray:
@@ -597,7 +612,7 @@ def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = Fals
     if p.shape != v.shape:
         raise ValueError(f"'position' {p.shape} and 'velocity' {v.shape} differ in shape")
     k = p.shape[0]
-    if isinstance(time_boot_ms, (int, np.integer)) and 0 <= time_boot_ms < 2**32:
+    if isinstance(time_boot_ms, (int, np.integer)) and 0 <= time_boot_ms < 2**32 and sys.byteorder == "little":
         # Fast path (the engine's, every sample tick), compiled; it declines values
         # beyond float32, which the general path reports.
         out = np.empty(k, dtype=np.int64)
@@ -612,35 +627,21 @@ def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = Fals
 
 @njit(cache=True)
 def _telemetry_lengths(p, v, time_boot_ms, overhead, out):
-    """LOCAL_POSITION_NED frame lengths into ``out``: the payload is uint32
-    ``time_boot_ms`` then the six float32 ``p, v``; MAVLink 2 strips its trailing
-    zero bytes (at least one byte stays). False if a finite value is beyond float32."""
-    words = np.empty(6, dtype=np.float32)
-    bits = words.view(np.uint32)
+    """LOCAL_POSITION_NED frame lengths into ``out``: the payload is the uint32
+    ``time_boot_ms`` then the six float32 ``p, v`` (little-endian, as on the machines
+    the caller checks for). False if a finite value is beyond float32."""
+    words = np.empty(7, dtype=np.float32)
+    words.view(np.uint32)[0] = time_boot_ms
+    payload = words.view(np.uint8)
     top = np.finfo(np.float32).max
     for i in range(p.shape[0]):
         for j in range(3):
             if abs(p[i, j]) > top and math.isfinite(p[i, j]) or abs(v[i, j]) > top and math.isfinite(v[i, j]):
                 return False
-            words[j] = p[i, j]
-            words[3 + j] = v[i, j]
-        last = _bytes_used(time_boot_ms)  # 1-based position of the last non-zero byte
-        for j in range(5, -1, -1):
-            if bits[j] != 0:
-                last = 4 + 4 * j + _bytes_used(bits[j])
-                break
-        out[i] = max(last, 1) + overhead
+            words[1 + j] = p[i, j]
+            words[4 + j] = v[i, j]
+        out[i] = _sent_bytes(payload) + overhead
     return True
-
-
-@njit(cache=True)
-def _bytes_used(word):
-    """Bytes of a little-endian 32-bit word up to its last non-zero one (0 for 0)."""
-    n = 0
-    while word != 0:
-        word >>= 8
-        n += 1
-    return n
 
 
 def command_lengths(accel, time_boot_ms=0, target_system=1, *, signed: bool = False) -> np.ndarray:
