@@ -52,7 +52,7 @@ from . import mavlink
 from .channel import Channel
 from .dynamics import AxisBatch, psi
 from .scheduler import Requests, make_scheduler
-from .kernels import (count_gauges, estimate_d, install_plans, integrate_tick, link_changes, predict,
+from .kernels import (ENTER_TOL, count_gauges, estimate_d, install_plans, integrate_tick, link_changes, predict,
                       settle_plans, wake_rows, waking_axes)
 from .errors import InputError
 from .scenario import Scenario
@@ -295,7 +295,7 @@ class Engine:
         phase_start = np.zeros(N)
         off_until = np.full(N, np.inf)
         self.trigger = np.full(N, np.inf)  # event-triggered: when the onboard test fired
-        self.entered = self._plan(np.arange(N), x0)[2] <= self.t_max_used * (1 + 1e-12)
+        self.entered = self._plan(np.arange(N), x0)[2] <= self.t_max_used * (1 + ENTER_TOL)
         self.gauge = self._gauge(x0)
         self.threshold = np.broadcast_to(
             self.policy.threshold if isinstance(self.policy, EventTriggered) else np.inf, (N,)).astype(float)
@@ -417,12 +417,12 @@ class Engine:
             if not everyone:
                 deadline = np.where(link_on, _deadline(link_start, last_ok, slack, self.Ts), np.inf)
             if scheduler is None:
-                x_all = tel_len = None
+                fields = tel_len = None
                 granted = np.flatnonzero(link_on)
                 offsets = np.zeros(granted.size)
             else:  # the scheduler needs every drone's telemetry length
-                x_all = self.batch.to_state(self.xi)
-                tel_len = mavlink.telemetry_lengths(*self._frame_fields(x_all, D), signed=self.signed).astype(float)
+                fields = self._frame_fields(self.batch.to_state(self.xi), D)  # every drone's position, velocity
+                tel_len = mavlink.telemetry_lengths(*fields, signed=self.signed).astype(float)
                 due = _due(link_start, last_ok, self.Ts)
                 off_end = _by_drone(np.minimum, np.where(on, np.inf, off_until), S)
                 req = Requests(t0, tick, link_on, deadline, np.where(link_on, due, np.inf),
@@ -454,10 +454,11 @@ class Engine:
                     acc.lost_telemetry[granted[~tel_ok]] += 1
                     acc.lost_commands[granted[tel_ok & ~cmd_ok]] += 1
                 rows = self._axis_rows(granted)
-                x_rows = x_all[rows] if x_all is not None else self.batch.rows_state(self.xi, rows)
-                pos, vel = self._frame_fields(x_rows, granted.size)
-                if scheduler is None:  # the lengths of the frames sent (lost ones took airtime too)
+                if fields is None:  # the lengths of the frames sent (lost ones took airtime too)
+                    pos, vel = self._frame_fields(self.batch.rows_state(self.xi, rows), granted.size)
                     tel_len[granted] = mavlink.telemetry_lengths(pos, vel, signed=self.signed)
+                else:
+                    pos, vel = fields[0][granted], fields[1][granted]
                 if loss > 0:  # the ground station has the fresh state of ids, and answers those
                     ids = granted[tel_ok]
                     rows, pos, vel = rows[np.repeat(tel_ok, S)], pos[tel_ok], vel[tel_ok]

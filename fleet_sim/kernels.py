@@ -24,6 +24,7 @@ from policies._kernels import serial_and_parallel
 __all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "PARALLEL_WORK"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
+ENTER_TOL = 1e-12  # relative tolerance of the S* test t* <= t_max (floating point)
 
 
 @njit(cache=True, error_model="numpy")
@@ -295,7 +296,7 @@ def settle_plans(rows, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply):
             else:
                 gone[j] = True
                 sign[j] = t_switch[j] = t_go[j] = 0.0
-        if t_go[j] <= t_max_used[rows[j]] * (1 + 1e-12):
+        if t_go[j] <= t_max_used[rows[j]] * (1 + ENTER_TOL):
             entered[rows[j]] = True
         final[j] = t_go[j] <= Ts * (1 + 1e-9)
         switch[j] = t_switch[j] > 0 and t_switch[j] < t_go[j] and t_switch[j] < Ts
@@ -338,18 +339,20 @@ def waking_axes(on, off_until, trigger, turn_on, link_on, together, t0, S, phase
     starts now. Arrays over all axes (``link_on`` over drones)."""
     rows = np.empty(on.size, dtype=np.int64)
     at = np.empty(on.size)
+    due = np.empty(S, dtype=np.bool_)
     n = 0
     for d in range(link_on.size):
         starting = False
-        for i in range(d * S, (d + 1) * S):
-            if not on[i] and (min(off_until[i], trigger[i]) <= t0 + 1e-12 or turn_on[i]):
-                starting = True
+        for s in range(S):
+            i = d * S + s
+            due[s] = not on[i] and (min(off_until[i], trigger[i]) <= t0 + 1e-12 or turn_on[i])
+            starting = starting or due[s]
         starting = starting and together and not link_on[d]
-        for i in range(d * S, (d + 1) * S):
-            wake_at = min(off_until[i], trigger[i])
-            if not on[i] and (wake_at <= t0 + 1e-12 or turn_on[i] or starting):
+        for s in range(S):
+            i = d * S + s
+            if due[s] or (starting and not on[i]):
                 rows[n] = i
-                at[n] = min(max(wake_at, phase_start[i]), t0)
+                at[n] = min(max(min(off_until[i], trigger[i]), phase_start[i]), t0)
                 n += 1
     return rows[:n], at[:n]
 
