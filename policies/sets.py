@@ -547,10 +547,25 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     # The worst off-phase runs until the first command acts, t_off + reaction; it
     # ends on ∂R(t_reach), the farthest level set of the min-max time it can reach.
     t_contact = t_off + sampling.reaction
-    t_reach = brentq(lambda t: off_margin(t, t_contact)[0], 1e-9 * t_max_used, t_max_used, xtol=1e-14)
+    t_reach = _reach(lambda t: off_margin(t, t_contact)[0], t_max_used)
     eta_contact = off_margin(t_reach, t_contact)[1]
     return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max_used, t_off,
                   t_contact, eta_contact, _arrival_radius(model, sampling), t_reach)
+
+
+def _reach(gap: Callable[[float], float], t_max_used: float) -> float:
+    """``t_reach``: the ``t`` at which ``gap(t) = max_eta (h_A_D(t_contact) - h_R(t))``
+    crosses zero, in ``(0, t_max_used]`` (s).
+
+    ``gap`` decreases in ``t``, and ``gap(t_max_used) <= 0`` because the worst off-phase
+    stays inside ``S*_used``. Without an arrival margin (ideal feedback whose ``S*``
+    was only capped at ``25 / lam_u``) ``A_D(t_contact)`` touches ``∂S*_used`` itself,
+    so the root is the bracket's upper end, where rounding may give either sign:
+    then ``t_reach = t_max_used``.
+    """
+    if gap(t_max_used) >= -1e-12 * max(abs(gap(0.5 * t_max_used)), 1e-300):
+        return t_max_used
+    return brentq(gap, 1e-9 * t_max_used, t_max_used, xtol=1e-14)
 
 
 def _expAT(model: AxisModel, s: float, eta: np.ndarray) -> np.ndarray:

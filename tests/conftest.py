@@ -8,16 +8,37 @@ computations. The test modules import these helpers with ``from conftest import 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
-from hypothesis import assume
+from hypothesis import HealthCheck, assume, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from policies.model import AxisModel, ModelError
+
+# ----------------------------------------------------------------------------
+# Hypothesis profiles
+# ----------------------------------------------------------------------------
+# "ci" (the default): the same examples on every run, so that a test's outcome
+# never depends on luck. "explore": fresh random examples, and FLEET_SIM_EXAMPLES
+# times as many of them (default 10), to hunt for counterexamples; every one found
+# is kept as an @example of its test. See the README's development notes.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, database=None, print_blob=True,
+                          suppress_health_check=[HealthCheck.too_slow])
+PROFILE = os.environ.get("FLEET_SIM_HYPOTHESIS", "ci")
+settings.load_profile(PROFILE)
+SCALE = int(os.environ.get("FLEET_SIM_EXAMPLES", "10")) if PROFILE == "explore" else 1
+
+
+def examples(n: int) -> int:
+    """``n`` examples in CI, ``n x FLEET_SIM_EXAMPLES`` when exploring."""
+    return n * SCALE
+
 
 # ----------------------------------------------------------------------------
 # Exact integration with the matrix exponential

@@ -7,9 +7,11 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-import pytest
+
+from conftest import examples
 
 from fleet_sim.engine import Engine
 from fleet_sim.metrics import intervals_frame, summary
@@ -197,7 +199,7 @@ def test_latency_is_covered_by_the_margins():
     assert s["comm_time_s"] < sc.duration * sc.fleet.drones
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(st.floats(-2.0, 2.0), st.floats(-0.9, 0.9), st.sampled_from([-1.0, 0.0, 1.0]),
        st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-1.5, 1.5))
 def test_ground_station_prediction_is_exact(p0, v0, sign, ts, te, d):

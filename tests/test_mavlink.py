@@ -13,6 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import examples
+
 from fleet_sim import mavlink as ml
 
 KEY = bytes(range(32))
@@ -215,7 +217,7 @@ _f = st.one_of(
 )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(st.lists(_f, min_size=6, max_size=6), st.integers(0, 2**32 - 1) | st.just(0))
 def test_fast_lengths_property(values, ms):
     p, v = [values[:3]], [values[3:]]

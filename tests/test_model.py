@@ -11,6 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import examples
+
 from policies.model import AxisModel, Box, Ellipsoid, ModelError, ball, box, weighted_ball
 
 PAPER = dict(A=[[1.0, 0.0], [0.0, 10.0]], B=[1.0, 1.0], umax=1.0, dmax=0.2)
@@ -344,7 +346,7 @@ def test_weighted_ball_support_and_gauge():
     assert W.describe() == {"kind": "weighted-ball", "scales": [0.5, 2.0]}
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(st.sampled_from(["ball", "weighted-ball", "box"]), sizes, vectors, vectors)
 def test_region_support_is_the_max_of_eta_x_over_W(kind, size, eta, x):
     """For every region: the support is attained at a boundary point (gauge 1), bounds eta.x on W,

@@ -9,6 +9,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import examples
+
 from fleet_sim.channel import Channel
 from fleet_sim.scheduler import EDF, FIFO, TDMA, Requests, RoundRobin, Scheduler
 
@@ -35,7 +37,7 @@ def demands(draw):
     return D, req, capacity
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(demands(), st.sampled_from(KINDS))
 def test_grants_are_unique_eligible_and_within_capacity(demand, kind):
     """No slot granted twice, no drone beyond capacity, only drones that ask (or, for
@@ -93,7 +95,7 @@ def feasible(release, deadline, capacity) -> bool:
     return False
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=examples(400), deadline=None)
 @given(st.integers(1, 6).flatmap(lambda n: st.tuples(
     st.lists(st.integers(0, 3), min_size=n, max_size=n),
     st.lists(st.integers(0, 3), min_size=n, max_size=n),
@@ -109,7 +111,7 @@ def test_edf_never_misses_when_the_demand_fits(case):
         assert edf_misses(release, deadline, capacity) > 0  # nothing can meet them all
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(st.integers(1, 40), st.booleans(), st.floats(2e4, 2e6), st.integers(0, 30),
        st.lists(st.integers(13, 53), min_size=40, max_size=40), st.integers(0, 40), st.integers(16, 250))
 def test_granted_samples_never_exceed_the_tick(drones, packing, bitrate, overhead, lengths, reserved, max_packet):

@@ -17,6 +17,7 @@ from scipy.linalg import expm
 
 from conftest import (
     arc_integral,
+    examples,
     make_system,
     max_over_angles,
     propagate,
@@ -81,7 +82,7 @@ rates = st.one_of(st.just(0.0), st.floats(-4.0, -0.05), st.floats(0.05, 4.0))
 coeffs = st.floats(0.2, 3.0).flatmap(lambda m: st.sampled_from([-m, m]))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(coeffs, coeffs, rates, rates, st.floats(0.01, 3.0))
 def test_abs_exp_integral_matches_quadrature(c1, c2, r1, r2, t):
     """J_i = int_0^t sign(g) e^{-r_i tau} dtau and sum c_i J_i = int_0^t |g| (g = sum c_i e^{-r_i tau})."""
@@ -135,7 +136,7 @@ def test_abs_exp_integral_infinite_horizon_without_a_zero():
 # ----------------------------------------------------------------------------
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(systems(), angles, st.floats(0.02, 3.0))
 def test_support_R_matches_quadrature(s, theta, rel):
     """h_R(t)(eta) = v_max int_0^t |eta' e^{-A tau} B| dtau, to 1e-8 relative."""
@@ -145,7 +146,7 @@ def test_support_R_matches_quadrature(s, theta, rel):
     assert float(support_R(s.model, eta, t)) == pytest.approx(ref, rel=1e-8)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(systems(), angles, st.floats(0.02, 3.0))
 def test_support_AD_matches_quadrature(s, theta, rel):
     """h_A_D(t)(eta) = dmax int_0^t |eta' e^{A s} B| ds, to 1e-8 relative; bound= rescales it."""
@@ -156,7 +157,7 @@ def test_support_AD_matches_quadrature(s, theta, rel):
     assert float(support_AD(s.model, eta, t, bound=2 * s.dmax)) == pytest.approx(2 * ref, rel=1e-8)
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=examples(12), deadline=None)
 @given(systems(kinds=("unstable", "stable")), angles)
 def test_supports_at_infinite_horizon_match_quadrature(s, theta):
     """h_R(inf) = h_X0 (two unstable modes) and h_A_D(inf) (Hurwitz A) match quadrature on [0, inf)."""
@@ -197,7 +198,7 @@ def _reference_boundary_point(s, eta, t, forward: bool) -> np.ndarray:
     return (s.dmax if forward else s.v_max) * total
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(systems(), angles, st.floats(0.02, 3.0))
 def test_boundary_points_match_exact_arcs_and_lie_in_the_set(s, theta, rel):
     """boundary_point_R/AD equal the bang-bang integrals (expm arcs); eta.x = h(eta) (support attained)
@@ -214,7 +215,7 @@ def test_boundary_points_match_exact_arcs_and_lie_in_the_set(s, theta, rel):
         assert np.all(others @ x <= h_fn(s.model, others, t) + 1e-10 * h)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(systems(), st.floats(0.01, 2.0), st.floats(0.01, 2.0))
 def test_sets_are_nested_in_time(s, rel1, rel2):
     """R(t1) ⊆ R(t2) and A_D(t1) ⊆ A_D(t2) for t1 < t2 (Lemma 4.3): supports increase with t."""
@@ -232,7 +233,7 @@ def test_sets_are_nested_in_time(s, rel1, rel2):
 # ----------------------------------------------------------------------------
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(st.floats(0.0, np.pi), st.floats(0.1, 10.0))
 def test_max_over_directions_finds_the_peak(theta0, k):
     """max over unit eta of an even function peaked at theta0 is found to 1e-12 (value and eta up to sign)."""
@@ -249,7 +250,7 @@ def test_max_over_directions_finds_the_peak(theta0, k):
 # ----------------------------------------------------------------------------
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(systems())
 def test_R_t_max_is_inside_W_and_touches_it(s):
     """Eq. 12: max_eta h_R(t_max)/h_W = 1 (1e-9); R(1.01 t_max) leaves W; boundary points of
@@ -293,8 +294,16 @@ def _off_gap(model, d, t):
     return lambda e: support_AD(model, e, t) - support_R(model, e, d.t_max)
 
 
-@settings(max_examples=25, deadline=None)
+# A zero and a fast unstable mode whose W reaches near the edge of X_0: t_max = 10.25 s lies beyond
+# the cap 25 / lam_u = 8.33 s, so even the ideal design shrinks S* (by < 1e-10), and A_D(t_off)
+# touches ∂S*_used at the upper end of the t_reach bracket (brentq once failed on its sign there).
+_CAPPED = dict(lam=[0.0, 3.0], V=[[1.0, 0.5403023058681398], [0.0, 0.8414709848078965]],
+               b_tilde=[-0.5, -1.0], umax=1.0, dmax=0.25, region={"scales": [4.0, 2.0]})
+
+
+@settings(max_examples=examples(25), deadline=None)
 @given(systems())
+@example(make_system(**_CAPPED))
 def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     """Eq. 14: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 1e-9 * size of S*) and > 0 for 1.01 t_off;
     eta_star is the touching direction."""
@@ -355,7 +364,7 @@ def _with_dmax(s, dmax: float):
     return make_system(s.lam, s.V, s.b_tilde, max(s.umax, 2 * dmax), dmax, s.region)
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=examples(10), deadline=None)
 @given(systems(kinds=("stable",)))
 def test_hurwitz_axis_with_small_disturbance_needs_no_feedback(s):
     """A Hurwitz, A_D(inf) ⊆ W (dmax = 0.95 / ratio): design says feedback is not needed, t_off None."""
@@ -389,7 +398,7 @@ def test_hurwitz_axis_whose_A_D_leaves_W_needs_feedback():
     assert 0 < d.t_off_ideal < np.inf
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=examples(10), deadline=None)
 @given(systems(kinds=("stable",)))
 @example(make_system(**_HURWITZ_LEAVES_W))
 def test_hurwitz_axis_with_large_disturbance_needs_feedback(s):

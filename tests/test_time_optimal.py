@@ -17,6 +17,7 @@ from scipy.optimize import brentq
 
 from conftest import (
     arc_integral,
+    examples,
     make_system,
     max_over_angles,
     plan_state,
@@ -252,7 +253,7 @@ def well_conditioned_T(s, rel: float) -> float:
     return T
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(systems(), st.sampled_from([-1.0, 1.0]), st.floats(0.05, 4.0), st.floats(0.02, 0.98))
 def test_plan_recovers_the_bang_bang_control_that_reaches_the_origin(s, sign, rel, frac):
     """For x built backwards from the origin by (sign, t1, T), the plan returns exactly that control:
@@ -293,7 +294,7 @@ def test_plan_of_a_far_state_on_a_hurwitz_axis():
     assert t_switch == pytest.approx(1.25, rel=1e-9)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=examples(15), deadline=None)
 @given(systems(kinds=("stable", "zero-stable")), st.sampled_from([-1.0, 1.0]), st.floats(4.0, 12.0),
        st.floats(0.05, 0.95))
 @example(make_system([-3.0, -2.0], np.eye(2), [1.0, 1.0], 1.0, 0.5, {"alpha": 1.0}), 1.0, 7.5, 0.5)
@@ -319,7 +320,7 @@ def test_far_state_of_a_drag_axis_has_a_finite_min_max_time():
     assert plan_of(fb, x) == pytest.approx((sign, t1, T), rel=1e-9)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(systems(), st.integers(0, 2**32 - 1), st.floats(0.1, 6.0))
 def test_plans_of_random_states_rebuild_the_states(s, seed, rel):
     """Random states: inside X_0 the plan has 0 <= t_switch <= t_go < inf, its sign is sign(x), and the
@@ -349,7 +350,7 @@ def test_plans_of_random_states_rebuild_the_states(s, seed, rel):
         np.testing.assert_allclose(rebuilt, x[k], rtol=0, atol=1e-11 * terms)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(systems(), angles, st.floats(0.05, 2.0))
 def test_short_plans_reach_the_origin_by_forward_integration(s, theta, rel):
     """Forward check for short plans (t_go <= 2 / max|lam|): the two arcs, integrated exactly from x,
@@ -362,7 +363,7 @@ def test_short_plans_reach_the_origin_by_forward_integration(s, theta, rel):
     assert np.linalg.norm(x_end) <= 1e-10 * np.linalg.norm(x) * growth
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(systems(), st.floats(0.2, 4.0))
 def test_switching_curve_points_reach_the_origin_in_their_arc_time(s, rel):
     """switching_curve points are v_max int_0^s e^{-A tau} B dtau (M_1^-) and its mirror (M_1^+); the
@@ -460,7 +461,7 @@ def time_slack(s, t: float, rho: float) -> float:
     return 1.05 * brentq(lambda ds: inradius(ds) - rho, 0.0, hi, xtol=1e-16, rtol=1e-4)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(systems(), angles, st.floats(0.05, 1.0))
 def test_min_time_of_boundary_points_is_their_horizon(s, theta, frac):
     """Key identity t*(boundary_point_R(eta, t)) = t: to 1e-7 when the boundary point needs a switch
@@ -481,7 +482,7 @@ def test_min_time_of_boundary_points_is_their_horizon(s, theta, frac):
     assert float(fb.min_time(1.001 * x)) > t
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=examples(15), deadline=None)
 @given(systems())
 def test_min_time_is_at_most_t_max_on_S_star(s):
     """x in S* = R(t_max) (0.999 * boundary points of R(t), t <= t_max): t*(x) <= t_max (1 + 1e-9), and
@@ -497,7 +498,7 @@ def test_min_time_is_at_most_t_max_on_S_star(s):
     assert not np.any(d.in_S_star(outside, fb))
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=examples(10), deadline=None)
 @given(systems(), angles, st.floats(0.1, 1.0), st.integers(0, 2**32 - 1))
 def test_min_time_is_continuous(s, theta, frac, seed):
     """Continuity with an explicit modulus: for x on ∂R(t) and |dx| <= rho, |t*(x + dx) - t| <= ds(rho),
@@ -524,7 +525,7 @@ def test_min_time_is_continuous(s, theta, frac, seed):
 # ----------------------------------------------------------------------------
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(systems(kinds=("unstable",)), st.integers(0, 2**32 - 1))
 def test_X0_with_two_unstable_modes_is_R_infinity(s, seed):
     """All eigenvalues > 0: x in X_0 iff max_eta (eta.x - h_R(inf)(eta)) < 0 (tested 1e-3 away from ∂X_0)."""
@@ -539,7 +540,7 @@ def test_X0_with_two_unstable_modes_is_R_infinity(s, seed):
     np.testing.assert_array_equal(fb.in_X0(x)[clear], excess[clear] < 0)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(systems(kinds=("saddle", "zero-unstable")), st.integers(0, 2**32 - 1))
 def test_X0_with_one_unstable_mode_is_a_strip(s, seed):
     """One unstable mode lam_u: x in X_0 iff |w'x| < |w'B| v_max / lam_u, w the left eigenvector of lam_u
@@ -555,7 +556,7 @@ def test_X0_with_one_unstable_mode_is_a_strip(s, seed):
     assert np.all(np.isinf(fb.min_time(x[ratio > 1 + 1e-6])))
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=examples(15), deadline=None)
 @given(systems(kinds=("stable", "zero-stable")), st.integers(0, 2**32 - 1))
 def test_X0_without_unstable_modes_is_everything(s, seed):
     """No unstable mode: X_0 is the whole plane, every state has a finite min-max time."""
@@ -602,7 +603,7 @@ def first_arc_under(s, fb, x0, disturbance, pieces: int = 12):
         return t + lo, max(worst, t + lo + float(fb.min_time(x_hit))), T
 
 
-@settings(max_examples=8, deadline=None)
+@settings(max_examples=examples(8), deadline=None)
 @given(systems(), angles, st.floats(0.3, 0.95), st.integers(0, 2**32 - 1))
 def test_theorem_11_no_disturbance_beats_the_worst_case(s, theta, scale, seed):
     """Theorem 11.1 from states in S*: under f_u* and f_d* the arrival time is t*(x0) (t + t*(x(t)) stays
@@ -656,7 +657,7 @@ def _paper_system(model):
     return make_system(model.lam, np.eye(2), [1.0, 1.0], model.umax, model.dmax, {"alpha": 0.1})
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=examples(15), deadline=None)
 @given(systems())
 def test_worst_off_phase_ends_on_the_boundary_of_S_star(s):
     """Design.worst_off_disturbance from the origin with u = 0, integrated exactly between its

@@ -16,6 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
+from conftest import examples
+
 from fleet_sim.errors import InputError
 from fleet_sim.streams import DroneStreams
 from fleet_sim.wind import WIND_MODELS, WindModel, make_wind
@@ -178,7 +180,7 @@ _PLAN_REFERENCE = {}
 
 
 @pytest.mark.parametrize("name", WIND_MODELS)
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(plan=plans())
 def test_any_mix_of_blocks_and_samples_matches_single_steps(name, plan):
     dt, drones = 0.01, 3
