@@ -626,21 +626,32 @@ def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = Fals
 
 
 @njit(cache=True)
+def telemetry_length(words, p, v, overhead):
+    """Bytes of one LOCAL_POSITION_NED frame with position ``p`` and velocity ``v`` ((3,)
+    each, m and m/s, float64), ``overhead`` bytes of header, CRC and signature; ``words``
+    (7,) float32 holds the payload (its first word, ``time_boot_ms``, set by the
+    caller). -1 if a finite value is beyond float32 (the general path reports it)."""
+    top = np.finfo(np.float32).max
+    for j in range(3):
+        if abs(p[j]) > top and math.isfinite(p[j]) or abs(v[j]) > top and math.isfinite(v[j]):
+            return -1
+        words[1 + j] = p[j]
+        words[4 + j] = v[j]
+    return _sent_bytes(words.view(np.uint8)) + overhead
+
+
+@njit(cache=True)
 def _telemetry_lengths(p, v, time_boot_ms, overhead, out):
     """LOCAL_POSITION_NED frame lengths into ``out``: the payload is the uint32
     ``time_boot_ms`` then the six float32 ``p, v`` (little-endian, as on the machines
     the caller checks for). False if a finite value is beyond float32."""
     words = np.empty(7, dtype=np.float32)
     words.view(np.uint32)[0] = time_boot_ms
-    payload = words.view(np.uint8)
-    top = np.finfo(np.float32).max
     for i in range(p.shape[0]):
-        for j in range(3):
-            if abs(p[i, j]) > top and math.isfinite(p[i, j]) or abs(v[i, j]) > top and math.isfinite(v[i, j]):
-                return False
-            words[1 + j] = p[i, j]
-            words[4 + j] = v[i, j]
-        out[i] = _sent_bytes(payload) + overhead
+        n = telemetry_length(words, p[i], v[i], overhead)
+        if n < 0:
+            return False
+        out[i] = n
     return True
 
 

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .link import RulePolicy, rule_of
+
 __all__ = ["EventTriggered"]
 
 
-class EventTriggered:
+class EventTriggered(RulePolicy):
     """Link on when the onboard gauge reaches ``threshold`` (a fraction of ``W``).
 
     The drone knows its own state (onboard estimate); after the on-phase has
@@ -23,15 +25,5 @@ class EventTriggered:
     name = "event-triggered"
 
     def __init__(self, threshold, n_axes: int):
-        self.threshold = np.broadcast_to(np.asarray(threshold, dtype=float), (n_axes,))
-        self._inf = np.full(n_axes, np.inf)
-        self._none = np.zeros(n_axes, dtype=bool)
-
-    def off_time(self) -> np.ndarray:
-        return self._inf
-
-    def turn_on(self, t: float, gauge: np.ndarray) -> np.ndarray:
-        return gauge >= self.threshold
-
-    def turn_off(self, t: float) -> np.ndarray:
-        return self._none
+        super().__init__(rule_of(np.full(n_axes, np.inf), threshold=threshold))
+        self.threshold = self.rule().threshold

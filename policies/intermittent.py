@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
+from .link import RulePolicy, rule_of
 
 __all__ = ["Intermittent"]
 
 
-class Intermittent:
+class Intermittent(RulePolicy):
     """Off for the robust ``t_off`` of each axis's design after every arrival.
 
     Parameters
@@ -19,14 +19,4 @@ class Intermittent:
     name = "intermittent"
 
     def __init__(self, t_off):
-        self._t_off = np.asarray(t_off, dtype=float)
-        self._none = np.zeros(self._t_off.shape, dtype=bool)
-
-    def off_time(self) -> np.ndarray:
-        return self._t_off
-
-    def turn_on(self, t: float, gauge: np.ndarray) -> np.ndarray:
-        return self._none
-
-    def turn_off(self, t: float) -> np.ndarray:
-        return self._none
+        super().__init__(rule_of(t_off))

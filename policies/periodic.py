@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .link import RulePolicy, rule_of
+
 __all__ = ["Periodic"]
 
 
-class Periodic:
+class Periodic(RulePolicy):
     """Fixed on/off windows, repeating with period ``on_time + off_time``.
 
     Parameters
@@ -24,17 +26,7 @@ class Periodic:
     def __init__(self, on_time: float, off_time: float, phase):
         self.on_time = float(on_time)
         self.period = float(on_time) + float(off_time)
-        self._phase = np.asarray(phase, dtype=float)
-        self._zero = np.zeros(self._phase.shape)
-
-    def _in_window(self, t: float) -> np.ndarray:
-        return np.mod(t - self._phase, self.period) < self.on_time
-
-    def off_time(self) -> np.ndarray:
-        return self._zero  # stay on until the window closes
-
-    def turn_on(self, t: float, gauge: np.ndarray) -> np.ndarray:
-        return self._in_window(t)
-
-    def turn_off(self, t: float) -> np.ndarray:
-        return ~self._in_window(t)
+        phase = np.asarray(phase, dtype=float)
+        # stay on until the window closes
+        super().__init__(rule_of(np.zeros(phase.shape), window_phase=phase, window_on=self.on_time,
+                                 window_period=self.period))

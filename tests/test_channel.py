@@ -119,31 +119,15 @@ def test_every_scheduler_respects_the_capacity(kind):
     assert s["airtime_s"] <= sc.duration * (1 + 1e-9)
 
 
-def test_tdma_serves_each_drone_only_in_its_slot(monkeypatch):
+def test_tdma_serves_each_drone_only_in_its_slot():
     """Drone d is only sampled in ticks d // slots (mod frame); every drone gets samples.
     (Frames that answer no sample, such as the plan commands of the drones waiting for
     their slot, go first and can crowd a slot out.)"""
-    import fleet_sim.engine as engine_module
-
-    grants, made = [], []
-
-    def recording(*args, **kwargs):
-        sched = make(*args, **kwargs)
-        grant = sched.grant
-
-        def record(req, fit):
-            out = grant(req, fit)
-            grants.append((req.tick, out.copy()))
-            return out
-        sched.grant = record
-        made.append(sched)
-        return sched
-
-    make = engine_module.make_scheduler
-    monkeypatch.setattr(engine_module, "make_scheduler", recording)
+    grants = []
     sc = shared(channel__bitrate=360_000.0, scheduler__kind="tdma", duration=1.0, policy__kind="continuous")
-    s = summary(Engine(sc).run())
-    tdma = made[0]
+    eng = Engine(sc, observers=[lambda v: grants.append((v.clock.tick, v.grants.granted.copy()))])
+    s = summary(eng.run())
+    tdma = eng.scheduler
     assert 1 < tdma.slots < 30 and tdma.frame == -(-30 // tdma.slots)
     assert s["deadline_misses"] > 0  # continuous feedback needs every drone at every tick
     served = np.zeros(30, dtype=int)
@@ -214,7 +198,7 @@ def test_deadline_is_the_last_tick_within_the_slack():
     """A link that switches on between two ticks must be served at the first tick
     after it (its sample is due within one period); after a good sample, one period
     later (plus the lost-frame slack)."""
-    from fleet_sim.engine import _deadline
+    from fleet_sim.phases import deadline_of as _deadline
 
     Ts = 0.02
     got = _deadline(np.array([0.013, 0.02, 0.0]), np.array([-np.inf, -np.inf, 0.04]), Ts, Ts)
@@ -222,35 +206,19 @@ def test_deadline_is_the_last_tick_within_the_slack():
     np.testing.assert_allclose(_deadline(np.array([0.013]), np.array([-np.inf]), 2 * Ts, Ts), [0.04])
 
 
-def test_only_drones_with_an_axis_on_are_sampled(monkeypatch):
+def test_only_drones_with_an_axis_on_are_sampled():
     """Every granted sample is planned for: a drone whose axes all arrived (a plan that
     took effect at this tick) no longer asks for one."""
-    import fleet_sim.engine as engine_module
-
     granted, planned = [], []
-    make = engine_module.make_scheduler
-
-    def recording(*args, **kwargs):
-        sched = make(*args, **kwargs)
-        grant = sched.grant
-
-        def record(req, fit):
-            out = grant(req, fit)
-            granted.append(set(out.tolist()))
-            return out
-        sched.grant = record
-        return sched
-
-    monkeypatch.setattr(engine_module, "make_scheduler", recording)
-    eng = Engine(shared(duration=2.0, channel__bitrate=1e12))
-    plan = eng._plan
+    eng = Engine(shared(duration=2.0, channel__bitrate=1e12),
+                 observers=[lambda v: granted.append(set(v.grants.granted.tolist()))])
+    plan = eng.plan_axes
 
     def record_plan(rows, x):
         planned.append(set(eng.drone_of[rows].tolist()))
         return plan(rows, x)
-    eng._plan = record_plan
+    eng.plan_axes = record_plan
     eng.run()
-    planned = planned[1:]  # the first call is the check of the initial states
     granted = [g for g in granted if g]  # a tick without a grant plans nothing
     assert len(granted) == len(planned) > 0 and granted == planned
 

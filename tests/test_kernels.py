@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-import fleet_sim.engine as engine_module
 from fleet_sim import kernels, wind
 from fleet_sim.engine import Engine
 from fleet_sim.scenario import load_scenario
@@ -47,22 +46,25 @@ def test_threaded_plans_equal_one_thread():
     assert np.isfinite(outs[0][2]).mean() > 0.5  # most states are planned, not outside X_0
 
 
-def test_threaded_dynamics_equal_one_thread(monkeypatch):
-    """A tick of a 100-drone run in Dryden turbulence: every output array equal."""
-    calls = []
-
-    def record(*args):
-        calls.append([a.copy() if isinstance(a, np.ndarray) else a for a in args])
-        kernels.integrate_tick(*args)
-
-    monkeypatch.setattr(engine_module, "integrate_tick", record)
-    Engine(load_scenario(ROOT / "scenarios" / "fleet-100.toml", {"duration": 0.5})).run()
-    args = calls[len(calls) // 2]
+def test_threaded_dynamics_equal_one_thread():
+    """A tick of a 100-drone run in Dryden turbulence, from the state the run had half-way:
+    every output array of the threaded build equals the one-thread build's."""
+    seen = []
+    eng = Engine(load_scenario(ROOT / "scenarios" / "fleet-100.toml", {"duration": 0.5}),
+                 observers=[lambda v: seen.append(v.state._replace(**{k: a.copy() for k, a in
+                                                                      v.state._asdict().items()}))])
+    eng.run()
+    state = seen[len(seen) // 2]
+    wind = np.random.default_rng(3).normal(0.0, 2.0, (eng.period_steps, eng.D, 3))
     runs = []
     for kernel in PAIRS[1]:
-        copies = [a.copy() if isinstance(a, np.ndarray) else a for a in args]
-        kernel(*copies)
-        runs.append(copies)
-    for serial, threaded in zip(*runs):
-        if isinstance(serial, np.ndarray):
-            np.testing.assert_array_equal(serial, threaded)
+        st = state._replace(**{k: a.copy() for k, a in state._asdict().items()})
+        rec = eng.recorder.arrays._replace(x=eng.recorder.arrays.x.copy(),
+                                           index=np.full(eng.period_steps, 1, dtype=np.int64))
+        kernel(eng.period_steps * 12, eng.period_steps, eng.dt, False, True, wind, eng.tab, st, rec)
+        runs.append((st, rec))
+    (st1, rec1), (st2, rec2) = runs
+    for name in st1._fields:
+        np.testing.assert_array_equal(getattr(st1, name), getattr(st2, name), err_msg=name)
+    np.testing.assert_array_equal(rec1.x, rec2.x)
+    assert not np.array_equal(st1.xi, state.xi)  # the tick moved the fleet

@@ -1,0 +1,299 @@
+"""The traffic ledger: every frame of a run passes here once.
+
+A frame is entered once, when it is sent; the ledger turns it into everything
+that depends on it: the frame and byte counts by message type and drone, the lost
+frames, the channel's airtime (:class:`fleet_sim.channel.Channel`), and, when a run
+writes one, the frame itself for the tlog or a live stream (a :class:`FrameLog`).
+Radio energy follows from the airtime (or, without a bitrate, from the link-on
+time) when the run ends.
+
+Message types and who sends them:
+
+=================================  =========  =============================================
+``LOCAL_POSITION_NED``             drone      telemetry: one per granted sample (all axes)
+``SET_POSITION_TARGET_LOCAL_NED``  ground     the command answering a sample; one more at a
+                                              plan's switch or arrival between two samples
+``COMMAND_LONG``                   ground     link switch (SET_MESSAGE_INTERVAL)
+``COMMAND_ACK``                    drone      its answer
+``HEARTBEAT``                      both       1 Hz per system, staggered over the second
+=================================  =========  =============================================
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import mavlink
+
+__all__ = ["Ledger", "FrameLog", "TYPES", "heartbeats_in", "heartbeat_times"]
+
+TELEMETRY, COMMAND, LONG, ACK, HEARTBEAT = range(5)
+TYPES = ("LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_ACK", "HEARTBEAT")
+
+
+def heartbeats_in(t0: float, t1: float, phase: np.ndarray) -> np.ndarray:
+    """Heartbeats each system sends in ``[t0, t1)`` (s): 1 Hz at ``phase + k`` s, k >= 0."""
+    return np.ceil(t1 - phase - 1e-9).astype(np.int64) - np.ceil(t0 - phase - 1e-9).astype(np.int64)
+
+
+def heartbeat_times(t0: float, t1: float, phase: np.ndarray):
+    """(system, time) of every heartbeat in ``[t0, t1)``, in time order."""
+    out = []
+    for k in range(math.ceil(t0 - 1.0 - 1e-9), math.ceil(t1 + 1e-9)):
+        times = k + phase
+        for i in np.flatnonzero((times >= t0 - 1e-9) & (times < t1 - 1e-9) & (times >= 0)).tolist():
+            out.append((i, float(times[i])))
+    return sorted(out, key=lambda it: it[1])
+
+
+class Ledger:
+    """Counts, bytes, airtime and (optionally) the frames of one run.
+
+    Parameters
+    ----------
+    drones : int
+    channel : Channel
+        Takes the airtime of every frame.
+    frame_len : dict
+        Bytes of the frames whose length does not depend on their values, by type.
+    log : FrameLog, optional
+        Receives every frame for the tlog or a live stream.
+    hb_phase : ndarray (drones + 1,)
+        Heartbeat phase of each system (s past the second; 0: the ground station).
+    """
+
+    def __init__(self, drones: int, channel, frame_len: dict, log=None, hb_phase=None):
+        self.D = drones
+        self.channel = channel
+        self.len = frame_len
+        self.log = log
+        self.hb_phase = np.arange(drones + 1) / (drones + 1) if hb_phase is None else hb_phase
+        # frames and bytes delivered, and frames lost, by type and drone (the drone
+        # sent it, or it was sent to the drone); the ground station's heartbeats apart
+        self.frames = np.zeros((len(TYPES), drones), dtype=np.int64)
+        self.bytes = np.zeros((len(TYPES), drones), dtype=np.int64)
+        self.lost = np.zeros((len(TYPES), drones), dtype=np.int64)
+        self.lost_bytes = 0  # bytes of the lost frames (they took airtime)
+        self.samples = np.zeros(drones, dtype=np.int64)  # samples granted (telemetry sent)
+        self.gcs_heartbeats = 0
+
+    # ------------------------------------------------------------------ frames
+    def heartbeats(self, t0: float, t1: float) -> None:
+        """Every system's heartbeats in ``[t0, t1)`` (s); airtime in this tick."""
+        hb = heartbeats_in(t0, t1, self.hb_phase)
+        self.count_heartbeats(hb)
+        if self.channel.constrained and hb.any():
+            L = self.len["HEARTBEAT"]
+            self.channel.reserve(up=(np.repeat(np.arange(self.D), hb[1:]), L))
+            for _ in range(int(hb[0])):
+                self.channel.reserve(down=(None, L))
+
+    def count_heartbeats(self, hb: np.ndarray) -> None:
+        """Heartbeats per system (ground station first), delivered."""
+        self.gcs_heartbeats += int(hb[0])
+        self.frames[HEARTBEAT] += hb[1:]
+        self.bytes[HEARTBEAT] += hb[1:] * self.len["HEARTBEAT"]
+
+    def link_switch(self, drones: np.ndarray, times, on: bool) -> None:
+        """COMMAND_LONG down and COMMAND_ACK up for each switched link (airtime in the next tick)."""
+        if not drones.size:
+            return
+        self.count_link_switches(np.bincount(drones, minlength=self.D))
+        self.channel.reserve(up=(drones, self.len["COMMAND_ACK"]), down=(drones, self.len["COMMAND_LONG"]),
+                             next_tick=True)
+        if self.log is not None:
+            (self.log.link_on if on else self.log.link_off)(drones, times)
+
+    def count_link_switches(self, per_drone: np.ndarray) -> None:
+        for kind in (LONG, ACK):
+            self.frames[kind] += per_drone
+            self.bytes[kind] += per_drone * self.len[TYPES[kind]]
+
+    def samples_sent(self, granted: np.ndarray, tel_len: np.ndarray, tel_ok: np.ndarray, cmd_ok: np.ndarray) -> None:
+        """The telemetry of the granted drones (``tel_len`` (D,) bytes) and the commands
+        answering the ones that arrived; ``tel_ok``, ``cmd_ok`` (per granted drone): not
+        lost. Lost frames took airtime too. (Their airtime is taken by :meth:`close_tick`.)"""
+        if not granted.size:
+            return
+        self.samples[granted] += 1
+        delivered = granted[tel_ok]
+        answered = granted[tel_ok & cmd_ok]
+        self.frames[TELEMETRY, delivered] += 1
+        self.bytes[TELEMETRY, delivered] += tel_len[delivered].astype(np.int64)
+        self.frames[COMMAND, answered] += 1
+        self.bytes[COMMAND, answered] += self.len["SET_POSITION_TARGET_LOCAL_NED"]
+        lost_tel = granted[~tel_ok]
+        lost_cmd = granted[tel_ok & ~cmd_ok]
+        if lost_tel.size or lost_cmd.size:
+            self.lost[TELEMETRY, lost_tel] += 1
+            self.lost[COMMAND, lost_cmd] += 1
+            self.lost_bytes += int(tel_len[lost_tel].sum()) + lost_cmd.size * self.len["SET_POSITION_TARGET_LOCAL_NED"]
+
+    def count_samples(self, samples: np.ndarray, tel_bytes: np.ndarray) -> None:
+        """Samples per drone with their telemetry bytes, all delivered and answered."""
+        self.samples += samples
+        self.frames[TELEMETRY] += samples
+        self.bytes[TELEMETRY] += tel_bytes
+        self.frames[COMMAND] += samples
+        self.bytes[COMMAND] += samples * self.len["SET_POSITION_TARGET_LOCAL_NED"]
+
+    def plan_commands(self, rows: np.ndarray, drone_of: np.ndarray, times, plan) -> None:
+        """A command frame per plan switch or arrival between two samples (next tick's airtime)."""
+        if not rows.size:
+            return
+        drones = drone_of[rows]
+        self.count_plan_commands(np.bincount(drones, minlength=self.D))
+        self.channel.reserve(down=(drones, self.len["SET_POSITION_TARGET_LOCAL_NED"]), next_tick=True)
+        if self.log is not None:
+            self.log.commands(rows, times, plan)
+
+    def count_plan_commands(self, per_drone: np.ndarray) -> None:
+        self.frames[COMMAND] += per_drone
+        self.bytes[COMMAND] += per_drone * self.len["SET_POSITION_TARGET_LOCAL_NED"]
+
+    def close_tick(self, granted: np.ndarray, tel_len: np.ndarray, answered: np.ndarray) -> None:
+        """End the tick on the channel: the granted samples' telemetry and their answers."""
+        self.channel.close_tick(granted, tel_len, answered)
+
+    def after_tick(self, t0: float, t1: float, Ts: float) -> None:
+        """The tick ``[t0, t1)`` is integrated: its heartbeats go to the frame log, and the
+        frames stamped before the previous tick are written."""
+        if self.log is not None:
+            self.log.heartbeats(t0, t1)
+            self.log.flush(until=t0 - Ts)
+
+    def finish(self) -> None:
+        """The run ended: the channel accounts the frames reserved past its last tick,
+        and the frame log writes what it holds."""
+        self.channel.finish()
+        if self.log is not None:
+            self.log.flush()
+
+    # ----------------------------------------------------------------- results
+    def per_type(self) -> tuple[dict, dict, dict]:
+        """Frames delivered, their bytes, and frames lost, by message type."""
+        frames = {name: int(self.frames[k].sum()) for k, name in enumerate(TYPES)}
+        frames["HEARTBEAT"] += self.gcs_heartbeats
+        nbytes = {name: int(self.bytes[k].sum()) for k, name in enumerate(TYPES)}
+        nbytes["HEARTBEAT"] += self.gcs_heartbeats * self.len["HEARTBEAT"]
+        lost = {TYPES[k]: int(self.lost[k].sum()) for k in (TELEMETRY, COMMAND)}
+        return frames, nbytes, lost
+
+    def per_drone(self) -> dict[str, np.ndarray]:
+        """Per drone: samples, frames and bytes delivered (sent by it or to it), lost frames."""
+        return {"samples": self.samples.copy(), "messages": self.frames.sum(0), "bytes": self.bytes.sum(0),
+                "lost_frames": self.lost.sum(0)}
+
+
+class FrameLog:
+    """The frames of a run for the tlog, encoded in time order.
+
+    Frames are queued as (time, how to encode) and encoded when written, so each
+    system's sequence numbers advance in the order its frames go on air. Frames
+    stamped at or after the end of the run (commands sent as it stops) are not
+    written: the run's record ends there.
+
+    Parameters
+    ----------
+    mav : MavlinkFleet
+    tlog : TlogWriter-like
+        ``write(t_s, frame)``.
+    engine : Engine
+        For the plans' axes (drone, NED field, ``umax``), the sample rate and latency.
+    end : float
+        End of the run (s).
+    """
+
+    def __init__(self, mav, tlog, engine, end: float = math.inf):
+        self.e = engine
+        self.mav = mav
+        self.tlog = tlog
+        self.end = end
+        self.pending: list[tuple[float, int, object]] = []
+        self._order = 0
+
+    def _add(self, t: float, encode) -> None:
+        self.pending.append((float(t), self._order, encode))
+        self._order += 1
+
+    def link_on(self, ids, times) -> None:
+        rate = self.e.sc.channel.sample_rate
+        for d, t in zip(ids.tolist(), np.asarray(times).tolist()):
+            self._add(t, lambda d=d, t=t: self.mav.link_on(d, t, rate))
+
+    def link_off(self, ids, times) -> None:
+        for d, t in zip(ids.tolist(), np.asarray(times).tolist()):
+            self._add(t, lambda d=d, t=t: self.mav.link_off(d, t))
+
+    def sample(self, ids, pos, vel, t, plan, delivered, lost, offsets) -> None:
+        """Telemetry from each sampled drone ``ids`` (fields ``pos``, ``vel``) at ``t`` +
+        its uplink offset; the ground station's command at ``t + latency``, written
+        where ``delivered``. Lost frames advance their sender's sequence number but
+        are not written (the receiver never saw them): ``lost`` drones' telemetry."""
+        e = self.e
+        lat = e.sc.channel.latency
+        t_apply = t + e.delay_ticks * e.Ts
+        zero = np.zeros(3)
+        for d in lost.tolist():
+            self._add(t, lambda d=d: self._drop(self.mav.telemetry(d, t, zero, zero)))
+        for i, d in enumerate(ids.tolist()):
+            a = self._accel(plan, d, t_apply)
+            ti = t + float(offsets[i])
+            tc = ti + lat  # the answer goes out once the telemetry is in
+            self._add(ti, lambda d=d, p=pos[i], v=vel[i], ti=ti: [self.mav.telemetry(d, ti, p, v)])
+            if delivered[i]:
+                self._add(tc, lambda d=d, a=a, tc=tc: [self.mav.command(d, tc, a)])
+            else:
+                self._add(tc, lambda d=d, a=a, tc=tc: self._drop(self.mav.command(d, tc, a)))
+
+    @staticmethod
+    def _drop(frame) -> list:
+        return []
+
+    def commands(self, axis_rows, times, plan) -> None:
+        """A command frame per plan switch or arrival, with the acceleration after it."""
+        e = self.e
+        lead = e.sc.channel.latency  # sent one latency ahead, so that it acts on time
+        for r, t in zip(axis_rows.tolist(), np.asarray(times).tolist()):
+            d = int(e.tab.drone_of[r])
+            a = self._accel(plan, d, t + 1e-12)
+            ts = max(t - lead, 0.0)
+            self._add(ts, lambda d=d, ts=ts, a=a: [self.mav.command(d, ts, a)])
+
+    def _accel(self, plan, drone: int, t: float) -> np.ndarray:
+        """Commanded acceleration (m/s^2, NED fields) of ``drone``'s planned axes at ``t``."""
+        e = self.e
+        rows, sign, ts, te = plan
+        acc = np.zeros(3)
+        for k in np.flatnonzero(e.tab.drone_of[rows] == drone).tolist():
+            f = e.ned_slots[e.tab.slot_of[rows[k]]]
+            if f >= 0 and t < te[k]:
+                acc[f] = e.tab.umax[rows[k]] * (sign[k] if t < ts[k] else -sign[k])
+        return acc
+
+    def heartbeats(self, t0: float, t1: float) -> None:
+        for system, t in heartbeat_times(t0, t1, self.e.hb_phase):
+            d = None if system == 0 else system - 1
+            self._add(t, lambda d=d, t=t: [self.mav.heartbeat(d, t)])
+
+    def flush(self, until: float = math.inf) -> None:
+        """Encode and write, in time order, the frames stamped before ``until`` (s) and
+        before the end of the run.
+
+        A tick can still add frames up to one sample period in the past (a link
+        that switched on between ticks), so the engine flushes up to the previous
+        tick, and everything at the end.
+        """
+        self.pending.sort(key=lambda f: (f[0], f[1]))
+        n = 0
+        for t, _, encode in self.pending:
+            if t >= until:
+                break
+            frames = encode()
+            if t < self.end:
+                for frame in frames:
+                    self.tlog.write(t, frame)
+            n += 1
+        del self.pending[:n]
