@@ -79,7 +79,7 @@ def drones_frame(result, axes: pd.DataFrame | None = None) -> pd.DataFrame:
 
 
 def summary(result) -> dict:
-    """The ``summary.json`` contract (DESIGN.md section 3) plus context."""
+    """The ``summary.json`` contract (README.md, "Outputs of fleet-sim run") plus context."""
     sc = result.scenario
     iv = intervals_frame(result)
     dur = result.totals["duration"]

@@ -2,7 +2,7 @@
 
 Writes into the output folder:
 
-``summary.json``   the summary (DESIGN.md section 3)
+``summary.json``   the summary (its keys: README.md, "Outputs of fleet-sim run")
 ``intervals.csv``  ``drone, axis, phase, start, end``: every on/off phase (s)
 ``axes.csv``       one row per drone and axis: phases, violations, effort
 ``drones.csv``     one row per drone: link time, frames, bytes, energy

@@ -1,6 +1,6 @@
 """Shared reference numerics and hypothesis strategies for the policies tests.
 
-Everything here is computed from the definitions in DESIGN.md section 1 with tools
+Everything here is computed from the definitions in docs/theory.md (sections 2-4) with tools
 that do not share code with ``policies`` (``scipy.linalg.expm``, ``scipy.integrate.quad``,
 an eigen-decomposition the test itself chose), so the tests compare two independent
 computations. The test modules import these helpers with ``from conftest import ...``.

@@ -1,7 +1,7 @@
 """Tests for policies.sets: support functions, boundary points, t_max, t_off, margins.
 
-Reference values come from DESIGN.md section 1 computed independently (adaptive
-quadrature of ``|eta' e^{-A tau} B|`` with the zeros as breakpoints, the matrix
+Reference values come from the definitions of docs/theory.md section 2, computed independently
+(adaptive quadrature of ``|eta' e^{-A tau} B|`` with the zeros as breakpoints, the matrix
 exponential, a dense+refined search over directions: see conftest.py), or from the
 paper's Section VI.
 """
@@ -410,7 +410,7 @@ def test_hurwitz_axis_with_large_disturbance_needs_feedback(s):
 
 
 # ----------------------------------------------------------------------------
-# Sampled implementation: margins (DESIGN.md "Pitfalls")
+# Sampled implementation: margins (docs/theory.md section 5)
 # ----------------------------------------------------------------------------
 
 DRAG = dict(A=[[0.0, 1.0], [0.0, -0.5]], B=[0.0, 1.0], umax=2.0, dmax=0.6, limits=[0.5, 0.4])
@@ -421,8 +421,9 @@ def _robust_excess(model, d, sampling, num: int = 17) -> float:
     """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta),
     relative to the size of S*used.
 
-    E = 2 A_D(horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: DESIGN.md's formula with
-    the ball's support eps |e^{A's} eta| replaced by the support of E, h_E(e^{A's} eta).
+    E = 2 A_D(horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: the off-phase test of
+    docs/theory.md section 5.7, with the ball's support eps |e^{A's} eta| replaced by the support of E,
+    h_E(e^{A's} eta).
     """
     size = max_over_angles(lambda e: support_R(model, e, d.t_max_used))[0]
     worst = -np.inf
@@ -465,7 +466,7 @@ def test_sampled_design_shrinks_and_converges_to_ideal(params):
     ids=["period", "all-margins"],
 )
 def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
-    """Robust off-time (DESIGN.md Pitfalls, with the arrival set E of Design): for every s <= t_off +
+    """Robust off-time (docs/theory.md section 5.7, with the arrival set E of Design): for every s <= t_off +
     reaction and unit eta, h_E(e^{A's} eta) + h_A_D(s)(eta) <= h_S*used(eta); S*used ⊕ 2 A_D(horizon)
     stays in W and touches it."""
     model = AxisModel.build(**params)

@@ -640,10 +640,11 @@ def sampled_on_phase(s, fb, x0, dt: float, disturbance) -> tuple[float, float]:
 
 
 def test_theorem_11_sampled_on_phase_on_the_paper_example(paper):
-    """The DESIGN.md sampled controller (re-plan every sample, switch inside the sample at the planned
-    instant) on the paper's example with 200 µs samples: under random disturbances the first on-phase
-    ends no later than the min-max time 0.4003 s plus a small slack (two samples plus 0.5 %: samples
-    overshoot the switching curve by O(dmax dt), where t* is only square-root continuous)."""
+    """The sampled controller of docs/theory.md sections 5-6 (re-plan every sample, switch inside the
+    sample at the planned instant) on the paper's example with 200 µs samples: under random disturbances
+    the first on-phase ends no later than the min-max time 0.4003 s plus a small slack (two samples
+    plus 0.5 %: samples overshoot the switching curve by O(dmax dt), where t* is only square-root
+    continuous)."""
     model, _, fb = paper
     T = float(fb.min_time(X0_PAPER))
     dt = 200e-6  # s

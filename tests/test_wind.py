@@ -1,7 +1,8 @@
 """Tests for fleet_sim.wind: conformance of every model, Dryden statistics, gusts, errors.
 
-Reference values are recomputed here from the formulas in REFERENCES.md
-("Wind and turbulence"), never copied from the module's output.
+Reference values are recomputed here from the formulas of MIL-F-8785C and MIL-HDBK-1797
+(Dryden low-altitude turbulence, 1-cosine gust; restated in docs/references.md, "Wind and
+turbulence"), never copied from the module's output.
 """
 
 from __future__ import annotations
