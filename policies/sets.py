@@ -464,8 +464,10 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     if t_max is None:
         raise ModelError(f"no finite t_max below {limit:g} s: W is too large for this model", "alpha")
     # An unstable mode bounds X_0; S* = R(t) approaches its edge like e^{-lam_u t}. Beyond
-    # lam_u t = 25 a state on ∂S* can no longer be told from one outside X_0 in floating
-    # point, so the S* actually used stops there (a relative shrink below 1e-10).
+    # lam_u t = 25 a state on ∂S* can hardly be told from one outside X_0 in floating
+    # point, so the S* actually used stops there. The shrink is below 1e-10 only in the
+    # fastest unstable mode; along stable, neutral or slower unstable modes S* keeps
+    # growing and the cap can shrink it a lot (docs/theory.md section 7.3).
     lam_u = float(np.max(model.lam))
     t_cap = 25.0 / lam_u if lam_u > 0 else np.inf
 

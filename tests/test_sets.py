@@ -295,8 +295,9 @@ def _off_gap(model, d, t):
 
 
 # A zero and a fast unstable mode whose W reaches near the edge of X_0: t_max = 10.25 s lies beyond
-# the cap 25 / lam_u = 8.33 s, so even the ideal design shrinks S* (by < 1e-10), and A_D(t_off)
-# touches ∂S*_used at the upper end of the t_reach bracket (brentq once failed on its sign there).
+# the cap 25 / lam_u = 8.33 s, so even the ideal design shrinks S* (by < 1e-10 in the fast mode, by up to
+# 20 % along the neutral one: docs/theory.md section 7.3), and A_D(t_off) touches ∂S*_used at the
+# upper end of the t_reach bracket (brentq once failed on its sign there).
 _CAPPED = dict(lam=[0.0, 3.0], V=[[1.0, 0.5403023058681398], [0.0, 0.8414709848078965]],
                b_tilde=[-0.5, -1.0], umax=1.0, dmax=0.25, region={"scales": [4.0, 2.0]})
 
