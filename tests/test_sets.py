@@ -1,7 +1,7 @@
 """Tests for policies.sets: support functions, boundary points, t_max, t_off, margins.
 
-Reference values come from DESIGN.md section 1 computed independently (adaptive
-quadrature of ``|eta' e^{-A tau} B|`` with the zeros as breakpoints, the matrix
+Reference values come from the definitions of docs/theory.md section 2, computed independently
+(adaptive quadrature of ``|eta' e^{-A tau} B|`` with the zeros as breakpoints, the matrix
 exponential, a dense+refined search over directions: see conftest.py), or from the
 paper's Section VI.
 """
@@ -295,8 +295,9 @@ def _off_gap(model, d, t):
 
 
 # A zero and a fast unstable mode whose W reaches near the edge of X_0: t_max = 10.25 s lies beyond
-# the cap 25 / lam_u = 8.33 s, so even the ideal design shrinks S* (by < 1e-10), and A_D(t_off)
-# touches ∂S*_used at the upper end of the t_reach bracket (brentq once failed on its sign there).
+# the cap 25 / lam_u = 8.33 s, so even the ideal design shrinks S* (by < 1e-10 in the fast mode, by up to
+# 20 % along the neutral one: docs/theory.md section 7.3), and A_D(t_off) touches ∂S*_used at the
+# upper end of the t_reach bracket (brentq once failed on its sign there).
 _CAPPED = dict(lam=[0.0, 3.0], V=[[1.0, 0.5403023058681398], [0.0, 0.8414709848078965]],
                b_tilde=[-0.5, -1.0], umax=1.0, dmax=0.25, region={"scales": [4.0, 2.0]})
 
@@ -410,7 +411,7 @@ def test_hurwitz_axis_with_large_disturbance_needs_feedback(s):
 
 
 # ----------------------------------------------------------------------------
-# Sampled implementation: margins (DESIGN.md "Pitfalls")
+# Sampled implementation: margins (docs/theory.md section 5)
 # ----------------------------------------------------------------------------
 
 DRAG = dict(A=[[0.0, 1.0], [0.0, -0.5]], B=[0.0, 1.0], umax=2.0, dmax=0.6, limits=[0.5, 0.4])
@@ -421,8 +422,9 @@ def _robust_excess(model, d, sampling, num: int = 17) -> float:
     """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta),
     relative to the size of S*used.
 
-    E = 2 A_D(horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: DESIGN.md's formula with
-    the ball's support eps |e^{A's} eta| replaced by the support of E, h_E(e^{A's} eta).
+    E = 2 A_D(horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: the off-phase test of
+    docs/theory.md section 5.7, with the ball's support eps |e^{A's} eta| replaced by the support of E,
+    h_E(e^{A's} eta).
     """
     size = max_over_angles(lambda e: support_R(model, e, d.t_max_used))[0]
     worst = -np.inf
@@ -465,7 +467,7 @@ def test_sampled_design_shrinks_and_converges_to_ideal(params):
     ids=["period", "all-margins"],
 )
 def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
-    """Robust off-time (DESIGN.md Pitfalls, with the arrival set E of Design): for every s <= t_off +
+    """Robust off-time (docs/theory.md section 5.7, with the arrival set E of Design): for every s <= t_off +
     reaction and unit eta, h_E(e^{A's} eta) + h_A_D(s)(eta) <= h_S*used(eta); S*used ⊕ 2 A_D(horizon)
     stays in W and touches it."""
     model = AxisModel.build(**params)
