@@ -287,8 +287,11 @@ class Sampling:
 
     @property
     def reaction(self) -> float:
-        """Longest time from the link switching on to the first command acting (s)."""
-        return self.period + 2.0 * self.latency
+        """Longest time from the link switching on to the first command acting (s): the
+        first good sample may come ``(1 + lost_frames)`` periods after the switch-on
+        (a drone's deadline), and its command acts ``2 latency`` later; so it equals
+        the :attr:`horizon`."""
+        return self.horizon
 
     @property
     def ideal(self) -> bool:
@@ -542,8 +545,8 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_off = t_robust - sampling.reaction
     if t_off <= 0:
         raise ModelError(
-            f"no off-time is left: the reaction time {sampling.reaction:g} s (one sample plus "
-            f"twice the latency) exceeds the robust off-time {t_robust:g} s; raise the sample rate",
+            f"no off-time is left: the reaction time {sampling.reaction:g} s ((1 + lost_frames) samples "
+            f"plus twice the latency) exceeds the robust off-time {t_robust:g} s; raise the sample rate",
             "sample_rate",
         )
     # The worst off-phase runs until the first command acts, t_off + reaction; it

@@ -419,7 +419,7 @@ SADDLE = dict(A=[[-1.0, 0.0], [0.0, 2.0]], B=[1.0, 1.0], umax=1.5, dmax=0.4, sca
 
 
 def _robust_excess(model, d, sampling, num: int = 17) -> float:
-    """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta),
+    """max over s in [0, t_off + (1 + lost_frames) period + 2 latency] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta),
     relative to the size of S*used.
 
     E = 2 A_D(horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: the off-phase test of
@@ -428,7 +428,10 @@ def _robust_excess(model, d, sampling, num: int = 17) -> float:
     """
     size = max_over_angles(lambda e: support_R(model, e, d.t_max_used))[0]
     worst = -np.inf
-    for s in np.linspace(0.0, d.t_off + sampling.reaction, num):
+    # u = 0 lasts from the arrival until the first command acts: the off-time, then up to (1 + lost_frames)
+    # periods to the first good sample (a drone's deadline after its link switches on), then the round trip
+    wait = (1 + sampling.lost_frames) * sampling.period + 2 * sampling.latency
+    for s in np.linspace(0.0, d.t_off + wait, num):
         Es = expm(model.A * s)
 
         def excess(eta):
@@ -463,12 +466,13 @@ def test_sampled_design_shrinks_and_converges_to_ideal(params):
 @pytest.mark.parametrize("params", [dict(PAPER), DRAG, SADDLE], ids=["paper", "drag", "saddle"])
 @pytest.mark.parametrize(
     "sampling",
-    [Sampling(period=1e-3), Sampling(period=5e-4, latency=2e-4, arrival_tolerance=2e-3, lost_frames=1)],
-    ids=["period", "all-margins"],
+    [Sampling(period=1e-3), Sampling(period=5e-4, latency=2e-4, arrival_tolerance=2e-3, lost_frames=1),
+     Sampling(period=1e-3, lost_frames=2)],
+    ids=["period", "all-margins", "lost-frames"],
 )
 def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
     """Robust off-time (docs/theory.md section 5.7, with the arrival set E of Design): for every s <= t_off +
-    reaction and unit eta, h_E(e^{A's} eta) + h_A_D(s)(eta) <= h_S*used(eta); S*used ⊕ 2 A_D(horizon)
+    (1 + lost_frames) period + 2 latency (the longest wait for the first command) and unit eta, h_E(e^{A's} eta) + h_A_D(s)(eta) <= h_S*used(eta); S*used ⊕ 2 A_D(horizon)
     stays in W and touches it."""
     model = AxisModel.build(**params)
     d = design(model, sampling)
