@@ -134,12 +134,41 @@ def _plan_one(za, zb, la, lb, orient, span):
     if side == 0.0:
         return 0.0, 0.0, 0.0
     wa, wb = side * za, side * zb
+    if lb == 0.0 and la < 0.0:  # drag: a neutral and a stable mode, the plan in closed form
+        T = _neutral_root(wa, wb, la)
+        if 0.0 <= T < span and abs(wb) <= T:
+            return side, 0.5 * (T - wb), T
     lo = _phi_inv(la, abs(wa))
     if not math.isfinite(lo):
         lo = 0.0
     h_lo = _eval(lo, wa, wb, la, lb, orient)[0]
     if h_lo >= 0.0:  # on the curve: a single arc
         return side, (lo if wa < 0 else 0.0), lo
+    return _newton(side, wa, wb, la, lb, orient, span, lo, h_lo)
+
+
+@njit
+def _neutral_root(wa, wb, la):
+    """``T`` with ``H(T) = 0`` in closed form for ``lam_b = 0`` and ``lam_a < 0`` (a drag
+    axis: a neutral mode beside the velocity's stable one); nan where it has none.
+
+    With ``phi_b(s) = s`` coordinate b gives ``t_1 = (T - w_b) / 2``, and coordinate a
+    then reads ``2 phi_a((T - w_b)/2) = phi_a(T) - w_a``. In ``r = e^{-lam_a (T + w_b)/2}``
+    that is ``(1 - r)^2 = g``, ``g = 1 - (1 + lam_a w_a) e^{-lam_a w_b}``; the root with
+    ``t_1 <= T`` (``T + w_b >= 0``, so ``r >= 1``) is ``r = 1 + sqrt(g)``. A single arc is
+    its edge case ``t_1 = 0`` or ``t_1 = T``. (More accurate than the Newton iteration:
+    checked against 50-digit arithmetic.)
+    """
+    g = -math.expm1(-la * wb) - la * wa * math.exp(-la * wb)
+    if not g >= 0.0:
+        return math.nan
+    return -2.0 * math.log1p(math.sqrt(g)) / la - wb
+
+
+@njit
+def _newton(side, wa, wb, la, lb, orient, span, lo, h_lo):
+    """(sign, t_switch, t_go) by a safeguarded Newton iteration on ``H(T)`` from the
+    bracket's low end ``lo`` (where ``H = h_lo < 0``)."""
     # Start near the root. With w_a < 0, t_1(T_lo) = T_lo and dH/dT = 0 there:
     # H ~ h_lo + c (T - T_lo)^2, c = |lam_a - lam_b| e^{-lam_b T_lo} / 4. Otherwise
     # the small-time estimate phi_i(T) ~ T - lam_i T^2 / 2. (Both start the search
