@@ -63,7 +63,7 @@ def _run(args) -> int:
     from .runner import run_scenario
 
     return run_scenario(args.scenario, out=args.out, seed=args.seed, tlog=args.tlog,
-                        progress=not args.quiet)
+                        progress=not args.quiet, intervals=args.intervals)
 
 
 def _sweep(args) -> int:
@@ -102,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--tlog", default=None, help="write every MAVLink frame to this .tlog file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--intervals", choices=("auto", "csv", "parquet"), default="auto",
+                   help="the interval table as CSV, Parquet, or auto (default: CSV up to 200,000 phases)")
     p.set_defaults(func=_run)
 
     p = sub.add_parser("sweep", help="a grid of scenario variants with replicates (resumable)")

@@ -80,11 +80,20 @@ def run_report(result, s: dict) -> str:
         "",
         _energy_note(sc, s),
         "",
+        _tables_note(result, s),
+        "",
     ]
     if s["scheduler"] is not None:  # the channel section goes before the axis table
         at = parts.index("## Axis designs and measured phases")
         parts[at:at] = _channel_section(result, s)
     return _finish(parts, s)
+
+
+def _tables_note(result, s: dict) -> str:
+    name = s.get("intervals_file", "intervals.csv")
+    how = (" (Parquet: a large run; read it with `pandas.read_parquet`)" if name.endswith(".parquet") else "")
+    return (f"Tables: `{name}` holds every on/off phase ({len(result.intervals)} in all){how}; `axes.csv` and "
+            "`drones.csv` the per-axis and per-drone figures; `summary.json` the summary.")
 
 
 def _energy_note(sc, s: dict) -> str:

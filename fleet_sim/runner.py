@@ -3,7 +3,8 @@
 Writes into the output folder:
 
 ``summary.json``   the summary (its keys: README.md, "Outputs of fleet-sim run")
-``intervals.csv``  ``drone, axis, phase, start, end``: every on/off phase (s)
+``intervals.csv``  ``drone, axis, phase, start, end``: every on/off phase (s); ``intervals.parquet``
+                   instead for a large run (more than ``outputs.CSV_ROWS`` phases) or when asked
 ``axes.csv``       one row per drone and axis: phases, violations, effort
 ``drones.csv``     one row per drone: link time, frames, bytes, energy
 ``trajectory.png`` the paper's Fig. 2 for the first drone: state path with ``W`` and ``S*``
@@ -21,6 +22,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .metrics import axes_frame, drones_frame, intervals_frame, summary
+from .outputs import write_table
 
 __all__ = ["run_scenario", "simulate", "write_outputs"]
 
@@ -56,8 +58,11 @@ def simulate(scenario, seed=None, tlog_path=None, progress: bool = False):
     return result
 
 
-def write_outputs(result, out: Path, elapsed: float | None = None) -> dict:
-    """Write every output file of a run into ``out``; returns the summary."""
+def write_outputs(result, out: Path, elapsed: float | None = None, intervals: str = "auto") -> dict:
+    """Write every output file of a run into ``out``; returns the summary.
+
+    ``intervals``: the interval table's form, ``"csv"``, ``"parquet"`` or ``"auto"``
+    (CSV for small runs, Parquet for large ones: :mod:`fleet_sim.outputs`)."""
     from . import plots
     from .report import run_report
 
@@ -66,7 +71,7 @@ def write_outputs(result, out: Path, elapsed: float | None = None) -> dict:
     if elapsed is not None:
         summ["wall_time_s"] = elapsed
         summ["axis_steps_per_s"] = result.scenario.steps * len(result.drone_of) / max(elapsed, 1e-9)
-    intervals_frame(result).to_csv(out / "intervals.csv", index=False)
+    summ["intervals_file"] = write_table(intervals_frame(result), out, "intervals", intervals).name
     axes = axes_frame(result)
     axes.to_csv(out / "axes.csv", index=False)
     drones_frame(result, axes).to_csv(out / "drones.csv", index=False)
@@ -79,7 +84,7 @@ def write_outputs(result, out: Path, elapsed: float | None = None) -> dict:
     return summ
 
 
-def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True) -> int:
+def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True, intervals: str = "auto") -> int:
     """The ``run`` command."""
     from .scenario import load_scenario
 
@@ -88,7 +93,7 @@ def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True) ->
     started = time.perf_counter()
     result = simulate(scenario, seed=seed, tlog_path=tlog, progress=progress)
     elapsed = time.perf_counter() - started
-    summ = write_outputs(result, out, elapsed)
+    summ = write_outputs(result, out, elapsed, intervals=intervals)
     print(terminal_summary(summ, out))
     return 0
 
@@ -121,5 +126,6 @@ def terminal_summary(s: dict, out: Path) -> str:
         rows.append(("speed", f"{s['wall_time_s']:.2f} s wall, {s['axis_steps_per_s']:.3g} axis-steps/s"))
     width = max(len(r[0]) for r in rows)
     lines = [f"{k.ljust(width)}  {v}" for k, v in rows]
-    lines.append(f"{'outputs'.ljust(width)}  {out}/ (report.md, summary.json, intervals.csv, plots)")
+    lines.append(f"{'outputs'.ljust(width)}  {out}/ (report.md, summary.json, {s.get('intervals_file', 'intervals.csv')}, "
+                 "plots)")
     return "\n".join(lines)

@@ -15,7 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from policies.model import AxisModel, ModelError
-from policies.sets import Design, Sampling, design
+from policies.sets import Design, Sampling
 
 from .errors import InputError
 from .tables import Table, as_array
@@ -411,7 +411,9 @@ def _design(model: AxisModel, sampling: Sampling) -> Design:
            sampling)
     found = _DESIGNS.get(key)
     if found is None:
-        found = design(model, sampling)
+        from .design_cache import cached_design
+
+        found = cached_design(model, sampling)
         if len(_DESIGNS) >= 256:
             _DESIGNS.clear()
         _DESIGNS[key] = found

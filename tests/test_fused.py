@@ -99,3 +99,29 @@ def test_the_phases_can_be_run_one_by_one():
     by_hand = eng.run()
     assert len(ticks) == round(sc.duration * sc.channel.sample_rate)
     _same(whole, by_hand)
+
+
+def test_large_interval_tables_go_to_parquet(tmp_path, monkeypatch):
+    """Beyond CSV_ROWS phases the interval table is Parquet (the report says so), the same
+    rows as the CSV; a form asked for is written whatever the size, and no stale twin stays."""
+    import pandas as pd
+
+    from fleet_sim import outputs
+    from fleet_sim.runner import write_outputs
+
+    result = Engine(load_scenario(FLEET, {"duration": 2.0})).run()
+    rows = len(result.intervals)
+    write_outputs(result, tmp_path / "small")
+    assert (tmp_path / "small" / "intervals.csv").exists()
+    monkeypatch.setattr(outputs, "CSV_ROWS", rows - 1)
+    s = write_outputs(result, tmp_path / "small")
+    assert s["intervals_file"] == "intervals.parquet" and not (tmp_path / "small" / "intervals.csv").exists()
+    back = pd.read_parquet(tmp_path / "small" / "intervals.parquet")
+    assert isinstance(back["axis"].dtype, pd.CategoricalDtype)  # the repeated strings stored once
+    text = {"axis": str, "phase": str}
+    pd.testing.assert_frame_equal(back.astype(text), result.intervals.astype(text))
+    assert "intervals.parquet" in (tmp_path / "small" / "report.md").read_text()
+    write_outputs(result, tmp_path / "small", intervals="csv")
+    assert not (tmp_path / "small" / "intervals.parquet").exists()
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "small" / "intervals.csv").astype(text),
+                                  result.intervals.astype(text))
