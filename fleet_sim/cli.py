@@ -26,12 +26,12 @@ def _design(args) -> int:
     else:
         print(_design_table(scenario))
     if args.plot:
-        from .plots import plot_design
+        from .plots import plot_design, save_figure
 
         names = [n for n, s in scenario.axes.items() if s.model.n == 2]
         if not names:
             raise InputError("--plot draws 2-state axes; this scenario has none", file=args.scenario)
-        plot_design([scenario.axes[n] for n in names], args.plot)
+        save_figure(plot_design([scenario.axes[n] for n in names]), args.plot)
         print(f"plot written to {args.plot}")
     return 0
 

@@ -66,7 +66,7 @@ def compare(path, policies=POLICIES, seed=None) -> pd.DataFrame:
 
 def run_compare(path, out=None, seed=None) -> int:
     """The ``compare`` command."""
-    from .plots import plot_compare
+    from .plots import plot_compare, save_figure
     from .report import markdown_table
 
     name = load_scenario(path).name
@@ -74,7 +74,7 @@ def run_compare(path, out=None, seed=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     table = compare(path, seed=seed)
     table.to_csv(out / "compare.csv", index=False)
-    plot_compare(table, out / "compare.png")
+    save_figure(plot_compare(table), out / "compare.png")
     shown = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
              "offered_load_bps", "air_load_bps", "energy_j", "control_effort", "max_gauge"]
     rows = table[shown].values.tolist()

@@ -1,36 +1,55 @@
-"""Report figures (PNG) of the offline design and, later, of simulation runs.
+"""Report figures of the offline design, of simulation runs and of studies.
 
 Matplotlib is used here and nowhere else; the simulation core never imports this
-module. Figures are built on :class:`matplotlib.figure.Figure` with an explicit
-Agg canvas, so no pyplot state, no GUI backend and no ``matplotlib.use`` call is
-involved: any process (a test run, a Dask worker) can draw safely.
+module. No pyplot state is involved: every figure is a :class:`ReportFigure`
+(a :class:`matplotlib.figure.Figure` with its own Agg canvas), so any process (a
+test run, a Dask worker) can draw safely, and a figure shows itself inline in
+Jupyter or IPython (it renders to PNG through ``_repr_png_``).
+
+Every figure function draws either into a new figure or into the Axes given as
+``ax=`` (one Axes, or a sequence or 2-D array of them for several panels) or into
+a given ``fig=``, and returns the :class:`~matplotlib.figure.Figure`. Writing a
+file is a separate step, :func:`save_figure`.
 
 The module has two layers:
 
-* **geometry** (plain arrays, no matplotlib): boundaries of ``W``, ``R(t)`` and
-  ``A_D(t)``, the switching curve ``M_1`` clipped to a window, and the worst-case
-  off-phase trajectory;
+* **geometry** (plain arrays, no drawing): boundaries of ``W``, ``R(t)`` and
+  ``A_D(t)`` (for axes with more than 2 states their projection on the first two,
+  position and velocity), the switching curve ``M_1`` clipped to a window, and the
+  worst-case off-phase trajectory;
 * **drawing**: :func:`draw_safe_sets` (``W``, ``S*``, ``S*_used``), reused by every
-  phase-plane figure, and the figures themselves (:func:`plot_design`).
+  phase-plane figure, and the figures: :func:`plot_design`, :func:`plot_trajectory`,
+  :func:`plot_timeseries`, :func:`plot_timeline`, :func:`plot_gauge`,
+  :func:`plot_channel`, :func:`plot_compare`, :func:`plot_sweep`, :func:`plot_sizing`.
 
-All states are in the axis's own units (for a translational axis: position in m,
-velocity in m/s), shape (..., 2); times in s.
+Labels say what a state is where the axis's component does (:func:`state_label`):
+a translational axis (component north, east or down) has the state [position (m),
+velocity (m/s)] (a third state is the actuator, m/s^2) and the input acceleration
+(m/s^2). States are in the axis's own units, shape (..., n); times in s.
 """
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 from scipy.special import exprel
 
-from policies.model import AxisModel, SafeRegion
+from policies.model import AxisModel, SafeRegion, box, weighted_ball
 from policies.sets import Design, boundary_point_AD, boundary_point_R
 from policies.time_optimal import MinMaxFeedback
 
 __all__ = [
+    "ReportFigure",
+    "new_figure",
+    "save_figure",
+    "note",
+    "state_label",
     "Window",
     "region_boundary",
     "reachable_boundary",
@@ -38,15 +57,18 @@ __all__ = [
     "settling_time",
     "switching_branches",
     "worst_off_trajectory",
-    "plot_trajectory",
-    "plot_timeline",
-    "plot_gauge",
-    "plot_compare",
-    "plot_sweep",
     "SafeSets",
     "design_title",
     "draw_safe_sets",
     "plot_design",
+    "plot_trajectory",
+    "plot_timeseries",
+    "plot_timeline",
+    "plot_gauge",
+    "plot_channel",
+    "plot_compare",
+    "plot_sweep",
+    "plot_sizing",
 ]
 
 DPI = 150
@@ -98,16 +120,38 @@ class Window:
         return np.all(np.abs(x) <= self.half, axis=-1)
 
 
+def _projected_region(region: SafeRegion) -> SafeRegion:
+    """The projection of a safe region of n > 2 states on its first two (a region of 2 states).
+
+    A weighted ball ``||x / s|| <= 1`` projects to the ellipse of ``s[:2]``, a box to the
+    rectangle of its first two limits.
+    """
+    info = region.describe()
+    if info.get("kind") == "box":
+        return box(np.asarray(info["limits"][:2]), 2)
+    if info.get("kind") in ("ball", "weighted-ball"):
+        return weighted_ball(np.asarray(region.scales[:2]), 2)
+    raise ValueError(f"cannot project a safe region of kind {info.get('kind')!r} on two states")
+
+
+def _in_plane(eta: np.ndarray, n: int) -> np.ndarray:
+    """Normals of the (x1, x2) plane (shape (k, 2)) as normals of the n-state space (k, n)."""
+    return np.concatenate([eta, np.zeros(eta.shape[:-1] + (n - 2,))], axis=-1) if n > 2 else eta
+
+
 def region_boundary(region: SafeRegion, num: int = 721) -> np.ndarray:
-    """Closed polygon of ``∂W`` for a 2-state safe region, shape (m, 2).
+    """Closed polygon of ``∂W`` for a 2-state safe region, shape (m, 2); for more
+    states, of its projection on the first two.
 
     A box is drawn as its rectangle (corners exact); any other region radially
     from its gauge, ``x = u / gauge(u)`` for ``num`` unit directions ``u`` (for a
     weighted ball this is the ellipse ``x = scales * (cos, sin)``). Every vertex
     has gauge 1.
     """
+    if region.n > 2:
+        return region_boundary(_projected_region(region), num)
     if region.n != 2:
-        raise ValueError(f"region_boundary draws 2-state regions, this one has n = {region.n}")
+        raise ValueError(f"region_boundary draws regions of 2 or more states, this one has n = {region.n}")
     info = region.describe()
     if info.get("kind") == "box":
         l1, l2 = info["limits"]
@@ -152,17 +196,22 @@ def reachable_boundary(model: AxisModel, t: float, num: int = 720) -> np.ndarray
     """Closed boundary of ``R(t)`` (e.g. ``S* = R(t_max)``), shape (m, 2).
 
     Points are :func:`policies.sets.boundary_point_R` over normals around the full
-    circle, so every point has min-max time ``t`` (s) to the origin.
+    circle, so every point has min-max time ``t`` (s) to the origin. For more than
+    2 states it is the boundary of the projection on the first two (the support
+    points of normals in that plane, projected).
     """
-    return _trace(lambda eta: boundary_point_R(model, eta, t), num)
+    n = model.n
+    return _trace(lambda eta: boundary_point_R(model, _in_plane(eta, n), t)[..., :2], num)
 
 
 def attainable_boundary(model: AxisModel, t: float, num: int = 720) -> np.ndarray:
-    """Closed boundary of ``A_D(t)`` (disturbance alone, ``u = 0``), shape (m, 2).
+    """Closed boundary of ``A_D(t)`` (disturbance alone, ``u = 0``), shape (m, 2);
+    projected on the first two states as :func:`reachable_boundary` is.
 
     ``t`` in s, finite (for ``A_D(inf)`` of a Hurwitz axis use :func:`settling_time`).
     """
-    return _trace(lambda eta: boundary_point_AD(model, eta, t), num)
+    n = model.n
+    return _trace(lambda eta: boundary_point_AD(model, _in_plane(eta, n), t)[..., :2], num)
 
 
 def settling_time(model: AxisModel) -> float:
@@ -253,18 +302,148 @@ def worst_off_trajectory(design: Design, num: int = 2000) -> tuple[np.ndarray, n
 # ----------------------------------------------------------------------------
 # Drawing
 # ----------------------------------------------------------------------------
-def _new_figure(widths: Sequence[float], width: float = 4.6, height: float = 5.8):
-    """A Figure with its own Agg canvas (never pyplot) and axes side by side.
+class ReportFigure(Figure):
+    """A :class:`~matplotlib.figure.Figure` with its own Agg canvas that shows itself
+    inline in Jupyter and IPython.
 
-    ``widths`` are the panels' relative widths (1 = ``width`` inches).
+    A figure made without pyplot has no inline display of its own (IPython prints
+    ``<Figure size ... with N Axes>``); this one gives IPython a PNG through
+    ``_repr_png_``, drawn as :func:`save_figure` writes it. Where a notebook has
+    matplotlib's inline backend active, its own Figure printer is used instead,
+    with the same result.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width * sum(widths), height), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, len(widths), squeeze=False, width_ratios=list(widths))[0]
-    return fig, list(axes)
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        FigureCanvasAgg(self)
+
+    def _repr_png_(self) -> bytes:
+        buf = io.BytesIO()
+        save_figure(self, buf, format="png")
+        return buf.getvalue()
+
+
+def new_figure(width: float = 6.4, height: float = 4.2) -> ReportFigure:
+    """An empty :class:`ReportFigure`, ``width`` x ``height`` inches at :data:`DPI`,
+    constrained layout."""
+    return ReportFigure(figsize=(width, height), dpi=DPI, layout="constrained")
+
+
+def save_figure(fig, path, **kwargs):
+    """Write a figure to ``path`` (a file name, ``Path`` or binary file object).
+
+    The format follows the suffix (PNG for ``.png``); the report style, :data:`DPI`
+    and a tight bounding box are applied unless ``kwargs`` (passed on to
+    :meth:`~matplotlib.figure.Figure.savefig`) say otherwise.
+
+    Returns
+    -------
+    path
+        The ``path`` given (a ``str`` becomes a :class:`~pathlib.Path`).
+    """
+    from matplotlib import rc_context
+
+    if isinstance(path, str):
+        path = Path(path)
+    options = {"dpi": DPI, "bbox_inches": "tight", "pad_inches": 0.1, **kwargs}
+    with rc_context(STYLE):
+        fig.savefig(path, **options)
+    return path
+
+
+def _panels(count: int, ax=None, fig=None, *, widths: Sequence[float] | None = None,
+            width: float = 4.6, height: float = 5.8, rows: int = 1, **subplots):
+    """The figure and the ``rows`` x ``count`` Axes to draw in: ``ax`` if given (one
+    Axes, or a sequence or 2-D array of ``rows * count``), else new ones in ``fig``
+    or in a new :class:`ReportFigure`.
+
+    ``widths`` are the columns' relative widths (1 = ``width`` inches); ``height`` is
+    the figure's height (inches). Returns ``(fig, axes)`` with ``axes`` a list (one
+    row) or a list of rows.
+    """
+    if ax is not None:
+        given = np.asarray(ax, dtype=object).reshape(-1)
+        if given.size != rows * count:
+            raise ValueError(f"this figure draws {rows * count} panel(s); 'ax' holds {given.size} Axes")
+        grid = given.reshape(rows, count)
+        fig = grid[0, 0].figure
+    else:
+        widths = list(widths) if widths is not None else [1.0] * count
+        if fig is None:
+            fig = new_figure(width * sum(widths), height)
+        grid = fig.subplots(rows, count, squeeze=False, width_ratios=widths, **subplots)
+    grid = [list(r) for r in grid]
+    return fig, (grid[0] if rows == 1 else grid)
+
+
+def _style():
+    """``rc_context`` with the report style (drawing happens inside it)."""
+    from matplotlib import rc_context
+
+    return rc_context(STYLE)
+
+
+def _grid(ax, axis: str = "both") -> None:
+    ax.grid(True, axis=axis, color="#b0b0b0", lw=0.5, alpha=0.5)
+
+
+def _integer_ticks(ax, axis: str = "y") -> None:
+    """Integer tick values on a count axis (deadline misses, frames, episodes)."""
+    from matplotlib.ticker import MaxNLocator
+
+    (ax.yaxis if axis == "y" else ax.xaxis).set_major_locator(MaxNLocator(integer=True))
+
+
+def note(ax, text: str) -> None:
+    """Mark a panel that has nothing to show: ``text`` centred, no ticks."""
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="#555555",
+            fontsize="medium", wrap=True)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+TRANSLATIONAL = ("north", "east", "down")
+"""Components whose axis is a translation: state [position (m), velocity (m/s), ...]."""
+
+_STATE_NAMES = ("position", "velocity", "actuator")
+_STATE_UNITS = ("m", "m/s", "m/s²")
+
+
+def state_label(component: str, n: int, index) -> str:
+    """Axis label of state ``index`` of an axis with ``n`` states, or of its input.
+
+    Parameters
+    ----------
+    component : str
+        The axis's component (``north``, ``east``, ``down`` or ``none``).
+    n : int
+        Number of states.
+    index : int or {"u", "d", "input"}
+        0-based state index, or the input ``u``, the disturbance ``d`` or both
+        (``"input"``, they share units).
+
+    Returns
+    -------
+    str
+        For a translational axis: ``position $x_1$ (m)``, ``velocity $x_2$ (m/s)``,
+        for ``n = 3`` also ``actuator $x_3$ (m/s²)`` (further states plain ``$x_i$``);
+        ``acceleration $u$ (m/s²)``, ``disturbance $d$ (m/s²)``. For ``none``
+        (units unknown): ``$x_1$``, ``$x_2$``, ..., ``$u$``, ``$d$``.
+    """
+    moving = component in TRANSLATIONAL
+    if index in ("u", "d", "input"):
+        symbol = {"u": "$u$", "d": "$d$", "input": "$u$, $d$"}[index]
+        if not moving:
+            return symbol
+        word = {"u": "acceleration ", "d": "disturbance ", "input": "input "}[index]
+        return f"{word}{symbol} (m/s²)"
+    index = int(index)
+    if not 0 <= index < n:
+        raise ValueError(f"state index {index} out of range for n = {n}")
+    symbol = f"$x_{index + 1}$" if index < 9 else f"$x_{{{index + 1}}}$"
+    if moving and index < len(_STATE_NAMES) and (index < 2 or n == 3):
+        return f"{_STATE_NAMES[index]} {symbol} ({_STATE_UNITS[index]})"
+    return symbol
 
 
 def _panel_width(window: Window) -> float:
@@ -320,14 +499,15 @@ def _line(ax, pts, labels: bool, label: str, **kw):
 
 
 def draw_safe_sets(ax, design: Design, sets: SafeSets | None = None, *,
-                   frame: bool = True) -> SafeSets:
+                   frame: bool = True, component: str = "none") -> SafeSets:
     """Draw ``∂W``, ``∂S*`` and (if visibly different) ``∂S*_used`` on ``ax``.
 
-    The common background of every phase-plane figure. With ``frame`` (default)
+    The common background of every phase-plane figure (for more than 2 states, the
+    projection on the first two: position and velocity). With ``frame`` (default)
     it also sets the limits to a window around ``W``, equal aspect (unless ``W``
     is more than 4 times longer along one state than the other), tick locators,
-    state labels, a light grid and legend labels; without, it only draws the
-    lines (for a zoomed inset).
+    state labels (:func:`state_label` of ``component``), a light grid and legend
+    labels; without, it only draws the lines (for a zoomed inset).
 
     Returns the :class:`SafeSets` drawn (computed from ``design`` unless given).
     """
@@ -351,9 +531,10 @@ def draw_safe_sets(ax, design: Design, sets: SafeSets | None = None, *,
         wide = half[0] / half[1] >= 0.9  # room for six tick labels along x
         ax.xaxis.set_major_locator(MaxNLocator(nbins=6 if wide else 4, symmetric=True))
         ax.yaxis.set_major_locator(MaxNLocator(nbins=6, symmetric=True))
-        ax.set_xlabel(r"$x_1$")
-        ax.set_ylabel(r"$x_2$")
-        ax.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
+        n = design.model.n
+        ax.set_xlabel(state_label(component, n, 0))
+        ax.set_ylabel(state_label(component, n, 1))
+        _grid(ax)
     return sets
 
 
@@ -388,8 +569,8 @@ class _DesignPicture:
         return cls(sets, plus, minus, A_D, A_contact, traj, contact)
 
 
-def _draw_picture(ax, design: Design, pic: _DesignPicture, *, frame: bool) -> None:
-    draw_safe_sets(ax, design, pic.sets, frame=frame)
+def _draw_picture(ax, design: Design, pic: _DesignPicture, *, frame: bool, component: str = "none") -> None:
+    draw_safe_sets(ax, design, pic.sets, frame=frame, component=component)
     _line(ax, pic.M1_plus, frame, r"$M_1^+$", color=COLORS["curve"], lw=1.2, zorder=2)
     _line(ax, pic.M1_minus, frame, r"$M_1^-$", color=COLORS["curve"], lw=1.2,
           ls=(0, (1.5, 1.5)), zorder=2)
@@ -478,7 +659,7 @@ def design_title(name: str, design: Design) -> str:
 
 def _draw_design_panel(ax, spec, pic: _DesignPicture, ncol: int) -> None:
     design: Design = spec.design
-    _draw_picture(ax, design, pic, frame=True)
+    _draw_picture(ax, design, pic, frame=True, component=getattr(spec, "component", "none"))
     ax.set_title(design_title(spec.name, design))
     if design.t_off is not None:
         _zoom_on_contact(ax, design, pic)
@@ -486,8 +667,8 @@ def _draw_design_panel(ax, spec, pic: _DesignPicture, ncol: int) -> None:
               handlelength=2.2, columnspacing=1.2)
 
 
-def plot_design(axes: Sequence, path: str | Path) -> None:
-    """Draw the offline design of each 2-state axis, one panel per axis, to ``path``.
+def plot_design(axes: Sequence, *, ax=None, fig=None) -> Figure:
+    """The offline design of each 2-state axis, one panel per axis.
 
     Each panel shows why the policy is safe (paper Sections III-V): the safe
     region ``W``; ``S* = R(t_max)`` inside it, touching ``∂W`` (and the shrunk
@@ -501,9 +682,17 @@ def plot_design(axes: Sequence, path: str | Path) -> None:
     Parameters
     ----------
     axes : sequence of AxisSpec
-        Axes with ``name`` and ``design`` (``model.n == 2``).
-    path : str or Path
-        Output file; the format follows the suffix (PNG at 150 dpi by default).
+        Axes with ``name``, ``design`` (``model.n == 2``) and ``component``
+        (labels with units for a translational axis).
+    ax : Axes or sequence of Axes, optional
+        Where to draw, one Axes per axis model; default a new figure.
+    fig : Figure, optional
+        A figure to draw the panels into (ignored with ``ax``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Write it with :func:`save_figure`.
 
     Raises
     ------
@@ -516,50 +705,90 @@ def plot_design(axes: Sequence, path: str | Path) -> None:
     bad = [a.name for a in axes if a.design.model.n != 2]
     if bad:
         raise ValueError(f"plot_design draws 2-state axes only; not: {', '.join(bad)}")
-    from matplotlib import rc_context
-
-    with rc_context(STYLE):
+    with _style():
         pictures = [_DesignPicture.of(spec.design) for spec in axes]
         widths = [_panel_width(pic.sets.window) for pic in pictures]
-        fig, panels = _new_figure(widths)
-        for ax, spec, pic, w in zip(panels, axes, pictures, widths):
-            _draw_design_panel(ax, spec, pic, ncol=2 if w >= 0.95 else 1)
-        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+        fig, panels = _panels(len(axes), ax, fig, widths=widths)
+        for a, spec, pic, w in zip(panels, axes, pictures, widths):
+            _draw_design_panel(a, spec, pic, ncol=2 if w >= 0.95 else 1)
+    return fig
 
 
 # ----------------------------------------------------------------------------
 # Run figures
 # ----------------------------------------------------------------------------
-def plot_trajectory(result, path: str | Path, drone: int = 0) -> None:
-    """The paper's Fig. 2 for one drone: each 2-state axis's path in its phase
-    plane, over ``W`` and ``S*``, on-phases and off-phases in two colours."""
-    from matplotlib import rc_context
+ON_COLOR = "#c0392b"
+"""Feedback on (the link of an axis is on)."""
+OFF_COLOR = "#2e8b57"
+"""Feedback off."""
 
-    slots = [s for s, name in enumerate(result.axis_names)]
-    rows = [int(np.flatnonzero((result.drone_of == drone) & (result.slot_of == s))[0]) for s in slots]
+
+def _axis_names(available: Sequence[str], axes) -> list[str]:
+    """The axis names to draw: ``axes`` (a name or names, checked) or all ``available``."""
+    if axes is None:
+        return list(available)
+    names = [axes] if isinstance(axes, str) else list(axes)
+    unknown = [a for a in names if a not in available]
+    if unknown or not names:
+        raise ValueError(f"unknown axis {', '.join(map(repr, unknown))}; the axes are {', '.join(available)}"
+                         if unknown else "no axis to draw")
+    return names
+
+
+def plot_trajectory(result, drone: int = 0, *, axes=None, ax=None, fig=None) -> Figure:
+    """The paper's Fig. 2 for one drone: each axis's state path in its phase plane
+    (position and velocity for a translational axis; the first two states of an axis
+    with more), over ``W`` and ``S*``, on-phases and off-phases in two colours.
+
+    Parameters
+    ----------
+    result : RunResult
+        A run; its recorded drones (``result.trajectories``) can be drawn.
+    drone : int, optional
+        Drone index, 0-based.
+    axes : str or sequence of str, optional
+        Axis models to draw (default all), one panel each.
+    ax : Axes or sequence of Axes, optional
+        Where to draw, one Axes per panel; default a new figure.
+    fig : Figure, optional
+        A figure to draw the panels into (ignored with ``ax``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    if not 0 <= drone < result.scenario.fleet.drones:
+        raise ValueError(f"drone must be in 0..{result.scenario.fleet.drones - 1}: {drone!r}")
+    names = _axis_names(result.axis_names, axes)
     t = result.trajectory_time
-    with rc_context(STYLE):
-        designs = [result.scenario.axes[result.axis_names[s]].design for s in slots]
-        sets = [SafeSets.of(d) for d in designs]
-        fig, panels = _new_figure([_panel_width(s.window) for s in sets])
-        for ax, slot, row, design, ss in zip(panels, slots, rows, designs, sets):
-            draw_safe_sets(ax, design, ss)
+    with _style():
+        specs = [result.scenario.axes[name] for name in names]
+        sets = [SafeSets.of(spec.design) for spec in specs]
+        fig, panels = _panels(len(names), ax, fig, widths=[_panel_width(ss.window) for ss in sets])
+        for a, name, spec, ss in zip(panels, names, specs, sets):
+            draw_safe_sets(a, spec.design, ss, component=spec.component)
+            slot = result.axis_names.index(name)
+            row = int(np.flatnonzero((result.drone_of == drone) & (result.slot_of == slot))[0])
+            title = f"drone {drone}, axis {name}"
+            if spec.model.n > 2:
+                title += f" ({_STATE_NAMES[0]}, {_STATE_NAMES[1]})" if spec.component in TRANSLATIONAL \
+                    else " (first two states)"
             x = result.trajectories.get(row)
             if x is None:
+                a.set_title(f"{title}\nstate not recorded")
                 continue
-            on = _phase_mask(result, drone, result.axis_names[slot], t)
-            for mask, color, label in ((on, "#c0392b", "feedback on"),
-                                       (~on, "#2e8b57", "feedback off")):
+            x = x[:, :2]
+            on = _phase_mask(result, drone, name, t)
+            for mask, color, label in ((on, ON_COLOR, "feedback on"), (~on, OFF_COLOR, "feedback off")):
                 xs = np.where(mask[:, None], x, np.nan)
-                ax.plot(xs[:, 0], xs[:, 1], color=color, lw=1.1, label=label, zorder=5)
-            ax.plot(*x[0], "o", color="black", ms=4, label="start", zorder=6)
-            lim = np.max(np.abs(x), axis=0) * 1.08
-            half = np.maximum(ss.window.half, lim)
-            ax.set_xlim(-half[0], half[0])
-            ax.set_ylim(-half[1], half[1])
-            ax.set_title(f"drone {drone}, axis {result.axis_names[slot]}")
-            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
-        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+                a.plot(xs[:, 0], xs[:, 1], color=color, lw=1.1, label=label, zorder=5)
+            a.plot(*x[0], "o", color="black", ms=4, label="start", zorder=6)
+            half = np.maximum(ss.window.half, np.max(np.abs(x), axis=0) * 1.08)
+            a.set_xlim(-half[0], half[0])
+            a.set_ylim(-half[1], half[1])
+            a.set_title(title)
+            a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
+    return fig
 
 
 def _phase_mask(result, drone: int, axis: str, t: np.ndarray) -> np.ndarray:
@@ -572,157 +801,588 @@ def _phase_mask(result, drone: int, axis: str, t: np.ndarray) -> np.ndarray:
     return on
 
 
-def plot_timeline(result, path: str | Path, max_drones: int = 40) -> None:
-    """Feedback link on/off per drone (the first ``max_drones``) over time."""
-    from matplotlib import rc_context
+# ----------------------------------------------------------------------------
+# State and input against time
+# ----------------------------------------------------------------------------
+def _design_of(entry):
+    """``(design, component)`` of an entry of ``designs``: an AxisSpec or a Design."""
+    if hasattr(entry, "design"):
+        return entry.design, getattr(entry, "component", "none")
+    return entry, "none"
 
-    n = min(result.scenario.fleet.drones, max_drones)
+
+def _phases(t: np.ndarray, on: np.ndarray) -> list[tuple[bool, float, float]]:
+    """Runs of equal phase as ``(on, start, end)`` (s); a run ends where the next begins."""
+    if t.size == 0:
+        return []
+    cut = np.flatnonzero(on[1:] != on[:-1]) + 1
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [t.size - 1]])
+    return [(bool(on[a]), float(t[a]), float(t[b])) for a, b in zip(starts, ends)]
+
+
+def _bracket(ax, t0: float, t1: float, t_end: float, y: float, tick: float, label: str | None, **kw) -> None:
+    """A horizontal bracket from ``t0`` to ``t1`` (s) at height ``y`` (strip units), its
+    end ticks pointing by ``tick``, with ``label`` beyond them; cut open at ``t_end``."""
+    xs, ys = [t0, t0, min(t1, t_end)], [y + tick, y, y]
+    if t1 <= t_end:
+        xs.append(t1)
+        ys.append(y + tick)
+    ax.plot(xs, ys, lw=0.9, solid_joinstyle="miter", **kw)
+    if label and 0.5 * (t0 + t1) < t_end:
+        ax.text(0.5 * (t0 + min(t1, t_end)), y - 0.35 * tick, label, ha="center",
+                va="bottom" if tick < 0 else "top", fontsize="small", clip_on=False, **kw)
+
+
+def _draw_phase_strip(ax, phases, design: Design, marks: bool, labels: bool) -> None:
+    """The link's on-phases as bars; each off-phase bracketed by ``t_off`` (used) and each
+    on-phase that follows an off-phase by ``t_max`` (used), the longest it can last."""
+    bars = [(a, b - a) for on, a, b in phases if on and b > a]
+    ax.broken_barh(bars, (0.38, 0.24), facecolors=ON_COLOR, alpha=0.85)
+    ax.set_ylim(0.0, 1.0)
+    ax.set_yticks([])
+    ax.set_ylabel("link", rotation=0, ha="right", va="center")
+    for side in ("top", "right", "left"):
+        ax.spines[side].set_visible(False)
+    if not marks or design.t_off is None:
+        return
+    previous, t_end = None, phases[-1][2]
+    for on, a, b in phases:
+        if on and previous is False:
+            _bracket(ax, a, a + design.t_max_used, t_end, 0.8, -0.08, r"$t_{max}$" if labels else None,
+                     color="#7a1f16")
+        elif not on:
+            _bracket(ax, a, a + design.t_off, t_end, 0.2, 0.08, r"$t_{off}$" if labels else None, color="#1d5c3a")
+        previous = on
+
+
+def _shade_on(ax, phases) -> None:
+    for on, a, b in phases:
+        if on and b > a:
+            ax.axvspan(a, b, color=ON_COLOR, alpha=0.12, lw=0, zorder=0)
+
+
+def plot_timeseries(timeseries, designs, *, drones=None, axes=None, t_range=None, marks: bool | None = None,
+                    bounds: bool = True, ax=None, fig=None) -> Figure:
+    """State components and input against time, with the on/off feedback phases.
+
+    One column per (drone, axis); from the top: the feedback link (on-phases as
+    bars, each off-phase bracketed by the ``t_off`` used and each on-phase after
+    an off-phase by the ``t_max`` used, the longest it may take), one panel per
+    state component with the on-phases shaded, and the input ``u`` with the
+    disturbance ``d``. This is the paper's picture of the state over time.
+
+    Parameters
+    ----------
+    timeseries : pandas.DataFrame
+        Columns ``t`` (s), ``drone`` (int), ``axis`` (str), ``x0``, ``x1``, ... (state
+        components in the axis's units; NaN beyond an axis's own ``n``), ``u``,
+        ``d`` (input units, e.g. m/s^2; ``d`` optional) and ``phase`` (``"on"`` /
+        ``"off"``, the phase from that row's time on).
+    designs : Scenario or mapping of str to AxisSpec or Design
+        The axis models by name (an AxisSpec's ``component`` gives the labels
+        their units; a bare Design gets neutral labels).
+    drones : int or sequence of int, optional
+        Drones to draw; default the first drone of the table.
+    axes : str or sequence of str, optional
+        Axis models to draw; default every axis of ``designs`` in the table.
+    t_range : (float, float), optional
+        Time window, s; default the whole table.
+    marks : bool, optional
+        Draw the ``t_max`` / ``t_off`` brackets; default when at most 24 phases
+        are in view (their labels when at most 8).
+    bounds : bool, optional
+        Draw the bounds of ``W`` (dashed) and ``S*_used`` (dotted) on each state
+        component, ``±h(e_i)``, where they fall inside the data's range.
+    ax : 2-D array of Axes, optional
+        Where to draw, shape ``(2 + max n, columns)``: link strip, states, input.
+    fig : Figure, optional
+        A figure to draw the panels into (ignored with ``ax``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import re
+
+    designs = getattr(designs, "axes", designs)
+    missing = {"t", "drone", "axis", "u", "phase"} - set(timeseries.columns)
+    if missing:
+        raise ValueError(f"timeseries lacks column(s) {', '.join(sorted(missing))}")
+    if len(timeseries) == 0:
+        raise ValueError("timeseries has no rows")
+    states = sorted((c for c in timeseries.columns if re.fullmatch(r"x\d+", str(c))), key=lambda c: int(c[1:]))
+    if drones is None:
+        drones = [int(timeseries["drone"].iloc[0])]
+    elif np.ndim(drones) == 0:
+        drones = [int(drones)]
+    present = list(dict.fromkeys(timeseries["axis"].astype(str)))
+    names = _axis_names([a for a in designs if a in present], axes if axes is not None else None)
+    columns = [(int(d), a) for d in drones for a in names]
+    parts, infos = [], []
+    for d, a in columns:
+        part = timeseries[(timeseries["drone"] == d) & (timeseries["axis"] == a)].sort_values("t", kind="stable")
+        if t_range is not None:
+            part = part[(part["t"] >= t_range[0]) & (part["t"] <= t_range[1])]
+        if len(part) == 0:
+            raise ValueError(f"timeseries has no rows for drone {d}, axis {a!r}"
+                             + ("" if t_range is None else f" in {t_range}"))
+        design, component = _design_of(designs[a])
+        parts.append(part)
+        infos.append((design, component, min(design.model.n, len(states))))
+    n_max = max(n for _, _, n in infos)
+    rows = n_max + 2
+    with _style():
+        fig, grid = _panels(len(columns), ax, fig, rows=rows, width=4.4, height=1.0 + 1.45 * (n_max + 1),
+                            sharex="col", height_ratios=[0.55] + [1.0] * (n_max + 1))
+        bounds_seen = False
+        for c, ((d, a), part, (design, component, n)) in enumerate(zip(columns, parts, infos)):
+            t = part["t"].to_numpy(dtype=float)
+            phases = _phases(t, (part["phase"].astype(str) == "on").to_numpy())
+            shown = len(phases) if marks is None else (24 if marks else 25)
+            strip = grid[0][c]
+            _draw_phase_strip(strip, phases, design, marks=shown <= 24, labels=shown <= 8)
+            if design.t_off is None:
+                used = r"feedback never needed again once in $S^*$"
+            else:
+                used = rf"$t_{{max}}$ = {design.t_max_used:.4f} s, $t_{{off}}$ = {design.t_off:.4f} s (used)"
+            strip.set_title(f"drone {d}, axis {a}\n{used}")
+            w_bound = s_bound = None
+            if bounds:
+                eye = np.eye(design.model.n)
+                w_bound = np.asarray(design.model.region.support(eye), dtype=float)
+                s_bound = np.asarray(design.support_S_star(eye), dtype=float)
+            for k in range(n_max):
+                panel = grid[1 + k][c]
+                if k >= n:
+                    panel.set_visible(False)
+                    continue
+                x = part[states[k]].to_numpy(dtype=float)
+                _shade_on(panel, phases)
+                panel.plot(t, x, color=COLORS["traj"], lw=1.1, zorder=3)
+                if bounds:
+                    bounds_seen |= _draw_bounds(panel, x, w_bound[k], s_bound[k])
+                panel.set_ylabel(state_label(component, design.model.n, k))
+                _grid(panel)
+            panel = grid[-1][c]
+            _shade_on(panel, phases)
+            umax = design.model.umax
+            panel.plot(t, part["u"].to_numpy(dtype=float), drawstyle="steps-post", color="black", lw=1.0, zorder=4)
+            if "d" in part:
+                panel.plot(t, part["d"].to_numpy(dtype=float), drawstyle="steps-post", color=OFF_COLOR, lw=0.9,
+                           zorder=3)
+            for sign in (1, -1):
+                panel.axhline(sign * umax, color="#808080", lw=0.7, ls=(0, (4, 2)), zorder=1)
+            panel.set_ylim(-1.15 * umax, 1.15 * umax)
+            panel.set_ylabel(state_label(component, design.model.n, "input"))
+            panel.set_xlabel("time (s)")
+            panel.set_xlim(t[0], t[-1])
+            _grid(panel)
+        handles = _timeseries_legend(bounds_seen)
+        if ax is None:
+            fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), frameon=False,
+                       fontsize="small")
+        else:
+            grid[-1][0].legend(handles=handles, loc="upper right", frameon=False, fontsize="small")
+    return fig
+
+
+def _timeseries_legend(bounds: bool) -> list:
+    """Legend entries of :func:`plot_timeseries`."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=ON_COLOR, alpha=0.5, lw=0, label="feedback on")]
+    if bounds:
+        handles += [Line2D([], [], color=COLORS["W"], lw=0.9, ls=(0, (5, 2.5)), label=r"bound of $W$"),
+                    Line2D([], [], color=COLORS["S"], lw=0.9, ls=(0, (1.5, 1.5)), label=r"bound of $S^*_{used}$")]
+    return handles + [Line2D([], [], color="black", lw=1.0, label="input $u$"),
+                      Line2D([], [], color=OFF_COLOR, lw=0.9, label="disturbance $d$")]
+
+
+def _draw_bounds(ax, x: np.ndarray, w: float, s: float) -> bool:
+    """``±w`` (bound of ``W``) and ``±s`` (of ``S*_used``) on a state panel, the panel's
+    range fitted to the data: bounds outside it are not in view. Whether one is."""
+    finite = x[np.isfinite(x)]
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (-w, w)
+    pad = 0.08 * max(hi - lo, 1e-12 * max(abs(lo), abs(hi), 1.0))
+    lo, hi = lo - pad, hi + pad
+    for sign in (1, -1):
+        ax.axhline(sign * w, color=COLORS["W"], lw=0.9, ls=(0, (5, 2.5)), zorder=2)
+        ax.axhline(sign * s, color=COLORS["S"], lw=0.9, ls=(0, (1.5, 1.5)), zorder=2)
+    ax.set_ylim(lo, hi)
+    return any(lo < b < hi for b in (w, -w, s, -s))
+
+
+# ----------------------------------------------------------------------------
+# Fleet and channel figures
+# ----------------------------------------------------------------------------
+def plot_timeline(result, *, max_drones: int = 40, ax=None, fig=None) -> Figure:
+    """Feedback link on/off per drone (the first ``max_drones``) over time (s).
+
+    Parameters
+    ----------
+    result : RunResult
+    max_drones : int, optional
+        Rows drawn at most.
+    ax : Axes, optional
+        Where to draw; default a new figure.
+    fig : Figure, optional
+        A figure to draw the panel into (ignored with ``ax``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    drones = result.scenario.fleet.drones
+    n = min(drones, max_drones)
     by_drone: dict[int, list[tuple[float, float]]] = {}
     for d, a, b in result.link_intervals:
         if d < n and b > a:
             by_drone.setdefault(d, []).append((a, b - a))
-    with rc_context(STYLE):
-        fig, (ax,) = _new_figure([1.0], width=9.0, height=max(2.2, 0.9 + 0.22 * n))
+    with _style():
+        fig, (panel,) = _panels(1, ax, fig, width=9.0, height=max(2.2, 0.9 + 0.22 * n))
+        shown = "" if n == drones else f" (first {n} of {drones})"
+        panel.set_title(f"feedback link on{shown}")
+        if not by_drone:
+            note(panel, "no feedback link was on")
+            return fig
         for d, bars in by_drone.items():
-            ax.broken_barh(bars, (d - 0.35, 0.7), facecolors=COLORS.get("S", "#1f77b4"))
-        ax.set_ylim(-0.7, n - 0.3)
-        ax.set_xlim(0, result.totals["duration"])
-        ax.invert_yaxis()
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("drone")
-        shown = "" if n == result.scenario.fleet.drones else f" (first {n} of {result.scenario.fleet.drones})"
-        ax.set_title(f"feedback link on{shown}")
-        ax.grid(True, axis="x", color="#b0b0b0", lw=0.5, alpha=0.5)
-        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+            panel.broken_barh(bars, (d - 0.35, 0.7), facecolors=COLORS["S"])
+        panel.set_ylim(-0.7, n - 0.3)
+        panel.set_xlim(0, result.totals["duration"])
+        panel.invert_yaxis()
+        _integer_ticks(panel)
+        panel.set_xlabel("time (s)")
+        panel.set_ylabel("drone")
+        _grid(panel, "x")
+    return fig
 
 
-def plot_gauge(result, path: str | Path) -> None:
+def plot_gauge(result, *, ax=None, fig=None) -> Figure:
     """Distribution of ``||x||/alpha`` (the ``W``-gauge) over all axis-steps after
-    entering ``S*``; ``1`` is the boundary of ``W``."""
-    from matplotlib import rc_context
+    entering ``S*``; ``1`` is the boundary of ``W``.
 
+    Parameters
+    ----------
+    result : RunResult
+    ax : Axes, optional
+        Where to draw; default a new figure.
+    fig : Figure, optional
+        A figure to draw the panel into (ignored with ``ax``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     counts = result.gauge_hist.astype(float)
     edges = result.gauge_edges
-    with rc_context(STYLE):
-        fig, (ax,) = _new_figure([1.0], width=7.0, height=3.6)
+    with _style():
+        fig, (panel,) = _panels(1, ax, fig, width=7.0, height=3.6)
         total = counts.sum()
-        if total > 0:
-            widths = np.diff(edges)
-            ax.bar(edges[:-1], counts[:-1] / total, width=widths, align="edge",
-                   color=COLORS.get("S", "#1f77b4"), alpha=0.8, label="share of axis-steps")
-            if counts[-1] > 0:
-                ax.bar(edges[-1], counts[-1] / total, width=widths[-1], align="edge", color="#c0392b",
-                       label=f">= {edges[-1]:g}")
-        ax.axvline(1.0, color="black", lw=1.2, ls="--", label=r"$\partial W$")
-        ax.set_xlabel(r"$\|x\|/\alpha$  (W-gauge: 1 on the boundary of W)")
-        ax.set_ylabel("share of samples")
-        ax.set_xlim(0, edges[-1] + np.diff(edges)[-1])
-        ax.legend(frameon=False)
-        ax.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
-        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+        panel.set_title(r"$W$-gauge after entering $S^*$")
+        if total == 0:
+            note(panel, "no axis entered S*: no samples to show")
+            return fig
+        widths = np.diff(edges)
+        panel.bar(edges[:-1], counts[:-1] / total, width=widths, align="edge",
+                  color=COLORS["S"], alpha=0.8, label="share of axis-steps")
+        if counts[-1] > 0:
+            panel.bar(edges[-1], counts[-1] / total, width=widths[-1], align="edge", color=ON_COLOR,
+                      label=f">= {edges[-1]:g}")
+        panel.axvline(1.0, color="black", lw=1.2, ls="--", label=r"$\partial W$")
+        panel.set_xlabel(r"$\|x\|/\alpha$  (W-gauge: 1 on the boundary of W)")
+        panel.set_ylabel("share of axis-steps")
+        panel.set_xlim(0, edges[-1] + widths[-1])
+        panel.legend(frameon=False)
+        _grid(panel)
+    return fig
 
 
-def plot_channel(result, path: str | Path) -> bool:
-    """The shared channel: utilisation per sample tick over time (with the share of
-    ticks in a deadline miss), the queueing-delay distribution and the deadline
-    misses per drone. Returns False (and draws nothing) on an unconstrained channel."""
-    from matplotlib import rc_context
+CHANNEL_PANELS = ("utilisation", "delay", "misses")
+"""Panels of :func:`plot_channel`."""
 
+
+def plot_channel(result, *, panels: Sequence[str] = CHANNEL_PANELS, ax=None, fig=None) -> Figure:
+    """The shared channel: utilisation per sample tick over time, the queueing-delay
+    distribution (ms) and the deadline misses per drone.
+
+    On an unconstrained channel (no bitrate) there is no airtime: each panel says so.
+
+    Parameters
+    ----------
+    result : RunResult
+    panels : sequence of str, optional
+        Which of ``"utilisation"``, ``"delay"``, ``"misses"`` to draw, in order.
+    ax : Axes or sequence of Axes, optional
+        Where to draw, one Axes per panel; default a new figure.
+    fig : Figure, optional
+        A figure to draw the panels into (ignored with ``ax``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    panels = list(panels)
+    unknown = [p for p in panels if p not in CHANNEL_PANELS]
+    if unknown or not panels:
+        raise ValueError(f"unknown channel panel(s) {unknown}; choose from {', '.join(CHANNEL_PANELS)}")
     ch = result.channel
-    if not ch["constrained"]:
-        return False
-    util = np.asarray(ch["utilisation"], dtype=float)
-    Ts = ch["Ts"]
+    with _style():
+        if not ch["constrained"]:
+            count = len(panels) if ax is not None else 1
+            fig, drawn = _panels(count, ax, fig, width=4.0, height=2.4)
+            for panel in drawn:
+                panel.set_title("shared channel")
+                note(panel, "unconstrained channel: no airtime")
+            return fig
+        widths = [2.0 if p == "utilisation" else 1.0 for p in panels]
+        fig, drawn = _panels(len(panels), ax, fig, widths=widths, width=3.6, height=3.4)
+        for panel, name in zip(drawn, panels):
+            {"utilisation": _channel_utilisation, "delay": _channel_delay, "misses": _channel_misses}[name](
+                panel, result)
+    return fig
+
+
+def _channel_utilisation(ax, result) -> None:
+    util = np.asarray(result.channel["utilisation"], dtype=float)
+    Ts = result.channel["Ts"]
     t = np.arange(util.size) * Ts
-    misses = result.per_drone["deadline_misses"]
-    with rc_context(STYLE):
-        fig, axes = _new_figure([2.0, 1.0, 1.0], width=3.6, height=3.4)
-        ax = axes[0]
-        ax.plot(t, 100 * util, color=COLORS["S"], lw=0.5, alpha=0.6, label="per tick")
-        window = max(1, int(round(1.0 / Ts)))  # one-second running mean
-        if util.size >= window:
-            mean = np.convolve(util, np.ones(window) / window, mode="valid")
-            ax.plot(t[window - 1:], 100 * mean, color="black", lw=1.2, label="1 s mean")
-        ax.axhline(100, color="#c0392b", lw=1.0, ls="--", label="capacity")
-        ax.set_ylim(0, 105)
-        ax.set_xlim(0, result.totals["duration"])
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("airtime used (% of the tick)")
-        ax.set_title("channel utilisation")
-        ax.legend(frameon=False, fontsize="small", loc="lower right")
-        ax = axes[1]
-        hist = np.asarray(ch["delay_hist"], dtype=float)
-        if hist.sum() > 0:
-            edges = np.arange(hist.size + 1) * Ts / 20.0 * 1000.0  # ms
-            last = int(np.flatnonzero(hist)[-1]) + 1
-            ax.bar(edges[:last], hist[:last] / hist.sum(), width=np.diff(edges)[:last], align="edge",
-                   color=COLORS["S"], alpha=0.85)
-        ax.set_xlabel("queueing delay (ms)")
-        ax.set_ylabel("share of samples")
-        ax.set_title("sample delay")
-        ax = axes[2]
-        ax.bar(np.arange(misses.size), misses, color="#c0392b", width=1.0)
-        ax.set_ylim(0, max(1.0, 1.1 * float(misses.max(initial=0))))
-        ax.set_xlabel("drone")
-        ax.set_ylabel("episodes")
-        ax.set_title(f"deadline misses: {int(misses.sum())}")
-        for a in axes:
-            a.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
-        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
-    return True
+    ax.plot(t, 100 * util, color=COLORS["S"], lw=0.5, alpha=0.6, label="per tick")
+    window = max(1, int(round(1.0 / Ts)))  # one-second running mean
+    if util.size >= window:
+        mean = np.convolve(util, np.ones(window) / window, mode="valid")
+        ax.plot(t[window - 1:], 100 * mean, color="black", lw=1.2, label="1 s mean")
+    ax.axhline(100, color=ON_COLOR, lw=1.0, ls="--", label="capacity")
+    ax.set_ylim(0, 105)
+    ax.set_xlim(0, result.totals["duration"])
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("airtime used (% of the tick)")
+    ax.set_title("channel utilisation")
+    ax.legend(frameon=False, fontsize="small", loc="lower right")
+    _grid(ax)
 
 
-def plot_compare(table, path: str | Path) -> None:
-    """Bar charts of a policy comparison (one bar per policy): link time, air load,
-    radio energy, control effort, deadline misses, safety violations."""
-    from matplotlib import rc_context
-
-    panels = [("comm_time_s", "link-on time (s)"), ("offered_load_bps", "MAVLink load (bit/s)"),
-              ("energy_j", "radio energy (J)"), ("control_effort", "control effort"),
-              ("deadline_misses", "deadline misses"), ("safety_violations", "safety violations")]
-    with rc_context(STYLE):
-        fig, axes = _new_figure([1.0] * len(panels), width=2.6, height=3.2)
-        names = list(table["policy"])
-        for ax, (col, label) in zip(axes, panels):
-            ax.bar(range(len(names)), table[col], color=COLORS["S"], alpha=0.85)
-            ax.set_xticks(range(len(names)), names, rotation=35, ha="right")
-            ax.set_title(label)
-            ax.grid(True, axis="y", color="#b0b0b0", lw=0.5, alpha=0.5)
-        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+def _channel_delay(ax, result) -> None:
+    hist = np.asarray(result.channel["delay_hist"], dtype=float)
+    ax.set_title("sample delay")
+    if hist.sum() == 0:
+        note(ax, "no sample was sent")
+        return
+    Ts = result.channel["Ts"]
+    edges = np.arange(hist.size + 1) * Ts / 20.0 * 1000.0  # ms
+    last = int(np.flatnonzero(hist)[-1]) + 1
+    ax.bar(edges[:last], hist[:last] / hist.sum(), width=np.diff(edges)[:last], align="edge",
+           color=COLORS["S"], alpha=0.85)
+    ax.set_xlabel("queueing delay (ms)")
+    ax.set_ylabel("share of samples")
+    _grid(ax)
 
 
-def plot_sweep(summary, keys: Sequence[str], path: str | Path) -> bool:
-    """Link duty and frames against the first numeric grid key, one line per value of the
-    other keys. Returns False (and draws nothing) when no grid key is numeric."""
-    from matplotlib import rc_context
+def _channel_misses(ax, result) -> None:
+    misses = np.asarray(result.per_drone["deadline_misses"])
+    total = int(misses.sum())
+    ax.set_title(f"deadline misses: {total}")
+    if total == 0:
+        note(ax, "no deadline misses")
+        return
+    ax.bar(np.arange(misses.size), misses, color=ON_COLOR, width=1.0)
+    ax.set_ylim(0, 1.1 * float(misses.max()))
+    _integer_ticks(ax, "x")
+    _integer_ticks(ax, "y")
+    ax.set_xlabel("drone")
+    ax.set_ylabel("episodes")
+    _grid(ax)
 
+
+# ----------------------------------------------------------------------------
+# Study figures
+# ----------------------------------------------------------------------------
+COMPARE_PANELS = {
+    "comm_time_s": "link-on time (s)", "offered_load_bps": "MAVLink load (bit/s)",
+    "energy_j": "radio energy (J)", "control_effort": "control effort (units of u × s)",
+    "deadline_misses": "deadline misses", "safety_violations": "safety violations",
+}
+"""Columns :func:`plot_compare` draws by default, with their titles."""
+COUNTS = {"deadline_misses": "no deadline misses", "safety_violations": "no safety violations",
+          "messages": "no frames", "lost_frames": "no lost frames", "early_wakes": "no early wake-ups"}
+"""Count columns (integer ticks) and the note of a panel where every count is 0."""
+
+
+def plot_compare(table, *, panels: Sequence[str] | None = None, ax=None, fig=None) -> Figure:
+    """Bar charts of a policy comparison, one bar per policy (row of ``table``).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        ``fleet-sim compare``'s table: a ``policy`` column and summary columns.
+    panels : sequence of str, optional
+        Columns to draw, one panel each; default link time, MAVLink load, radio
+        energy, control effort, deadline misses and safety violations.
+    ax : Axes or sequence of Axes, optional
+        Where to draw, one Axes per panel; default a new figure.
+    fig : Figure, optional
+        A figure to draw the panels into (ignored with ``ax``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    panels = list(COMPARE_PANELS) if panels is None else list(panels)
+    names = list(table["policy"])
+    with _style():
+        fig, drawn = _panels(len(panels), ax, fig, width=2.6, height=3.2)
+        for panel, col in zip(drawn, panels):
+            panel.set_title(COMPARE_PANELS.get(col, col))
+            values = np.asarray(table[col], dtype=float)
+            if col in COUNTS and np.nansum(values) == 0:
+                note(panel, COUNTS[col])
+                continue
+            panel.bar(range(len(names)), values, color=COLORS["S"], alpha=0.85)
+            panel.set_xticks(range(len(names)), names, rotation=35, ha="right")
+            if col in COUNTS:
+                _integer_ticks(panel)
+            _grid(panel, "y")
+    return fig
+
+
+SWEEP_FIGURES = {"link_duty": "link duty (fraction of time on)", "messages": "MAVLink frames",
+                 "deadline_misses": "deadline misses"}
+"""Columns :func:`plot_sweep` draws by default, with their titles."""
+_KEY_UNITS = {"channel.bitrate": "bit/s", "channel.sample_rate": "Hz", "channel.latency": "s", "duration": "s",
+              "dt": "s", "energy.tx_power": "W", "energy.rx_power": "W"}
+_INTEGER_KEYS = {"fleet.drones", "policy.lost_frames", "channel.packet_overhead", "channel.max_packet", "seed"}
+
+
+def plot_sweep(results, keys: Sequence[str], *, figures: Sequence[str] | None = None, spread: str = "std",
+               ax=None, fig=None) -> Figure:
+    """Figures of a sweep against a grid key, one line per value of the other keys, with
+    error bars over the replicates of each grid point.
+
+    The x axis is the first numeric grid key that takes more than one value (else the
+    first key, as categories); keys with a single value are named in the caption.
+
+    Parameters
+    ----------
+    results : pandas.DataFrame
+        One row per run (``fleet-sim sweep``'s ``results.csv``): the grid keys under
+        their dotted names, ``seed`` and the summary figures. A table of one row per
+        grid point (e.g. the grid summary) works too, without error bars.
+    keys : sequence of str
+        The grid keys.
+    figures : sequence of str, optional
+        Columns to draw, one panel each; default link duty, frames and deadline misses.
+    spread : {"std", "range"}, optional
+        Error bars: mean ± sample standard deviation, or mean with the min-max range.
+    ax : Axes or sequence of Axes, optional
+        Where to draw, one Axes per figure; default a new figure.
+    fig : Figure, optional
+        A figure to draw the panels into (ignored with ``ax``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    if spread not in ("std", "range"):
+        raise ValueError(f"spread must be 'std' or 'range': {spread!r}")
     import pandas as pd
 
-    numeric = [k for k in keys if pd.api.types.is_numeric_dtype(summary[k])]
-    numeric = [k for k in numeric if summary[k].nunique() > 1] or numeric
-    if not numeric:
-        return False
-    x = numeric[0]
-    others = [k for k in keys if k != x]
-    groups = summary.groupby(others, sort=False) if others else [((), summary)]
-    with rc_context(STYLE):
-        fig, axes = _new_figure([1.0, 1.0], width=4.6, height=3.4)
-        for name, part in groups:
-            label = ", ".join(f"{k}={v}" for k, v in zip(others, name if isinstance(name, tuple) else (name,)))
-            part = part.sort_values(x)
-            for ax, col in zip(axes, ("link_duty", "messages")):
-                ax.plot(part[x], part[col], "o-", label=label or None)
-        for ax, title in zip(axes, ("link duty (fraction of time on)", "MAVLink frames")):
-            ax.set_xlabel(x)
-            ax.set_title(title)
-            ax.grid(True, color="#b0b0b0", lw=0.5, alpha=0.5)
-        if others:
-            axes[0].legend(frameon=False, fontsize="small")
-        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
-    return True
+    figures = [f for f in (SWEEP_FIGURES if figures is None else figures) if f in results.columns]
+    keys = [k for k in keys if k in results.columns]
+    varying = [k for k in keys if results[k].nunique(dropna=False) > 1]
+    fixed = [k for k in keys if k not in varying]
+    numeric = [k for k in varying if pd.api.types.is_numeric_dtype(results[k])]
+    x = (numeric or varying or [None])[0]
+    others = [k for k in varying if k != x]
+    data = results.assign(_all="all runs") if x is None else results
+    xkey = "_all" if x is None else x
+    stats = data.groupby(others + [xkey], sort=False, dropna=False)[figures].agg(["mean", "std", "min", "max",
+                                                                               "count"])
+    categorical = x is None or not pd.api.types.is_numeric_dtype(results[x])
+    categories = list(dict.fromkeys(data[xkey]))
+    replicates = int(stats[(figures[0], "count")].max()) if figures else 1
+    empty = {c for c in figures if c in COUNTS and np.nansum(np.asarray(results[c], float)) == 0}
+    with _style():
+        fig, drawn = _panels(len(figures), ax, fig, width=4.2, height=3.4)
+        groups = stats.groupby(level=list(range(len(others))), sort=False) if others else [((), stats)]
+        for i, (name, part) in enumerate(groups):
+            name = name if isinstance(name, tuple) else (name,)
+            label = ", ".join(f"{k}={v}" for k, v in zip(others, name)) or None
+            xs = part.index.get_level_values(xkey)
+            order = np.argsort([categories.index(v) for v in xs]) if categorical else np.argsort(np.asarray(xs))
+            pos = np.array([categories.index(v) for v in xs] if categorical else xs, dtype=float)[order]
+            for panel, col in zip(drawn, figures):
+                if col in empty:
+                    continue
+                mean = part[(col, "mean")].to_numpy(float)[order]
+                if spread == "std":
+                    err = np.nan_to_num(part[(col, "std")].to_numpy(float)[order])
+                    yerr = np.vstack([err, err])
+                else:
+                    yerr = np.vstack([mean - part[(col, "min")].to_numpy(float)[order],
+                                      part[(col, "max")].to_numpy(float)[order] - mean])
+                panel.errorbar(pos, mean, yerr=yerr if replicates > 1 else None, fmt="o-", color=f"C{i}",
+                               capsize=3, lw=1.3, ms=4.5, label=label)
+        caption = ("one run per point" if replicates <= 1 else
+                   f"mean ± std over {replicates} runs" if spread == "std" else
+                   f"mean and min–max over {replicates} runs")
+        if fixed:
+            caption += "; " + ", ".join(f"{k} = {results[k].iloc[0]}" for k in fixed)
+        for panel, col in zip(drawn, figures):
+            panel.set_title(SWEEP_FIGURES.get(col, col))
+            if col in empty:
+                note(panel, COUNTS[col])
+                continue
+            if categorical:
+                panel.set_xticks(range(len(categories)), [str(c) for c in categories], rotation=30, ha="right")
+            else:
+                _grid_key_axis(panel, x, np.asarray(categories, dtype=float))
+            if col in COUNTS:
+                _count_axis(panel, np.asarray(results[col], dtype=float))
+            _grid(panel)
+        with_lines = [panel for panel, col in zip(drawn, figures) if col not in empty]
+        if others and with_lines:
+            with_lines[0].legend(frameon=False, fontsize="small")
+        if ax is None:
+            fig.suptitle(caption, fontsize="small", color="#444444")
+    return fig
 
 
-def plot_sizing(table, path: str | Path) -> None:
+def _count_axis(ax, counts: np.ndarray) -> None:
+    """y axis of a count: integer ticks in plain numbers, or a symmetric-log scale
+    (0, 1, 10, 100, ...) when the non-zero counts span more than a factor of 50."""
+    from matplotlib.ticker import FuncFormatter
+
+    positive = counts[np.isfinite(counts) & (counts > 0)]
+    if positive.size and positive.max() > 50 * positive.min():
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(bottom=0)
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.0f}"))
+        return
+    _integer_ticks(ax)
+    ax.ticklabel_format(axis="y", style="plain", useOffset=False)
+
+
+def _grid_key_axis(ax, key: str, values: np.ndarray) -> None:
+    """x axis of a numeric grid key: ticks at its values (up to 8), engineering notation
+    with the unit of a known key, plain numbers otherwise."""
+    from matplotlib.ticker import EngFormatter, ScalarFormatter
+
+    unit = _KEY_UNITS.get(key)
+    ax.set_xlabel(key)
+    if values.size <= 8:
+        ax.set_xticks(np.unique(values))
+    elif key in _INTEGER_KEYS:
+        _integer_ticks(ax, "x")
+    if unit:
+        ax.xaxis.set_major_formatter(EngFormatter(unit=unit, sep=" "))
+    else:
+        plain = ScalarFormatter(useOffset=False)
+        plain.set_scientific(False)
+        ax.xaxis.set_major_formatter(plain)
+
+
+def plot_sizing(table, *, ax=None, fig=None) -> Figure:
     """Minimum bitrate (bit/s) against fleet size, one colour per policy (solid, dots),
     with that policy's necessary bound dashed (down triangles) and its worst-case bound
     dotted (up triangles).
@@ -730,11 +1390,9 @@ def plot_sizing(table, path: str | Path) -> None:
     ``table`` is the sizing table of ``fleet-sim size`` (columns ``drones``, ``policy``,
     ``min_bitrate``, ``necessary_bps``, ``worst_case_bps``; bit/s). A policy without a
     found bitrate keeps its bounds. Log-log axes when the fleet sizes or the bitrates
-    span a factor of 4 or more, linear otherwise.
+    span a factor of 4 or more, linear otherwise. ``ax`` / ``fig``: where to draw
+    (default a new figure). Returns the :class:`~matplotlib.figure.Figure`.
     """
-    from matplotlib import rc_context
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from matplotlib.ticker import EngFormatter, FuncFormatter, NullFormatter
 
     eng = EngFormatter(unit="bit/s")
@@ -746,34 +1404,35 @@ def plot_sizing(table, path: str | Path) -> None:
     drones = np.unique(np.asarray(table["drones"], float))
     span = lambda v: v.max() / v.min() if v.size and v.min() > 0 else 1.0  # noqa: E731
     log = span(drones) >= 4 or span(values) >= 4
-    with rc_context(STYLE):
-        fig = Figure(figsize=(6.4, 4.2), dpi=DPI, layout="constrained")
-        FigureCanvasAgg(fig)
-        ax = fig.subplots()
+    with _style():
+        fig, (panel,) = _panels(1, ax, fig, width=6.4, height=4.2)
+        panel.set_title("smallest bitrate with no deadline miss and no safety violation")
+        if values.size == 0:
+            note(panel, "no bitrate found and no bound: nothing to show")
+            return fig
         for i, (policy, part) in enumerate(table.groupby("policy", sort=False)):
             part = part.sort_values("drones")
             colour = f"C{i}"
-            ax.plot(part["drones"], part["min_bitrate"], "o-", color=colour, lw=1.6,
-                    label=f"{policy}: minimum bitrate")
-            ax.plot(part["drones"], part["necessary_bps"], "v--", color=colour, lw=1.0, ms=5, mfc="none",
-                    label=f"{policy}: necessary (average)")
-            ax.plot(part["drones"], part["worst_case_bps"], "^:", color=colour, lw=1.2, ms=5, mfc="none",
-                    label=f"{policy}: worst case (design)")
+            panel.plot(part["drones"], part["min_bitrate"], "o-", color=colour, lw=1.6,
+                       label=f"{policy}: minimum bitrate")
+            panel.plot(part["drones"], part["necessary_bps"], "v--", color=colour, lw=1.0, ms=5, mfc="none",
+                       label=f"{policy}: necessary (average)")
+            panel.plot(part["drones"], part["worst_case_bps"], "^:", color=colour, lw=1.2, ms=5, mfc="none",
+                       label=f"{policy}: worst case (design)")
         if log:
-            ax.set_xscale("log")
-            ax.set_yscale("log")
+            panel.set_xscale("log")
+            panel.set_yscale("log")
         else:
-            ax.set_ylim(bottom=0)
-        ax.set_xticks(drones, [f"{d:g}" for d in drones])
-        ax.xaxis.set_minor_formatter(NullFormatter())
+            panel.set_ylim(bottom=0)
+        panel.set_xticks(drones, [f"{d:g}" for d in drones])
+        panel.xaxis.set_minor_formatter(NullFormatter())
         if drones.size == 1:
-            ax.set_xlim(drones[0] / 1.5, drones[0] * 1.5)
-        ax.yaxis.set_major_formatter(eng)
-        ax.yaxis.set_minor_formatter(FuncFormatter(
+            panel.set_xlim(drones[0] / 1.5, drones[0] * 1.5)
+        panel.yaxis.set_major_formatter(eng)
+        panel.yaxis.set_minor_formatter(FuncFormatter(
             lambda v, _: eng(v) if log and span(values) < 100 and _mantissa(v) in (2, 5) else ""))
-        ax.set_xlabel("fleet size (drones)")
-        ax.set_ylabel("air bitrate")
-        ax.set_title("smallest bitrate with no deadline miss and no safety violation")
-        ax.grid(True, which="both", color="#b0b0b0", lw=0.5, alpha=0.5)
-        ax.legend(frameon=False, fontsize="small")
-        fig.savefig(Path(path), dpi=DPI, bbox_inches="tight", pad_inches=0.1)
+        panel.set_xlabel("fleet size (drones)")
+        panel.set_ylabel("air bitrate")
+        panel.grid(True, which="both", color="#b0b0b0", lw=0.5, alpha=0.5)
+        panel.legend(frameon=False, fontsize="small")
+    return fig

@@ -70,10 +70,11 @@ def write_outputs(result, out: Path, elapsed: float | None = None) -> dict:
     axes = axes_frame(result)
     axes.to_csv(out / "axes.csv", index=False)
     drones_frame(result, axes).to_csv(out / "drones.csv", index=False)
-    plots.plot_trajectory(result, out / "trajectory.png")
-    plots.plot_timeline(result, out / "timeline.png")
-    plots.plot_gauge(result, out / "gauge.png")
-    plots.plot_channel(result, out / "channel.png")
+    plots.save_figure(plots.plot_trajectory(result), out / "trajectory.png")
+    plots.save_figure(plots.plot_timeline(result), out / "timeline.png")
+    plots.save_figure(plots.plot_gauge(result), out / "gauge.png")
+    if result.channel["constrained"]:
+        plots.save_figure(plots.plot_channel(result), out / "channel.png")
     (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
     (out / "report.md").write_text(run_report(result, summ))
     return summ

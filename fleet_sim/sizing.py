@@ -684,10 +684,10 @@ def _method_lines(request: SizeRequest) -> list[str]:
 
 def write_report(sizing: pd.DataFrame, request: SizeRequest, base, out: Path) -> None:
     """``report.md`` and ``sizing.png`` next to the tables."""
-    from .plots import plot_sizing
+    from .plots import plot_sizing, save_figure
     from .report import markdown_table
 
-    plot_sizing(sizing, out / "sizing.png")
+    save_figure(plot_sizing(sizing), out / "sizing.png")
     ch = base.channel
     duration = request.duration if request.duration is not None else base.duration
     seeds = ", ".join(str(base.seed + i) for i in range(request.seeds))

@@ -184,7 +184,7 @@ def grid_summary(table: pd.DataFrame, sweep: Sweep) -> pd.DataFrame:
 
 def write_report(table: pd.DataFrame, sweep: Sweep, out: Path) -> None:
     """``report.md`` (a table per grid point) and ``sweep.png`` next to the results."""
-    from .plots import plot_sweep
+    from .plots import plot_sweep, save_figure
     from .report import markdown_table
 
     summary = grid_summary(table, sweep)
@@ -194,8 +194,8 @@ def write_report(table: pd.DataFrame, sweep: Sweep, out: Path) -> None:
              f"{sweep.replicates} replicate(s). Violations and deadline misses are summed over the "
              "replicates; the other figures are means.", "",
              markdown_table(list(summary.columns), summary.values.tolist()), ""]
-    if plot_sweep(summary, list(sweep.grid), out / "sweep.png"):
-        lines += ["![sweep](sweep.png)", ""]
+    save_figure(plot_sweep(table, list(sweep.grid)), out / "sweep.png")
+    lines += ["![sweep](sweep.png)", ""]
     lines += ["Data: `results.csv` (one row per run), `grid_summary.csv` (this table).", ""]
     (out / "report.md").write_text("\n".join(lines))
 
