@@ -86,6 +86,23 @@ def _size(args) -> int:
     return size_command(args)
 
 
+def _init(args) -> int:
+    from .templates import DEFAULT_TEMPLATE, list_templates, template, write_template
+
+    if args.list:
+        templates = list_templates()
+        width = max(len(t.name) for t in templates)
+        for t in templates:
+            extra = f" [sweep of {t.base}, written next to it]" if t.kind == "sweep" else ""
+            print(f"{t.name.ljust(width)}  {t.description}{extra}")
+        return 0
+    chosen = template(args.template or DEFAULT_TEMPLATE)
+    written = write_template(chosen.name, args.file, force=args.force)
+    command = "sweep" if chosen.kind == "sweep" else "run"
+    print(f"wrote {', '.join(map(str, written))}; run it with: fleet-sim {command} {written[0]}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -126,6 +143,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default: out/NAME-size)")
     _where_and_quiet(p, workers_type=str)  # checked by the sizing, which names the flag
     p.set_defaults(func=_size)
+
+    p = sub.add_parser("init", help="write a commented example scenario to start from")
+    p.add_argument("template", nargs="?", default=None, help="template name (default: fleet-10); see --list")
+    p.add_argument("file", nargs="?", default=None, help="file or folder to write (default: ./TEMPLATE.toml)")
+    p.add_argument("--list", action="store_true", help="list the templates with a line on each")
+    p.add_argument("--force", action="store_true", help="overwrite existing files")
+    p.set_defaults(func=_init)
     return parser
 
 
