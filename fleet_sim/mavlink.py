@@ -28,6 +28,11 @@ call                   message (id), sender -> receiver  length, bytes
 ``heartbeat``          HEARTBEAT (0), either             21
 =====================  ================================  ====================
 
+Display frames for ground stations (``global_position``, ``attitude``, and
+``heartbeat``) are not part of the simulated channel: :class:`LiveStream` sends
+them with its own encoders, next to the channel's frames, and nothing of them is
+counted, charged or logged.
+
 Add ``SIGNATURE_LEN`` = 13 bytes to each when signing. A frame is a 10-byte header,
 the payload and a 2-byte CRC; MAVLink 2 strips trailing zero bytes of the payload
 (never its first byte), so a LOCAL_POSITION_NED frame is 40 bytes in general, 32
@@ -73,6 +78,13 @@ does), each row is viewed as bytes and the last non-zero byte found. The dtype i
 built from the pymavlink message classes (``ordered_fieldnames``, ``fieldtypes``,
 ``array_lengths``) and checked against their ``struct`` format.
 
+Live stream
+-----------
+:class:`LiveStream` sends frames to a ground station through a ``pymavlink.mavutil``
+connection (``udpout:HOST:PORT`` and the other forms mavutil accepts), paced at
+``speed`` times real time by their simulation time stamps. It re-sequences every
+frame for its own link (see the class).
+
 Reading logs
 ------------
 ``read_tlog`` uses ``pymavlink.mavutil``, which picks its wire protocol from the
@@ -87,8 +99,11 @@ from __future__ import annotations
 
 import math
 import os
+import re
+import socket
 import struct
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
@@ -97,6 +112,9 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink2
+
+from .errors import InputError
+from .geo import DEFAULT_HOME, check_home, grid_offsets, ned_to_geodetic
 
 __all__ = [
     "DEFAULT_EPOCH_S",
@@ -126,6 +144,8 @@ __all__ = [
     "frame_header",
     "decode",
     "read_tlog",
+    "resequence",
+    "LiveStream",
 ]
 
 # --------------------------------------------------------------------------- constants
@@ -492,6 +512,76 @@ class MavlinkFleet:
                 mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, _DRONE_BASE_MODE,
                 _COPTER_GUIDED, mavlink2.MAV_STATE_ACTIVE, 3,
             )
+        return self._pack(mav, msg, t_s)
+
+    # -- display frames (for ground stations; not part of the simulated channel)
+
+    def _from_drone(self, drone: int, t_s: float, time_boot_ms: int | None) -> tuple[Any, int]:
+        """The encoder of ``drone`` and the frame's ``time_boot_ms`` (default ``boot_ms(t_s)``)."""
+        return self._mav(drone), _boot_ms(t_s) if time_boot_ms is None else time_boot_ms
+
+    def global_position(self, drone: int, t_s: float, lat_deg: float, lon_deg: float, alt_m: float,
+                        relative_alt_m: float, velocity, heading_deg: float | None = 0.0, *,
+                        time_boot_ms: int | None = None) -> bytes:
+        """GLOBAL_POSITION_INT from a drone: where a ground station puts it on its map.
+
+        Parameters
+        ----------
+        drone : int
+            Drone index, 0-based.
+        t_s : float
+            Simulation time, s.
+        lat_deg, lon_deg : float
+            Position, degrees (WGS-84); sent as degrees x 1e7 (int32, about 1 cm).
+        alt_m : float
+            Altitude above mean sea level, m; sent in mm.
+        relative_alt_m : float
+            Height above home, m; sent in mm.
+        velocity : array_like, shape (3,)
+            Ground velocity north, east, down, m/s; sent in cm/s (int16, clipped to
+            +-327.67 m/s).
+        heading_deg : float or None, optional
+            Heading, degrees from north (0..360); ``None`` for unknown (65535).
+        time_boot_ms : int, optional
+            Default ``boot_ms(t_s)``.
+
+        Returns
+        -------
+        bytes
+            The packed frame.
+        """
+        mav, time_boot_ms = self._from_drone(drone, t_s, time_boot_ms)
+        vx, vy, vz = (int(np.clip(round(100.0 * float(v)), -32767, 32767)) for v in velocity)
+        hdg = 65535 if heading_deg is None else round(100.0 * (float(heading_deg) % 360.0)) % 36000
+        msg = mavlink2.MAVLink_global_position_int_message(
+            time_boot_ms, round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1000.0),
+            round(relative_alt_m * 1000.0), vx, vy, vz, hdg)
+        return self._pack(mav, msg, t_s)
+
+    def attitude(self, drone: int, t_s: float, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0,
+                 rates=(0.0, 0.0, 0.0), *, time_boot_ms: int | None = None) -> bytes:
+        """ATTITUDE from a drone (the heading and horizon a ground station draws).
+
+        Parameters
+        ----------
+        drone : int
+            Drone index, 0-based.
+        t_s : float
+            Simulation time, s.
+        roll, pitch, yaw : float, optional
+            Euler angles, rad (yaw from north).
+        rates : array_like, shape (3,), optional
+            Roll, pitch and yaw rates, rad/s.
+        time_boot_ms : int, optional
+            As for :meth:`global_position`.
+
+        Returns
+        -------
+        bytes
+        """
+        mav, time_boot_ms = self._from_drone(drone, t_s, time_boot_ms)
+        p, q, r = (float(w) for w in rates)
+        msg = mavlink2.MAVLink_attitude_message(time_boot_ms, float(roll), float(pitch), float(yaw), p, q, r)
         return self._pack(mav, msg, t_s)
 
 
@@ -902,3 +992,252 @@ def read_tlog(path: str | os.PathLike, *, epoch_s: float | None = None) -> list[
     finally:
         log.close()
     return records
+
+
+# -------------------------------------------------------------------------- live stream
+
+
+def resequence(frame: bytes, seq: int) -> bytes:
+    """The MAVLink 2 ``frame`` with sequence number ``seq`` (0..255) and its checksum redone.
+
+    A signed frame loses its signature (the signature covers the sequence number, and
+    re-signing would need the key): the signed flag is cleared and the 13 bytes dropped.
+    """
+    h = frame_header(frame)
+    body = bytearray(frame[: HEADER_LEN + h.payload_len])
+    body[2] &= ~mavlink2.MAVLINK_IFLAG_SIGNED & 0xFF
+    body[4] = seq & 0xFF
+    crc = mavlink2.x25crc(bytes(body[1:]))
+    crc.accumulate(struct.pack("B", mavlink2.mavlink_map[h.msg_id].crc_extra))
+    return bytes(body) + struct.pack("<H", crc.crc)
+
+
+_ADDRESS = re.compile(r"(udpout|udpin|udp|udpbcast|tcp|tcpin):([^:\s]+):(\d{1,5})")
+_DATAGRAM = 1400
+"""Most bytes of frames written at once (one UDP datagram, under a 1500-byte MTU)."""
+
+
+def _open_connection(address: str) -> Any:
+    """A ``mavutil`` connection to ``address``; a bad or unreachable address is an
+    :class:`InputError` (key ``--mavlink``)."""
+    match = _ADDRESS.fullmatch(address)
+    if match is None or not 0 < int(match.group(3)) < 65536:
+        raise InputError(f"not a MAVLink address: {address!r}; use udpout:HOST:PORT (a ground station "
+                         "listening there), udpin:HOST:PORT, tcp:HOST:PORT or tcpin:HOST:PORT", key="--mavlink")
+    scheme, host, port = match.group(1), match.group(2), int(match.group(3))
+    try:
+        socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM if scheme.startswith("udp") else socket.SOCK_STREAM)
+        return _mavutil().mavlink_connection(address, retries=0)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot open {address}: {exc}", key="--mavlink") from None
+
+
+class LiveStream:
+    """MAVLink frames for a ground station, paced like the simulation, with the display
+    frames it needs to show each drone on a map.
+
+    Two kinds of frames go out, through separate calls:
+
+    * the channel's frames (:meth:`forward`): the bytes the simulated radio carried, as
+      they are (only their sequence numbers are redone, see below);
+    * display frames (:meth:`display`): per drone a HEARTBEAT (the same armed
+      ArduCopter quadrotor in GUIDED that the channel's heartbeats announce),
+      GLOBAL_POSITION_INT and ATTITUDE, from this stream's own encoders. They belong
+      to no channel: nothing of them is counted, charged, logged or drawn from the
+      simulation's random streams.
+
+    :meth:`observe` does both for one sample tick; it is meant to be called by the
+    engine's per-tick observer.
+
+    Positions on the map: drone ``i`` holds the point ``home + grid_offsets(n)[i]``
+    (north, east, on a grid ``spacing`` m apart), ``altitude`` m above home, and its
+    simulated NED position (the deviation from that point) is added to it.
+
+    Sequence numbers: a ground station counts a gap in one component's sequence as
+    lost frames, and QGroundControl takes positions and heartbeats only from a
+    vehicle's autopilot component (1). So display frames come from component 1 of
+    each drone, like its channel frames, and the stream gives every frame it sends
+    the next number of its (system, component) on this link (:func:`resequence`;
+    signed frames are sent unsigned).
+
+    Pacing: a frame stamped with simulation time ``t`` (s) leaves at wall time
+    ``start + (t - t_first) / speed``; the stream sleeps when it is ahead and sends at
+    once when behind (``lag_s`` says by how much). ``speed = math.inf`` sends as fast
+    as possible.
+
+    Parameters
+    ----------
+    address : str
+        A mavutil connection string: ``udpout:HOST:PORT`` (a ground station listening
+        on that port, e.g. ``mavproxy.py --master udpin:0.0.0.0:14550``),
+        ``udpin:HOST:PORT`` (frames go to whoever sent to that port last), ``tcp:HOST:PORT``
+        or ``tcpin:HOST:PORT``.
+    n_drones : int
+        Drones, 1..254 (drone ``i`` is system ``i + 1``).
+    home : sequence of 3 floats, optional
+        ``[lat_deg, lon_deg, alt_m]`` of home (alt above mean sea level).
+    spacing : float, optional
+        Distance between neighbouring drones' hold points, m.
+    altitude : float, optional
+        Height of the hold points above home, m.
+    speed : float, optional
+        Times real time, > 0; ``math.inf``: unpaced.
+    display_rate : float, optional
+        GLOBAL_POSITION_INT and ATTITUDE per drone per second (simulated), Hz.
+    heartbeat_rate : float, optional
+        Display HEARTBEATs per drone per second (simulated), Hz.
+    clock, sleep : callable, optional
+        Wall clock (s) and sleep; for tests.
+
+    Attributes
+    ----------
+    frames, bytes : int
+        Frames and bytes sent.
+    display_frames : int
+        Of those, display frames.
+    lag_s : float
+        How far behind its pacing the stream was at its last send, s of wall time (0
+        when on time or ahead).
+    """
+
+    def __init__(self, address: str, n_drones: int, *, home=DEFAULT_HOME, spacing: float = 5.0,
+                 altitude: float = 10.0, speed: float = 1.0, display_rate: float = 4.0,
+                 heartbeat_rate: float = 1.0, clock=time.monotonic, sleep=time.sleep):
+        if not speed > 0:
+            raise InputError(f"must be > 0 (times real time; inf for as fast as possible): {speed!r}", key="--speed")
+        for name, rate in (("display_rate", display_rate), ("heartbeat_rate", heartbeat_rate)):
+            if not (rate > 0 and math.isfinite(rate)):
+                raise ValueError(f"'{name}' must be > 0 Hz: {rate!r}")
+        try:
+            self.home = check_home(home)
+        except ValueError as exc:
+            raise InputError(str(exc), key="fleet.home") from None
+        self.n_drones = int(n_drones)
+        self.speed = float(speed)
+        self.altitude = float(altitude)
+        self._encoders = MavlinkFleet(self.n_drones)  # display frames only; never the channel's
+        self._hold = np.zeros((self.n_drones, 3))
+        self._hold[:, :2] = grid_offsets(self.n_drones, spacing)
+        self._hold[:, 2] = -self.altitude
+        self._display_period = 1.0 / display_rate
+        self._heartbeat_period = 1.0 / heartbeat_rate
+        self._next_display = self._next_heartbeat = -math.inf
+        self._seq: dict[tuple[int, int], int] = {}
+        self._clock, self._sleep = clock, sleep
+        self._origin: tuple[float, float] | None = None
+        self.frames = self.bytes = self.display_frames = 0
+        self.lag_s = 0.0
+        self._conn = _open_connection(address)
+
+    # -- where the drones are
+
+    def hold_points(self) -> np.ndarray:
+        """Each drone's hold point, NED from home, m, shape (n_drones, 3)."""
+        return self._hold.copy()
+
+    def geodetic(self, positions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Latitude, longitude (degrees) and altitude (m MSL) of the drones at simulated
+        ``positions`` (NED deviations from their hold points, m, shape (n_drones, 3))."""
+        return ned_to_geodetic(self._hold + np.asarray(positions, dtype=float), self.home)
+
+    # -- sending
+
+    def forward(self, frames) -> None:
+        """Send the channel's frames: an iterable of ``(t_s, frame bytes)``, in time order."""
+        frames = list(frames)
+        if frames:
+            self._pace(frames[0][0])
+            self._write(frame for _, frame in frames)
+
+    def display(self, t_s: float, positions, velocities, *, heartbeat: bool = True) -> None:
+        """Send every drone's display frames for simulation time ``t_s`` (s).
+
+        Parameters
+        ----------
+        t_s : float
+            Simulation time, s.
+        positions : array_like, shape (n_drones, 3)
+            NED deviations from the hold points, m.
+        velocities : array_like, shape (n_drones, 3)
+            NED velocities, m/s.
+        heartbeat : bool, optional
+            Include a HEARTBEAT per drone.
+        """
+        p = np.asarray(positions, dtype=float)
+        v = np.asarray(velocities, dtype=float)
+        if p.shape != (self.n_drones, 3) or v.shape != (self.n_drones, 3):
+            raise ValueError(f"positions {p.shape} and velocities {v.shape} must have shape ({self.n_drones}, 3)")
+        lat, lon, alt = self.geodetic(p)
+        relative = -(self._hold[:, 2] + p[:, 2])
+        enc = self._encoders
+        frames = []
+        for i in range(self.n_drones):
+            if heartbeat:
+                frames.append(enc.heartbeat(i, t_s))
+            frames.append(enc.global_position(i, t_s, lat[i], lon[i], alt[i], relative[i], v[i], 0.0))
+            frames.append(enc.attitude(i, t_s))
+        self._pace(t_s)
+        self._write(frames)
+        self.display_frames += len(frames)
+
+    def observe(self, t_s: float, positions, velocities, frames=()) -> None:
+        """One sample tick: forward its channel ``frames`` (``(t_s, bytes)`` pairs), then
+        send display frames if they are due (``display_rate``, ``heartbeat_rate``).
+
+        Parameters are those of :meth:`forward` and :meth:`display`.
+        """
+        self.forward(frames)
+        if t_s + 1e-9 >= self._next_display:
+            beat = t_s + 1e-9 >= self._next_heartbeat
+            self.display(t_s, positions, velocities, heartbeat=beat)
+            self._next_display = _next_time(self._next_display, t_s, self._display_period)
+            if beat:
+                self._next_heartbeat = _next_time(self._next_heartbeat, t_s, self._heartbeat_period)
+
+    def _pace(self, t_s: float) -> None:
+        _check_time(t_s)
+        now = self._clock()
+        if self._origin is None:
+            self._origin = (t_s, now)
+            return
+        if math.isinf(self.speed):
+            return
+        due = self._origin[1] + (t_s - self._origin[0]) / self.speed
+        self.lag_s = max(0.0, now - due)
+        if due > now:
+            self._sleep(due - now)
+
+    def _write(self, frames) -> None:
+        chunk = bytearray()
+        for frame in frames:
+            h = frame_header(frame)
+            key = (h.src_system, h.src_component)
+            seq = self._seq.get(key, 0)
+            self._seq[key] = (seq + 1) & 0xFF
+            out = resequence(frame, seq) if (seq != h.seq or h.signed) else frame
+            if len(chunk) + len(out) > _DATAGRAM and chunk:
+                self._conn.write(bytes(chunk))
+                chunk.clear()
+            chunk += out
+            self.frames += 1
+            self.bytes += len(out)
+        if chunk:
+            self._conn.write(bytes(chunk))
+
+    def close(self) -> None:
+        """Close the connection."""
+        self._conn.close()
+
+    def __enter__(self) -> "LiveStream":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
+
+
+def _next_time(previous: float, t_s: float, period: float) -> float:
+    """The next due time after ``t_s`` on a grid of ``period`` (s) from ``previous``
+    (the first time, ``-inf``, starts the grid at ``t_s``)."""
+    if math.isinf(previous):
+        return t_s + period
+    return previous + period * max(1, math.floor((t_s - previous) / period) + 1)
