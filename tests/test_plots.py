@@ -664,3 +664,14 @@ def test_timeseries_mixes_axes_of_different_order():
     assert not grid[3, 0].get_visible()  # north has two states
     assert grid[3, 1].get_visible() and grid[3, 1].get_ylabel() == "actuator $x_3$ (m/s²)"
     assert grid[4, 1].get_ylabel() == "input $u$, $d$ (m/s²)"
+
+
+def test_readme_figures_example_runs(tmp_path, monkeypatch):
+    """The README's "Figures from Python" example, as written (scenario paths relative to the checkout)."""
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Figures from Python", 1)[1].split("\n## ", 1)[0]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "scenarios").symlink_to(ROOT / "scenarios")
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {})
+    assert_png(tmp_path / "north.png")
