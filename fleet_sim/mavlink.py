@@ -1103,6 +1103,9 @@ class LiveStream:
     def __init__(self, address: str, n_drones: int, *, home=DEFAULT_HOME, spacing: float = 5.0,
                  altitude: float = 10.0, speed: float = 1.0, display_rate: float = 4.0,
                  heartbeat_rate: float = 1.0, clock=time.monotonic, sleep=time.sleep):
+        if not 1 <= n_drones <= _MAX_DRONES:
+            raise InputError(f"a live stream carries 1..{_MAX_DRONES} drones (MAVLink system ids): {n_drones!r}",
+                             key="fleet.drones")
         if not speed > 0:
             raise InputError(f"must be > 0 (times real time; inf for as fast as possible): {speed!r}", key="--speed")
         for name, rate in (("display_rate", display_rate), ("heartbeat_rate", heartbeat_rate)):

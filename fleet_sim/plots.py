@@ -939,9 +939,9 @@ def plot_timeseries(timeseries, designs, *, drones=None, axes=None, t_range=None
         for c, ((d, a), part, (design, component, n)) in enumerate(zip(columns, parts, infos)):
             t = part["t"].to_numpy(dtype=float)
             phases = _phases(t, (part["phase"].astype(str) == "on").to_numpy())
-            shown = len(phases) if marks is None else (24 if marks else 25)
+            bracketed = len(phases) <= 24 if marks is None else bool(marks)
             strip = grid[0][c]
-            _draw_phase_strip(strip, phases, design, marks=shown <= 24, labels=shown <= 8)
+            _draw_phase_strip(strip, phases, design, marks=bracketed, labels=bracketed and len(phases) <= 8)
             if design.t_off is None:
                 used = r"feedback never needed again once in $S^*$"
             else:
@@ -1107,7 +1107,8 @@ def plot_channel(result, *, panels: Sequence[str] = CHANNEL_PANELS, ax=None, fig
     """The shared channel: utilisation per sample tick over time, the queueing-delay
     distribution (ms) and the deadline misses per drone.
 
-    On an unconstrained channel (no bitrate) there is no airtime: each panel says so.
+    On an unconstrained channel (no bitrate) there is no airtime: one panel (or each
+    Axes given) says so.
 
     Parameters
     ----------
@@ -1130,7 +1131,7 @@ def plot_channel(result, *, panels: Sequence[str] = CHANNEL_PANELS, ax=None, fig
     ch = result.channel
     with _style():
         if not ch["constrained"]:
-            count = len(panels) if ax is not None else 1
+            count = np.asarray(ax, dtype=object).size if ax is not None else 1
             fig, drawn = _panels(count, ax, fig, width=4.0, height=2.4)
             for panel in drawn:
                 panel.set_title("shared channel")

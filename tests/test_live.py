@@ -197,3 +197,6 @@ def test_bad_speed_and_home_are_input_errors():
     with pytest.raises(InputError, match="latitude") as info:
         ml.LiveStream(f"udpout:127.0.0.1:{free_udp_port()}", 2, home=(95.0, 0.0, 0.0))
     assert info.value.key == "fleet.home"
+    with pytest.raises(InputError, match="system ids") as info:
+        ml.LiveStream(f"udpout:127.0.0.1:{free_udp_port()}", 255)
+    assert info.value.key == "fleet.drones"

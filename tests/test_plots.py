@@ -397,6 +397,9 @@ def test_empty_panels_say_why(paper_run, shared_runs):
     easy, tight = shared_runs
     (panel,) = plot_channel(paper_run).axes
     assert texts(panel) == ["unconstrained channel: no airtime"]
+    given = new_figure().subplots(1, 2)
+    plot_channel(paper_run, ax=given)
+    assert [texts(a) for a in given] == [["unconstrained channel: no airtime"]] * 2
     assert easy.per_drone["deadline_misses"].sum() == 0
     _, _, misses = plot_channel(easy).axes
     assert texts(misses) == ["no deadline misses"] and not misses.patches
