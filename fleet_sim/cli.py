@@ -62,8 +62,9 @@ def _design_table(scenario) -> str:
 def _run(args) -> int:
     from .runner import run_scenario
 
-    return run_scenario(args.scenario, out=args.out, seed=args.seed, tlog=args.tlog,
-                        progress=not args.quiet, intervals=args.intervals)
+    with _compiling():
+        return run_scenario(args.scenario, out=args.out, seed=args.seed, tlog=args.tlog,
+                            progress=not args.quiet, intervals=args.intervals)
 
 
 def _sweep(args) -> int:
@@ -77,7 +78,27 @@ def _sweep(args) -> int:
 def _compare(args) -> int:
     from .compare import run_compare
 
-    return run_compare(args.scenario, out=args.out, seed=args.seed)
+    with _compiling():
+        return run_compare(args.scenario, out=args.out, seed=args.seed)
+
+
+class _compiling:
+    """Say on stderr when numba compiles the kernels (a fresh install's first run), and how long it took."""
+
+    def __enter__(self):
+        from .compiling import CompileWatch
+
+        self.watch = CompileWatch(on_start=lambda: print(
+            "fleet-sim: compiling the simulation kernels (first run only: they are kept in numba's cache) ...",
+            file=sys.stderr, flush=True))
+        self.watch.__enter__()
+        return self.watch
+
+    def __exit__(self, *exc):
+        self.watch.__exit__(*exc)
+        if self.watch.count:
+            print(f"fleet-sim: kernels compiled in {self.watch.seconds:.1f} s ({self.watch.count} functions)",
+                  file=sys.stderr)
 
 
 def _size(args) -> int:
