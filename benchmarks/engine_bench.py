@@ -1,85 +1,129 @@
-"""Engine throughput: axis-steps per second for 10 ... 10,000 drones x 3 axes.
+"""Engine throughput as a user measures it, beside the engine alone and the fused reference.
 
-Run:  python benchmarks/engine_bench.py [--quick] [--channel] [--repeat N]
-Aims: >= 2e7 axis-steps/s at 1000 drones on a 2-core machine, and a flat cost per
-axis-step as the fleet grows; on a shared channel (``--channel``: the same Dryden
-runs with a bitrate that leaves room for everything, and with one 20 % short of
-that run's air load) at least half the unconstrained throughput. Each figure is
-the fastest of ``--repeat`` runs (default 3: a shared machine's other work only
-ever slows a run down). Prints the split of the wall time (planning, wind,
-dynamics kernel, the rest) and the peak memory.
+Run:  python benchmarks/engine_bench.py [--quick] [--busy] [--repeat N] [--sizes 10,100,1000,2000,10000]
+
+For each fleet size (scenario ``benchmarks/fleet-2000-uniform.toml`` with the fleet
+size changed: 3 axes a drone, dt = 1 ms, feedback at 200 Hz, uniform wind, an
+unconstrained channel) it prints
+
+* **whole process**: the wall clock of ``fleet-sim run SCENARIO --quiet --out DIR``
+  in a fresh process (start-up, design, simulation, every output file and plot),
+  its axis-steps per second and peak memory (max RSS);
+* **per axis-step, start-up excluded**: the difference of two whole runs that differ
+  only in duration (the fixed costs cancel), for comparing fleet sizes;
+* **engine alone**: ``Engine(scenario).run()`` in this process (no start-up, no outputs);
+* the **fused reference** (``benchmarks/fused_reference.py``: the bare minimum per
+  axis-step, compiled and threaded), measured in the same run, and each figure's
+  ratio to it.
+
+With ``--busy`` every whole-process run is repeated with one other CPU-bound process
+running, with the default threads and with one thread (``NUMBA_NUM_THREADS=1``).
+Each figure is the fastest of ``--repeat`` runs (default 2). The kernels are
+compiled (or loaded) once before anything is timed.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import resource
+import subprocess
+import sys
+import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
-from fleet_sim.engine import Engine
-from fleet_sim.metrics import summary
-from fleet_sim.scenario import load_scenario
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+SCENARIO = HERE / "fleet-2000-uniform.toml"
 
-SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "fleet-1000.toml"
+import fused_reference  # noqa: E402
 
 
-def measure(drones: int, duration: float, wind: str, bitrate: float | None = None, repeat: int = 1) -> dict:
-    """The fastest of ``repeat`` runs (the same seed, so the same work)."""
-    overrides = {"fleet.drones": drones, "duration": duration}
-    if wind == "worst-case":
-        overrides["wind"] = {"model": "worst-case"}
-    if bitrate is not None:
-        overrides["channel.bitrate"] = bitrate
-    sc = load_scenario(SCENARIO, overrides)
-    wall = float("inf")
-    for _ in range(repeat):
-        candidate = Engine(sc)
-        t0 = time.perf_counter()
-        outcome = candidate.run()
-        elapsed = time.perf_counter() - t0
-        if elapsed < wall:
-            wall, engine, result = elapsed, candidate, outcome
-    axis_steps = sc.steps * engine.N
-    row = {"drones": drones, "axes": engine.N, "steps": sc.steps, "wall_s": wall,
-           "axis_steps_per_s": axis_steps / wall, "ns_per_axis_step": 1e9 * wall / axis_steps,
-           "air_load_bps": summary(result)["air_load_bps"]}
-    for k, v in engine.timing.items():
-        row[k] = v / wall
-    return row
+def scenario_file(folder: Path, drones: int, duration: float) -> Path:
+    """The benchmark scenario with ``drones`` drones for ``duration`` s."""
+    text = SCENARIO.read_text()
+    text = text.replace("drones = 2000", f"drones = {drones}").replace("duration = 20.0 ", f"duration = {duration} ")
+    path = folder / f"bench-{drones}-{duration:g}.toml"
+    path.write_text(text)
+    return path
+
+
+def whole(path: Path, out: Path, env: dict | None = None) -> tuple[float, float]:
+    """Wall time (s) and peak memory (MiB) of ``fleet-sim run`` in a fresh process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    started = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "fleet_sim", "run", str(path), "--quiet", "--out", str(out)],
+                   check=True, stdout=subprocess.DEVNULL, env={**os.environ, **(env or {})})
+    wall = time.perf_counter() - started
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return wall, max(peak, before) / 1024
+
+
+def engine_alone(path: Path) -> float:
+    """Wall time (s) of the engine alone on the scenario (in this process)."""
+    from fleet_sim.engine import Engine
+    from fleet_sim.scenario import load_scenario
+
+    sc = load_scenario(path)
+    started = time.perf_counter()
+    Engine(sc).run()
+    return time.perf_counter() - started
+
+
+@contextmanager
+def cpu_hog():
+    """One other CPU-bound process, for the time of the block."""
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.5)
+        yield
+    finally:
+        hog.kill()
+        hog.wait()
+
+
+def best(repeat: int, fn, *args, **kwargs):
+    runs = [fn(*args, **kwargs) for _ in range(repeat)]
+    return min(runs, key=lambda r: r[0] if isinstance(r, tuple) else r)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="shorter runs")
-    parser.add_argument("--channel", action="store_true", help="also on a shared channel (Dryden wind)")
-    parser.add_argument("--repeat", type=int, default=3, help="runs per figure, the fastest counts")
+    parser.add_argument("--quick", action="store_true", help="shorter runs (5 s of simulated time)")
+    parser.add_argument("--busy", action="store_true", help="also with one other CPU-bound process running")
+    parser.add_argument("--repeat", type=int, default=2, help="runs per figure, the fastest counts")
+    parser.add_argument("--sizes", default="10,100,1000,2000,10000", help="fleet sizes")
     args = parser.parse_args()
-    # load the compiled kernels once, outside the timings: their one-thread and
-    # threaded builds (threads from about 200 drones)
-    for drones in (2, 300):
-        Engine(load_scenario(SCENARIO, {"fleet.drones": drones, "duration": 0.1})).run()
-    budget = 2e6 if args.quick else 2e7  # axis-steps per configuration
-    print(f"{'wind / channel':<20} {'drones':>6} {'axes':>6} {'steps':>6} {'wall s':>7} {'axis-steps/s':>13} "
-          f"{'ns/axis-step':>12} {'plan':>5} {'wind':>5} {'dyn':>5}")
-
-    def show(label, r):
-        print(f"{label:<20} {r['drones']:>6} {r['axes']:>6} {r['steps']:>6} {r['wall_s']:>7.2f} "
-              f"{r['axis_steps_per_s']:>13.3g} {r['ns_per_axis_step']:>12.0f} {r['plan']:>5.0%} "
-              f"{r['wind']:>5.0%} {r['dynamics']:>5.0%}")
-
-    for wind in ("dryden", "worst-case"):
-        for drones in (10, 100, 1000, 10000):
-            duration = max(0.2, min(20.0, budget / (drones * 3) * 0.002))
-            r = measure(drones, duration, wind, repeat=args.repeat)
-            show(wind, r)
-            if args.channel and wind == "dryden":
-                plenty = measure(drones, duration, wind, bitrate=1e12, repeat=args.repeat)
-                show("dryden, plenty", plenty)
-                show("dryden, 80 % of load", measure(drones, duration, wind, repeat=args.repeat,
-                                                     bitrate=0.8 * plenty["air_load_bps"]))
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"peak memory (max RSS): {peak:.0f} MiB")
+    sizes = [int(s) for s in args.sizes.split(",")]
+    long = 5.0 if args.quick else 20.0
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        whole(scenario_file(tmp, 2, 0.05), tmp / "warm")  # compile or load every kernel once
+        reference = fused_reference.measure(2000, long, 0.001, repeat=args.repeat)
+        print(f"fused reference (2000 drones x 3 axes, {long:g} s): {reference:.3g} axis-steps/s")
+        print(f"{'drones':>6} {'axis-steps':>11} {'whole s':>8} {'whole /s':>9} {'ratio':>6} {'MiB':>5} "
+              f"{'ns/step excl. start-up':>22} {'engine /s':>10} {'ratio':>6}" + (
+                  f" {'busy, threads':>13} {'busy, 1 thread':>14}" if args.busy else ""))
+        for drones in sizes:
+            duration = long if drones <= 2000 else long / 4
+            axis_steps = drones * 3 * round(duration / 0.001)
+            path = scenario_file(tmp, drones, duration)
+            short = scenario_file(tmp, drones, duration / 4)
+            wall, mib = best(args.repeat, whole, path, tmp / "out")
+            wall_short, _ = best(args.repeat, whole, short, tmp / "out")
+            per_step = (wall - wall_short) / (axis_steps * 0.75) * 1e9
+            engine = min(engine_alone(path) for _ in range(args.repeat))
+            line = (f"{drones:>6} {axis_steps:>11.3g} {wall:>8.2f} {axis_steps / wall:>9.3g} "
+                    f"{axis_steps / wall / reference:>6.2f} {mib:>5.0f} {per_step:>22.1f} "
+                    f"{axis_steps / engine:>10.3g} {axis_steps / engine / reference:>6.2f}")
+            if args.busy:
+                with cpu_hog():
+                    threads, _ = best(args.repeat, whole, path, tmp / "out")
+                    one, _ = best(args.repeat, whole, path, tmp / "out", env={"NUMBA_NUM_THREADS": "1"})
+                line += f" {threads:>12.2f}s {one:>13.2f}s"
+            print(line, flush=True)
 
 
 if __name__ == "__main__":

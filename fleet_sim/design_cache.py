@@ -8,9 +8,9 @@ the source files of the ``policies`` package): a changed model, sampling or
 policy code is computed afresh, never served stale. Values are stored exactly
 (floats through ``repr``), so a design read back equals the one computed.
 
-The folder is ``$FLEET_SIM_CACHE`` or ``$XDG_CACHE_HOME/fleet-sim/designs``
-(``~/.cache/fleet-sim/designs``); ``FLEET_SIM_CACHE=off`` turns the store off. A
-file that cannot be read is recomputed and rewritten; writes are atomic.
+The folder is ``designs/`` in fleet-sim's cache (:mod:`fleet_sim.cache`);
+``FLEET_SIM_CACHE=off`` turns the store off. A file that cannot be read is
+recomputed and rewritten; writes are atomic.
 """
 
 from __future__ import annotations
@@ -27,16 +27,15 @@ import numpy as np
 import policies
 from policies.sets import Design, Sampling, design
 
+from .cache import cache_root
+
 __all__ = ["cached_design", "cache_folder"]
 
 
 def cache_folder() -> Path | None:
     """Where designs are kept, or None when the store is off."""
-    where = os.environ.get("FLEET_SIM_CACHE")
-    if where is not None:
-        return None if where.strip().lower() in ("off", "0", "no", "") else Path(where)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "fleet-sim" / "designs"
+    root = cache_root()
+    return None if root is None else root / "designs"
 
 
 @lru_cache(maxsize=1)

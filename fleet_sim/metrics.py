@@ -13,8 +13,14 @@ __all__ = ["intervals_frame", "axes_frame", "drones_frame", "summary"]
 
 def intervals_frame(result) -> pd.DataFrame:
     """``drone, axis, phase, start, end`` (s), one row per on/off phase, in time order
-    (the engine's table, built once)."""
+    (the engine's table, built once; ``axis`` and ``phase`` are categorical)."""
     return result.intervals
+
+
+def _complete(intervals: pd.DataFrame, duration: float):
+    """Which phases ended before the run did, and every phase's length (s), as arrays."""
+    end = intervals["end"].to_numpy()
+    return end < duration - 1e-12, end - intervals["start"].to_numpy()
 
 
 def _phase_stats(intervals: pd.DataFrame, duration: float) -> pd.DataFrame:
@@ -22,9 +28,12 @@ def _phase_stats(intervals: pd.DataFrame, duration: float) -> pd.DataFrame:
 
     A phase that runs into the end of the simulation is left out of the means.
     """
-    complete = intervals[intervals["end"] < duration - 1e-12]
-    g = complete.assign(length=complete["end"] - complete["start"]).groupby(["drone", "axis", "phase"])
-    stats = g["length"].agg(["mean", "count", "min", "max"]).unstack("phase")
+    keep, length = _complete(intervals, duration)
+    parts = pd.DataFrame({k: intervals[k].to_numpy()[keep] if k == "drone" else intervals[k].array[keep]
+                          for k in ("drone", "axis", "phase")})
+    parts["length"] = length[keep]
+    stats = parts.groupby(["drone", "axis", "phase"], observed=True)["length"].agg(
+        ["mean", "count", "min", "max"]).unstack("phase")
     stats.columns = [f"{a}_{b}" for a, b in stats.columns]
     return stats
 
@@ -44,7 +53,10 @@ def axes_frame(result) -> pd.DataFrame:
         "wind_clipped_fraction": pa["clipped_steps"] / max(result.scenario.steps, 1),
     })
     iv = intervals_frame(result)
-    on_time = iv[iv.phase == "on"].assign(L=lambda d: d.end - d.start).groupby(["drone", "axis"])["L"].sum()
+    on = (iv["phase"] == "on").to_numpy()
+    on_time = pd.DataFrame({"drone": iv["drone"].to_numpy()[on], "axis": iv["axis"].array[on],
+                            "L": (iv["end"].to_numpy() - iv["start"].to_numpy())[on]}).groupby(
+        ["drone", "axis"], observed=True)["L"].sum()
     stats = _phase_stats(iv, result.totals["duration"])
     df = df.join(on_time.rename("on_time_s"), on=["drone", "axis"]).join(stats, on=["drone", "axis"])
     df["on_time_s"] = df["on_time_s"].fillna(0.0)
@@ -83,9 +95,10 @@ def summary(result) -> dict:
     sc = result.scenario
     iv = intervals_frame(result)
     dur = result.totals["duration"]
-    complete = iv[iv["end"] < dur - 1e-12]
-    lengths = complete["end"] - complete["start"]
-    on_l, off_l = lengths[complete.phase == "on"], lengths[complete.phase == "off"]
+    keep, length = _complete(iv, dur)
+    is_on = (iv["phase"] == "on").to_numpy()
+    axis_code = iv["axis"].cat.codes.to_numpy()
+    on_l, off_l = length[keep & is_on], length[keep & ~is_on]
     pa = result.per_axis
     steps = max(sc.steps, 1)
     axis_entries = {}
@@ -93,13 +106,12 @@ def summary(result) -> dict:
         spec = sc.axes[name]
         rows = result.slot_of == slot
         d = spec.design
-        sel = complete[complete.axis == name]
-        sl = sel["end"] - sel["start"]
+        mine = keep & (axis_code == list(iv["axis"].cat.categories).index(name))
         axis_entries[name] = {
             "t_max": d.t_max, "t_off_ideal": d.t_off_ideal, "t_max_used": d.t_max_used, "t_off_used": d.t_off,
-            "mean_on_time_s": _mean(sl[sel.phase == "on"]),
-            "mean_off_time_s": _mean(sl[sel.phase == "off"]),
-            "min_off_time_s": _min(sl[sel.phase == "off"]),
+            "mean_on_time_s": _mean(length[mine & is_on]),
+            "mean_off_time_s": _mean(length[mine & ~is_on]),
+            "min_off_time_s": _min(length[mine & ~is_on]),
             "violations": int(pa["excursions"][rows].sum()),
             "max_gauge": float(pa["max_gauge"][rows].max()),
             "wind_clipped_fraction": float(pa["clipped_steps"][rows].sum() / (steps * rows.sum())),

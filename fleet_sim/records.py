@@ -51,10 +51,13 @@ class Growing:
 
 
 class IntervalLog:
-    """On and off phases of every axis as they end: (axis row, phase, start, end), s."""
+    """On and off phases of every axis as they end: (axis row, phase, start, end), s.
+
+    The table has the axis names and phases as categorical columns (each string
+    stored once)."""
 
     def __init__(self):
-        self._log = Growing({"row": np.int64, "on": np.bool_, "start": np.float64, "end": np.float64})
+        self._log = Growing({"row": np.int32, "on": np.bool_, "start": np.float64, "end": np.float64})
 
     def add(self, rows: np.ndarray, on: bool, start, end) -> None:
         """Phases of the axes ``rows`` that ended (``on``: feedback phases)."""
@@ -69,8 +72,6 @@ class IntervalLog:
         """``drone, axis, phase, start, end``: phases of positive length, by drone, axis
         name and start time."""
         rows, on, start, end = (self._log.column(k) for k in ("row", "on", "start", "end"))
-        if rows.size == 0:
-            return pd.DataFrame({"drone": [], "axis": [], "phase": [], "start": [], "end": []})
         keep = np.flatnonzero(end > start)
         # Each axis's phases were recorded as they ended, so in time order: a stable
         # sort by drone and axis name keeps it.
@@ -80,16 +81,11 @@ class IntervalLog:
         keep = keep[np.argsort(key.astype(np.uint16) if S * (drone_of.max() + 1) <= 1 << 16 else key, kind="stable")]
         return pd.DataFrame({
             "drone": drone_of[rows[keep]],
-            "axis": _strings(names, slot_of[rows[keep]]),
-            "phase": _strings(["off", "on"], on[keep].astype(np.int64)),
+            "axis": pd.Categorical.from_codes(slot_of[rows[keep]], list(names)),
+            "phase": pd.Categorical.from_codes(on[keep].astype(np.int8), ["off", "on"]),
             "start": start[keep],
             "end": end[keep],
         })
-
-
-def _strings(values, codes: np.ndarray) -> pd.Series:
-    """The strings ``values[codes]`` as a pandas column (taken by index, not converted one by one)."""
-    return pd.Series(list(values)).take(codes).reset_index(drop=True)
 
 
 class LinkLog:

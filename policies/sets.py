@@ -257,6 +257,9 @@ def max_over_directions(
 # ----------------------------------------------------------------------------
 # Design
 # ----------------------------------------------------------------------------
+MEMBER_TOL = float(np.sqrt(np.finfo(float).eps))
+"""Relative tolerance of the ``S*`` membership test ``t*(x) <= t_max_used``."""
+
 @dataclass(frozen=True)
 class Sampling:
     """How the feedback is implemented, for the robust margins.
@@ -365,7 +368,10 @@ class Design:
         from .time_optimal import MinMaxFeedback
 
         fb = feedback or MinMaxFeedback(self.model)
-        return fb.min_time(x) <= self.t_max_used * (1 + 1e-9)  # t* is sqrt-conditioned on ∂S*
+        # A state on ∂S* carries rounding of order eps; t*, only square-root continuous
+        # across the switching curve, turns that into errors of order sqrt(eps) (seen: 1.3e-9
+        # with two close unstable modes and a tiny W).
+        return fb.min_time(x) <= self.t_max_used * (1 + MEMBER_TOL)
 
     def worst_off_disturbance(self, s: np.ndarray) -> np.ndarray:
         """The tight off-phase disturbance ``d(s) = dmax sign(eta' e^{A (t_c - s)} B)``.

@@ -47,7 +47,9 @@ def test_same_rows_on_one_or_two_workers(sweep_file, tmp_path):
 
 
 def test_interrupted_sweep_resumes_without_redoing_runs(sweep_file, tmp_path):
-    """Kill a sweep after some runs finished; the restart keeps them and ends with the same table."""
+    """Kill a sweep after some runs finished; the restart keeps them and ends with the same table.
+    (60 runs, so that the kill lands halfway however fast the runs are.)"""
+    sweep_file.write_text(sweep_file.read_text().replace("replicates = 2", "replicates = 20"))
     reference = run_sweep(sweep_file, tmp_path / "ref", workers=1, progress=False)
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "fleet_sim", "sweep", str(sweep_file), "--out", str(out),
@@ -59,7 +61,7 @@ def test_interrupted_sweep_resumes_without_redoing_runs(sweep_file, tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     finished = {p.name: p.stat().st_mtime_ns for p in runs.glob("*.json")}
-    assert 2 <= len(finished) < 6, "the sweep should have been killed halfway"
+    assert 2 <= len(finished) < 60, "the sweep should have been killed halfway"
     resumed = run_sweep(sweep_file, out, workers=1, progress=False)
     assert {p.name: p.stat().st_mtime_ns for p in runs.glob("*.json") if p.name in finished} == finished
     pd.testing.assert_frame_equal(resumed, reference)

@@ -660,6 +660,9 @@ def _paper_system(model):
 
 @settings(max_examples=examples(15), deadline=None)
 @given(systems())
+@example(make_system(lam=[2.25, 2.3046875], V=[[0.7922858596771786, 0.5533838014899721],
+                                               [0.6101500770757914, 0.832926388253192]],
+                     b_tilde=[-1.0, -1.625], umax=1.0, dmax=0.5, region={"alpha": 3.72105021272595e-05}))
 def test_worst_off_phase_ends_on_the_boundary_of_S_star(s):
     """Design.worst_off_disturbance from the origin with u = 0, integrated exactly between its
     switching instants for t_contact, ends on ∂R(t_reach) at its touching point: t*(x) = t_reach (1e-6),
