@@ -20,10 +20,20 @@ validated parameters back from ``model.config`` (a frozen dataclass). The model
 ``worst-case`` depends on the control policy and is dispatched by the caller before
 :func:`make_wind` is reached.
 
+An axis with linear drag ``k/m`` (1/s) feels the disturbance ``d = drag * w``
+(m/s^2) from the wind component ``w`` (m/s) along it. The theory's guarantee needs
+``|d| <= dmax``; every config states, from the model's own statistics, how often
+its wind breaks that (:class:`WindStatistics`: ``share_beyond``), and
+:func:`covering_dmax` gives the ``dmax`` that covers the wind to a chosen level.
+The key ``beyond_dmax`` (every model that makes wind) says what the simulation
+does where ``|d| > dmax``: ``"apply"`` (default) lets the real disturbance act, so
+the guarantee no longer covers those steps; ``"clip"`` bounds it to ``±dmax``, a
+check of the theory rather than of this wind (:func:`beyond_dmax`).
+
 Models (``model = ...``) and their keys:
 
 ``none``
-    Zero wind. No other keys.
+    Zero wind. No other keys (not even ``beyond_dmax``: there is nothing to clip).
 ``constant``
     ``velocity`` [vn, ve, vd] (m/s, default [0, 0, 0]).
 ``uniform``
@@ -38,6 +48,9 @@ Models (``model = ...``) and their keys:
     (m/s, default 5), ``start`` (s, default 0), ``period`` (s, default none: one
     gust), ``hold`` (s, default 0, only with ``period``), ``mean`` (3-list m/s,
     default 0), ``stagger`` (s, default 0).
+
+Every model but ``none`` also takes ``beyond_dmax`` ("apply" | "clip", default
+"apply").
 """
 
 from __future__ import annotations
@@ -57,7 +70,10 @@ from policies._kernels import serial_and_parallel
 
 __all__ = [
     "WIND_MODELS",
+    "BEYOND_DMAX",
+    "COVER_LEVEL",
     "WindModel",
+    "WindStatistics",
     "WindConfig",
     "NoWindConfig",
     "ConstantWindConfig",
@@ -71,6 +87,9 @@ __all__ = [
     "GustWind",
     "wind_config",
     "make_wind",
+    "beyond_dmax",
+    "covering_dmax",
+    "axis_disturbance",
 ]
 
 FT = 0.3048
@@ -87,6 +106,17 @@ H_MAX_FT = 1000.0
 
 SCENARIO_ONLY_MODELS = ("worst-case",)
 """Wind models valid in a scenario but dispatched by the caller, not by make_wind."""
+
+BEYOND_DMAX = ("apply", "clip")
+"""Values of the ``[wind]`` key ``beyond_dmax``: where ``|d| > dmax``, let the wind's
+disturbance act in full ("apply", the default) or bound it to ``±dmax`` ("clip")."""
+
+COVER_LEVEL = 0.995
+"""Default level of :func:`covering_dmax`: the ``dmax`` that ``|d|`` stays within
+99.5 % of the time."""
+
+NED_COMPONENTS = ("north", "east", "down")
+"""Names of the NED wind components, in the order of a wind vector's columns."""
 
 
 @runtime_checkable
@@ -117,6 +147,26 @@ class WindModel(Protocol):
         ...
 
 
+@runtime_checkable
+class WindStatistics(Protocol):
+    """What every wind config states about its wind: how often it exceeds a bound."""
+
+    share_basis: ClassVar[str]
+    """How :meth:`share_beyond` is obtained, in a few words for people."""
+
+    def share_beyond(self, component: int, gain: float, dmax: float) -> float:
+        """Long-run share of time with ``|d| > dmax``, ``d = gain * w``.
+
+        ``w`` is the wind component ``component`` (0 north, 1 east, 2 down; m/s) at
+        one drone, ``gain`` the axis's drag (1/s) and ``dmax`` the bound on ``|d|``
+        (m/s^2, >= 0). For the stationary random models it is the probability that
+        ``|d| > dmax`` at any given instant; for the deterministic ones the share of
+        time over a long run (one gust period for repeated gusts, the final value
+        for one gust). A number in [0, 1].
+        """
+        ...
+
+
 # --------------------------------------------------------------------------------------
 # Validation of the [wind] table
 
@@ -129,6 +179,7 @@ def _wind_table(table: Mapping[str, Any]) -> Table:
     ``model`` key read (checked by :func:`wind_config`)."""
     t = Table(table, "wind")
     t.raw("model", None)
+    t.choice("beyond_dmax", BEYOND_DMAX, "apply")  # read back with beyond_dmax()
     return t
 
 
@@ -146,11 +197,20 @@ class NoWindConfig:
     """Zero wind. Keys: ``model`` only."""
 
     name: ClassVar[str] = "none"
+    share_basis: ClassVar[str] = "no wind"
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "NoWindConfig":
-        _finish(_wind_table(table), cls.name)
+        t = _wind_table(table)
+        if "beyond_dmax" in t:  # it would have no effect: refuse, never ignore
+            raise t.error("beyond_dmax", "has no effect with wind model 'none' (no wind, d = 0): "
+                                         "remove it")
+        _finish(t, cls.name)
         return cls()
+
+    def share_beyond(self, component: int, gain: float, dmax: float) -> float:
+        """No wind: ``d = 0`` is never beyond ``dmax`` (see :class:`WindStatistics`)."""
+        return 0.0
 
 
 @dataclass(frozen=True)
@@ -166,6 +226,7 @@ class ConstantWindConfig:
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     name: ClassVar[str] = "constant"
+    share_basis: ClassVar[str] = "constant: 0 or 1"
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "ConstantWindConfig":
@@ -173,6 +234,11 @@ class ConstantWindConfig:
         config = cls(velocity=t.vector("velocity", 3, cls.velocity, unit="m/s", labels=NED))
         _finish(t, cls.name)
         return config
+
+    def share_beyond(self, component: int, gain: float, dmax: float) -> float:
+        """1 if the constant ``|gain * velocity[component]| > dmax``, else 0 (see
+        :class:`WindStatistics`)."""
+        return float(abs(gain * self.velocity[component]) > dmax)
 
 
 @dataclass(frozen=True)
@@ -199,6 +265,7 @@ class UniformWindConfig:
     hold: float = 0.1
 
     name: ClassVar[str] = "uniform"
+    share_basis: ClassVar[str] = "exact, from the uniform bounds and mean"
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "UniformWindConfig":
@@ -211,6 +278,18 @@ class UniformWindConfig:
                      mean=t.vector("mean", 3, cls.mean, unit="m/s", labels=NED), hold=hold)
         _finish(t, cls.name)
         return config
+
+    def share_beyond(self, component: int, gain: float, dmax: float) -> float:
+        """Exact: ``d = gain (mean + U)``, ``U`` uniform on ``[-bound, bound]``, is uniform
+        between ``gain (mean - bound)`` and ``gain (mean + bound)``; the share is the
+        part of that interval outside ``[-dmax, dmax]`` (every hold interval draws
+        anew, independently of its length). See :class:`WindStatistics`."""
+        m, b = self.mean[component], self.bound[component]
+        lo, hi = sorted((gain * (m - b), gain * (m + b)))
+        if hi <= lo:  # no spread: a constant
+            return float(abs(gain * m) > dmax)
+        outside = max(0.0, hi - max(lo, dmax)) + max(0.0, min(hi, -dmax) - lo)
+        return min(outside / (hi - lo), 1.0)
 
 
 @dataclass(frozen=True)
@@ -242,6 +321,7 @@ class DrydenConfig:
     advection_speed: float = 1.0
 
     name: ClassVar[str] = "dryden"
+    share_basis: ClassVar[str] = "Gaussian, from the Dryden sigmas and mean, at any instant"
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], *, dt: float) -> "DrydenConfig":
@@ -265,6 +345,22 @@ class DrydenConfig:
         )
         _finish(t, cls.name)
         return config
+
+    def component_sigma(self, component: int) -> float:
+        """Standard deviation (m/s) of the NED wind component ``component`` (0 north,
+        1 east, 2 down): the turbulence u, v, w (independent, RMS ``sigma_u``,
+        ``sigma_v``, ``sigma_w``) rotated into NED through the wind axes of
+        :class:`DrydenWind`, ``sqrt(sum_j axes[c, j]^2 sigma_j^2)``."""
+        sigma, _, _ = _low_altitude_scales(self.altitude, self.w20)
+        row = _wind_axes(np.asarray(self.mean, dtype=float))[component]
+        return float(np.sqrt(np.sum((row * sigma) ** 2)))
+
+    def share_beyond(self, component: int, gain: float, dmax: float) -> float:
+        """The NED component of the wind is Gaussian, mean ``mean[component]`` and standard
+        deviation :meth:`component_sigma` (the filters are linear, driven by Gaussian
+        noise and started stationary), so ``d = gain * w`` is ``N(gain m, (gain s)^2)``
+        and the share is ``P(|d| > dmax)`` at any instant. See :class:`WindStatistics`."""
+        return _normal_beyond(gain * self.mean[component], abs(gain) * self.component_sigma(component), dmax)
 
 
 @dataclass(frozen=True)
@@ -311,6 +407,7 @@ class GustConfig:
     stagger: float = 0.0
 
     name: ClassVar[str] = "gust"
+    share_basis: ClassVar[str] = "deterministic: the share of a gust period, or the level one gust stays at"
 
     @property
     def rise_time(self) -> float:
@@ -344,6 +441,30 @@ class GustConfig:
         )
         _finish(t, cls.name)
         return config
+
+    def share_beyond(self, component: int, gain: float, dmax: float) -> float:
+        """Deterministic, ``d = gain (mean + amplitude g(t))`` with the gust level ``g`` in
+        [0, 1]. One gust: 1 or 0, from the level it stays at (``g = 1``). Repeated
+        gusts: the share of a period with ``|d| > dmax``, exactly: each 1-cosine ramp
+        (``length/speed`` s) spends ``(length/speed) arccos(1 - 2 g)/pi`` s below the
+        level ``g``, the gust holds ``g = 1`` for ``hold`` s and ``g = 0`` for the rest
+        of the period. See :class:`WindStatistics`."""
+        m, a = gain * self.mean[component], gain * self.amplitude[component]
+        if self.period is None:
+            return float(abs(m + a) > dmax)
+        # levels g in [0, 1] with |m + a g| <= dmax: one interval [g_lo, g_hi] (or none)
+        if a == 0.0:
+            g_lo, g_hi = (0.0, 1.0) if abs(m) <= dmax else (1.0, 0.0)
+        else:
+            g_lo, g_hi = sorted(((-dmax - m) / a, (dmax - m) / a))
+            g_lo, g_hi = max(g_lo, 0.0), min(g_hi, 1.0)
+        if g_lo > g_hi:
+            return 1.0
+        rise = self.rise_time
+        inside = 2.0 * rise * (_ramp_below(g_hi) - _ramp_below(g_lo))
+        inside += self.hold if g_hi >= 1.0 else 0.0
+        inside += (self.period - 2.0 * rise - self.hold) if g_lo <= 0.0 else 0.0
+        return min(max(1.0 - inside / self.period, 0.0), 1.0)
 
 
 WindConfig = NoWindConfig | ConstantWindConfig | UniformWindConfig | DrydenConfig | GustConfig
@@ -743,6 +864,12 @@ class DrydenWind:
         return np.concatenate([first[..., :1], second[..., 1:]], axis=-1) / self.V
 
 
+def _ramp_below(g: float) -> float:
+    """Share of a 1-cosine ramp's time during which its level ``(1 - cos(pi x/d))/2``
+    is below ``g`` (0 <= g <= 1): ``arccos(1 - 2 g)/pi``."""
+    return math.acos(min(max(1.0 - 2.0 * g, -1.0), 1.0)) / math.pi
+
+
 def _one_cosine(x: np.ndarray, d: float) -> np.ndarray:
     """Normalised 1-cosine ramp (1 - cos(pi x/d))/2 for 0 <= x <= d, 0 before, 1 after."""
     return 0.5 * (1.0 - np.cos(np.pi * np.clip(x, 0.0, d) / d))
@@ -863,6 +990,92 @@ def make_wind(table: Mapping[str, Any], *, drones: int, dt: float,
     """
     config = wind_config(table, dt=dt)
     return _MODELS[config.name](config, drones=drones, dt=dt, rng=rng)
+
+
+def beyond_dmax(table: Mapping[str, Any]) -> str | None:
+    """What the simulation does where a wind disturbance exceeds an axis's ``dmax``.
+
+    Reads the ``[wind]`` table's ``beyond_dmax``: ``"apply"`` (the default) lets the
+    wind's real disturbance ``d = drag * w`` act even where ``|d| > dmax`` (the
+    theory's guarantee then does not cover those steps, and the violations that
+    follow are counted); ``"clip"`` bounds it to ``±dmax``, which checks the theory
+    rather than the fleet in this wind. None for the models whose ``|d|`` is never
+    beyond ``dmax`` (``none``; ``worst-case``, the adversary at ``dmax``), which refuse
+    the key.
+
+    Raises
+    ------
+    InputError
+        With ``key="wind.beyond_dmax"`` for any other value.
+    """
+    if table.get("model", "none") in ("none",) + SCENARIO_ONLY_MODELS:
+        return None
+    return Table(table, "wind").choice("beyond_dmax", BEYOND_DMAX, "apply")
+
+
+def _normal_beyond(mean: float, sigma: float, dmax: float) -> float:
+    """``P(|X| > dmax)`` for ``X ~ N(mean, sigma^2)`` (1 or 0 when ``sigma = 0``)."""
+    if sigma <= 0.0:
+        return float(abs(mean) > dmax)
+    tail = lambda z: 0.5 * math.erfc(z / math.sqrt(2.0))  # noqa: E731  P(Z > z)
+    return tail((dmax - mean) / sigma) + tail((dmax + mean) / sigma)
+
+
+def covering_dmax(stats: WindStatistics, component: int, gain: float,
+                  level: float = COVER_LEVEL) -> float:
+    """The smallest ``dmax`` (m/s^2) that ``|d| = |gain * w|`` stays within a share ``level``
+    of the time: ``share_beyond(component, gain, dmax) <= 1 - level``.
+
+    Parameters
+    ----------
+    stats : WindStatistics
+        A wind config (``wind_config(...)``).
+    component : int
+        Wind component, 0 north, 1 east, 2 down.
+    gain : float
+        The axis's drag (1/s).
+    level : float
+        In (0, 1); default :data:`COVER_LEVEL`.
+
+    Found by bisection on ``share_beyond`` (non-increasing in ``dmax``), to about
+    1e-12 relative.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    allowed = 1.0 - level
+    beyond = lambda x: stats.share_beyond(component, gain, x)  # noqa: E731
+    if beyond(0.0) <= allowed:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    for _ in range(1100):  # doubling from 1 reaches every float
+        if beyond(hi) <= allowed:
+            break
+        lo, hi = hi, 2.0 * hi
+    else:  # pragma: no cover - share_beyond never reaches the level
+        raise ValueError("the disturbance is beyond every finite dmax")
+    while hi - lo > 1e-12 * hi:
+        mid = 0.5 * (lo + hi)
+        if beyond(mid) <= allowed:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def axis_disturbance(stats: WindStatistics, component: str, drag: float, dmax: float,
+                     level: float = COVER_LEVEL) -> tuple[float, float]:
+    """How an axis's disturbance ``d = drag * w`` stands to its ``dmax``.
+
+    ``component`` is the axis's NED direction ("north", "east", "down"; anything
+    else, e.g. "none", feels no wind), ``drag`` in 1/s, ``dmax`` in m/s^2. Returns
+    ``(share, covering)``: the share of time with ``|d| > dmax``
+    (:meth:`WindStatistics.share_beyond`) and the ``dmax`` that covers ``|d|`` to
+    ``level`` (:func:`covering_dmax`), m/s^2.
+    """
+    if component not in NED_COMPONENTS:
+        return 0.0, 0.0
+    c = NED_COMPONENTS.index(component)
+    return stats.share_beyond(c, drag, dmax), covering_dmax(stats, c, drag, level)
 
 
 def _dryden_steps(n, streams, s, G, lam, lam_dt, c_z, axes, mean, out, K, W, F):

@@ -21,7 +21,7 @@ from conftest import examples
 
 from fleet_sim.errors import InputError
 from fleet_sim.streams import DroneStreams
-from fleet_sim.wind import WIND_MODELS, WindModel, make_wind
+from fleet_sim.wind import WIND_MODELS, WindModel, WindStatistics, covering_dmax, make_wind
 
 FT = 0.3048  # m
 KT = 1852.0 / 3600.0  # m/s
@@ -148,7 +148,8 @@ def test_conformance(name, drones):
         with pytest.raises(ValueError, match="must not decrease"):
             model.sample(50 * dt)
 
-    # Parameters can be read back, and cannot be changed.
+    # Parameters can be read back, and cannot be changed; they state their statistics.
+    assert isinstance(model.config, WindStatistics) and model.config.share_basis
     assert dataclasses.is_dataclass(model.config)
     assert model.config.name == name
     field = next(iter(dataclasses.fields(model.config)), None)
@@ -497,6 +498,118 @@ def test_gust_stagger():
 
 
 # --------------------------------------------------------------------------------------
+# Share of time beyond dmax: each model's own statistic against a long simulated sample
+
+
+# Per model: (table, dt (s), drones, steps, checks (component, gain 1/s, dmax m/s^2)).
+# The dmax values are picked so that the stated shares are neither 0 nor 1, except for
+# the models that can only say 0 or 1.
+SHARE_CASES = {
+    "none": ({"model": "none"}, 0.01, 2, 100, [(0, 0.4, 0.0), (2, 0.5, 1.0)]),
+    "constant": ({"model": "constant", "velocity": [3.0, -2.0, 0.5]}, 0.01, 2, 100,
+                 [(0, 0.4, 1.0), (0, 0.4, 1.3), (1, 0.4, 0.5), (2, 0.5, 0.3)]),
+    "uniform": ({"model": "uniform", "bound": [1.0, 2.0, 0.5], "mean": [3.0, 0.0, 0.0], "hold": 0.05},
+                0.01, 100, 20_000, [(0, 1.0, 3.5), (1, 0.4, 0.4), (2, 1.0, 0.2), (0, -0.5, 1.2)]),
+    "dryden": ({"model": "dryden", "mean": [6.0, 8.0, 0.0], "altitude": 5.0, "intensity": "moderate"},
+               0.05, 200, 8_000, [(0, 0.4, 3.2), (1, 0.4, 4.0), (2, 0.5, 1.0), (1, 0.3, 1.5)]),
+    "gust": ({"model": "gust", "amplitude": [4.0, -2.0, 1.0], "length": 5.0, "speed": 5.0,
+              "start": 0.1, "period": 3.0, "hold": 0.4, "stagger": 0.2, "mean": [0.5, 0.0, 0.0]},
+             0.002, 3, 300_000, [(0, 0.4, 0.8), (0, 0.4, 1.5), (1, 0.4, 0.3), (2, 1.0, 0.1)]),
+}
+SHARE_CASES["one-gust"] = ({"model": "gust", "amplitude": [3.0, 0.0, -2.0], "length": 10.0, "speed": 5.0,
+                            "start": 1.0, "stagger": 0.5, "mean": [0.5, 0.0, 0.0]}, 0.01, 4, 20_000,
+                           [(0, 0.4, 1.3), (0, 0.4, 1.5), (2, 0.5, 0.9), (1, 0.4, 0.0)])
+_SHARE_SAMPLES: dict = {}
+
+
+def test_every_model_states_its_share_beyond_dmax():
+    assert set(WIND_MODELS) <= set(SHARE_CASES)
+
+
+def simulated_share(name):
+    """The model of ``SHARE_CASES[name]``, its sample (steps, drones, 3) and the tolerance on a share
+    ``p`` measured from it: 0 for the constant models; a few standard errors for the random
+    ones (independent draws per hold interval, or per two correlation times L_u/V for
+    Dryden); for the gusts the error of a finite, sampled run (partial periods, the time
+    before each drone's first gust, one step per crossing of dmax)."""
+    if name in _SHARE_SAMPLES:
+        return _SHARE_SAMPLES[name]
+    table, dt, drones, steps, _ = SHARE_CASES[name]
+    model = build(table, drones=drones, dt=dt, seed=21)
+    sample = model.sample_block(0.0, steps)
+    config = model.config
+    if config.name in ("none", "constant"):
+        tol = lambda p: 0.0  # noqa: E731
+    elif config.name == "uniform":
+        n = drones * steps * dt / config.hold
+        tol = lambda p: 5 * math.sqrt(p * (1 - p) / n) + 1e-12  # noqa: E731
+    elif config.name == "dryden":
+        n = drones * steps * dt / (2 * model.length_scale.max() / model.V)
+        tol = lambda p: 4 * math.sqrt(p * (1 - p) / n) + 1e-12  # noqa: E731
+    else:
+        T = steps * dt
+        edge = (config.start + config.stagger * (drones - 1) + (config.period or config.rise_time)) / T
+        crossings = 4 * dt / config.period if config.period else 0.0
+        tol = lambda p: edge + crossings  # noqa: E731
+    _SHARE_SAMPLES[name] = model, sample, tol
+    return model, sample, tol
+
+
+@pytest.mark.parametrize("name", list(SHARE_CASES))
+def test_share_beyond_dmax_matches_a_long_sample(name):
+    """Each config's stated share of time with |drag * w| > dmax equals the frequency in a
+    long simulated sample of its model, within the sample's error."""
+    model, sample, tol = simulated_share(name)
+    for component, gain, dmax in SHARE_CASES[name][4]:
+        p = model.config.share_beyond(component, gain, dmax)
+        freq = float(np.mean(np.abs(gain * sample[:, :, component]) > dmax))
+        print(f"{model.config.name}: component {component}, gain {gain}, dmax {dmax}: stated {p:.5f}, "
+              f"simulated {freq:.5f} (tolerance {tol(p):.5f})")
+        assert 0.0 <= p <= 1.0
+        assert abs(freq - p) <= tol(p), (component, gain, dmax, p, freq)
+        if model.config.name in ("uniform", "dryden") or getattr(model.config, "period", None):
+            assert 0.02 < p < 0.98  # a real test of the distribution, not of 0 or 1
+
+
+@pytest.mark.parametrize("name", list(SHARE_CASES))
+@pytest.mark.parametrize("level", [0.9, 0.995])
+def test_covering_dmax_is_the_quantile_of_d(name, level):
+    """covering_dmax is the smallest dmax whose share beyond is at most 1 - level; for the
+    random models the sample's |d| exceeds it about 1 - level of the time."""
+    model, sample, tol = simulated_share(name)
+    config = model.config
+    for component, gain, _ in SHARE_CASES[name][4]:
+        cover = covering_dmax(config, component, gain, level)
+        assert config.share_beyond(component, gain, cover) <= 1 - level
+        if cover > 0:
+            assert config.share_beyond(component, gain, cover * (1 - 1e-9)) > 1 - level
+        if config.name in ("uniform", "dryden"):
+            freq = float(np.mean(np.abs(gain * sample[:, :, component]) > cover))
+            assert abs(freq - (1 - level)) <= tol(1 - level), (component, gain, cover, freq)
+        else:  # deterministic: the largest |d| of a long sample is within reach of it
+            assert np.abs(gain * sample[:, :, component]).max() >= cover - 1e-9
+    with pytest.raises(ValueError, match="level"):
+        covering_dmax(config, 0, 0.4, 1.0)
+
+
+def test_dryden_share_uses_the_ned_sigma_and_mean():
+    """The NED component of Dryden wind is N(mean, s^2), s from the sigmas through the wind
+    axes: the stated share is the Gaussian tail P(|N(drag m, (drag s)^2)| > dmax)."""
+    from scipy.stats import norm
+
+    config = build({"model": "dryden", "mean": [3.0, -4.0, 0.5], "w20": 9.0, "altitude": 30.0}).config
+    sigma, _ = dryden_reference(30.0, 9.0)
+    c, s = 3.0 / 5.0, -4.0 / 5.0  # u along the horizontal mean, v across it
+    ned_sigma = [math.hypot(c * sigma[0], s * sigma[1]), math.hypot(s * sigma[0], c * sigma[1]), sigma[2]]
+    for component, mean in enumerate([3.0, -4.0, 0.5]):
+        assert config.component_sigma(component) == pytest.approx(ned_sigma[component], rel=1e-12)
+        drag, dmax = 0.35, 1.1
+        m, sd = drag * mean, drag * ned_sigma[component]
+        expected = norm.sf(dmax, m, sd) + norm.cdf(-dmax, m, sd)
+        assert config.share_beyond(component, drag, dmax) == pytest.approx(expected, rel=1e-9)
+
+
+# --------------------------------------------------------------------------------------
 # Errors
 
 
@@ -532,6 +645,9 @@ GUST = {"model": "gust", "amplitude": [1.0, 0.0, 0.0]}
     ({"model": "worst-case"}, "wind.model", ["caller"]),
     ({"model": ["dryden"]}, "wind.model", ["dryden"]),
     ({"velocity": [0, 0, 0]}, "wind.model", ["missing", "constant"]),
+    ({"model": "none", "beyond_dmax": "apply"}, "wind.beyond_dmax", ["no effect", "'none'"]),
+    ({"model": "dryden", "beyond_dmax": "cut"}, "wind.beyond_dmax", ["apply", "clip", "'cut'"]),
+    ({"model": "gust", "amplitude": [1.0, 0.0, 0.0], "beyond_dmax": True}, "wind.beyond_dmax", ["apply"]),
 ])
 def test_bad_tables_raise_input_error(table, key, words):
     with pytest.raises(InputError) as info:
