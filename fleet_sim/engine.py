@@ -25,11 +25,13 @@ grid), and each tick runs the named phases of :mod:`fleet_sim.phases` over the o
    tick at which one keeps the design's guarantee (its last good sample, or the
    moment its link switched on, plus ``1 + lost_frames`` sample periods); each such
    episode is one deadline miss, with its delay until the next good sample;
-6. the wind gives the disturbance ``d`` of each axis, and the dynamics advance
-   exactly, splitting a step where the plan switches the control or where the
-   worst-case adversary switches. An on-phase whose plan arrives at the origin
-   before the next sample ends at the planned arrival instant, and the policy's
-   off-time starts there.
+6. the wind gives the disturbance ``d = drag * wind`` of each axis (in full where
+   ``|d| > dmax`` with ``[wind] beyond_dmax = "apply"``, the default, or clipped to
+   ``±dmax`` with ``"clip"``; the steps beyond ``dmax`` are counted either way), and
+   the dynamics advance exactly, splitting a step where the plan switches the
+   control or where the worst-case adversary switches. An on-phase whose plan
+   arrives at the origin before the next sample ends at the planned arrival
+   instant, and the policy's off-time starts there.
 
 Then every observer sees the tick (:class:`TickView`). Every frame passes through
 the :class:`~fleet_sim.ledger.Ledger` once. On an unconstrained channel without
@@ -204,7 +206,9 @@ class Engine:
         self.observers = list(observers)
         self.threads = threads
         self.worst = scenario.wind.get("model") == "worst-case"
-        self.clip = True  # wind beyond dmax is clipped to it (the theory's assumption)
+        from .wind import beyond_dmax
+
+        self.clip = beyond_dmax(scenario.wind) == "clip"  # else the wind's d acts in full beyond dmax
         self.together = scenario.policy.wake_together
         self.loss = scenario.channel.loss
         self.slack = (1 + scenario.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
@@ -392,7 +396,7 @@ class Engine:
         per_axis = {
             "excursions": st.excursions, "time_outside": st.time_outside,
             "worst_excess": st.worst_excess, "max_gauge": st.max_gauge,
-            "control_effort": st.effort, "clipped_steps": st.beyond,
+            "control_effort": st.effort, "beyond_dmax_steps": st.beyond,
             "entered_S_star": st.entered.copy(),
         }
         rec = self.recorder

@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .wind import beyond_dmax
+
 __all__ = ["intervals_frame", "axes_frame", "drones_frame", "summary"]
 
 
@@ -41,7 +43,7 @@ def axes_frame(result) -> pd.DataFrame:
         "worst_excess": pa["worst_excess"],
         "max_gauge": pa["max_gauge"],
         "control_effort": pa["control_effort"],
-        "wind_clipped_fraction": pa["clipped_steps"] / max(result.scenario.steps, 1),
+        "beyond_dmax_share": pa["beyond_dmax_steps"] / max(result.scenario.steps, 1),
     })
     iv = intervals_frame(result)
     on_time = iv[iv.phase == "on"].assign(L=lambda d: d.end - d.start).groupby(["drone", "axis"])["L"].sum()
@@ -102,7 +104,8 @@ def summary(result) -> dict:
             "min_off_time_s": _min(sl[sel.phase == "off"]),
             "violations": int(pa["excursions"][rows].sum()),
             "max_gauge": float(pa["max_gauge"][rows].max()),
-            "wind_clipped_fraction": float(pa["clipped_steps"][rows].sum() / (steps * rows.sum())),
+            "beyond_dmax_steps": int(pa["beyond_dmax_steps"][rows].sum()),
+            "beyond_dmax_share": float(pa["beyond_dmax_steps"][rows].sum() / (steps * rows.sum())),
         }
     comm = float(result.per_drone["comm_time"].sum())
     bitrate = sc.channel.bitrate
@@ -125,6 +128,7 @@ def summary(result) -> dict:
         "duration_s": dur,
         "policy": sc.policy.kind,
         "wind": sc.wind.get("model", "none"),
+        "beyond_dmax": beyond_dmax(sc.wind),
         "channel": "unconstrained" if bitrate is None else f"{bitrate:g} bit/s",
         "scheduler": sc.scheduler.kind if constrained else None,
         "bitrate_bps": bitrate,
@@ -165,7 +169,8 @@ def summary(result) -> dict:
         "control_effort": float(pa["control_effort"].sum()),
         "mean_on_time_s": _mean(on_l),
         "mean_off_time_s": _mean(off_l),
-        "wind_clipped_fraction": float(pa["clipped_steps"].sum() / (steps * pa["clipped_steps"].size)),
+        "beyond_dmax_steps": int(pa["beyond_dmax_steps"].sum()),
+        "beyond_dmax_share": float(pa["beyond_dmax_steps"].sum() / (steps * pa["beyond_dmax_steps"].size)),
         "axes": axis_entries,
     }
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["run_report", "markdown_table"]
+__all__ = ["run_report", "markdown_table", "beyond_dmax_notes", "percent"]
 
 
 def markdown_table(header: list[str], rows: list[list]) -> str:
@@ -34,6 +34,7 @@ def run_report(result, s: dict) -> str:
         "",
         verdict,
         "",
+        *_beyond_dmax_paragraph(s),
         "## Summary",
         "",
         markdown_table(["quantity", "value"], [
@@ -49,17 +50,18 @@ def run_report(result, s: dict) -> str:
             ["control effort, integral of |u| dt", s["control_effort"]],
             ["deadline misses", s["deadline_misses"]],
             ["max ||x||/alpha after entering S*", s["max_gauge"]],
-            ["share of steps where wind exceeded dmax (clipped)", s["wind_clipped_fraction"]],
+            [f"share of axis-steps where the wind's |d| exceeded dmax (beyond_dmax = {s['beyond_dmax'] or '-'})",
+             s["beyond_dmax_share"]],
         ]),
         "",
         "## Axis designs and measured phases",
         "",
         markdown_table(
             ["axis", "t_max (s)", "t_off* (s)", "t_max used", "t_off used", "mean on (s)", "mean off (s)",
-             "min off (s)", "violations", "max gauge", "wind clipped"],
+             "min off (s)", "violations", "max gauge", "beyond dmax"],
             [[n, a["t_max"], a["t_off_ideal"], a["t_max_used"], a["t_off_used"], a["mean_on_time_s"],
               a["mean_off_time_s"], a["min_off_time_s"], a["violations"], a["max_gauge"],
-              a["wind_clipped_fraction"]] for n, a in s["axes"].items()]),
+              percent(a["beyond_dmax_share"])] for n, a in s["axes"].items()]),
         "",
         "`t_max`, `t_off*` are the paper's ideal values (eqs. 12, 14); the used values carry the margins "
         "for sampled feedback (sample period, latency, arrival tolerance).",
@@ -94,6 +96,55 @@ def _tables_note(result, s: dict) -> str:
     how = (" (Parquet: a large run; read it with `pandas.read_parquet`)" if name.endswith(".parquet") else "")
     return (f"Tables: `{name}` holds every on/off phase ({len(result.intervals)} in all){how}; `axes.csv` and "
             "`drones.csv` the per-axis and per-drone figures; `summary.json` the summary.")
+
+
+def percent(share: float) -> str:
+    """A share (0..1) as a percentage for people: "23.6 %", "0.21 %", "0 %"."""
+    value = 100.0 * share
+    return f"{value:.1f} %" if value >= 10 or value == 0 else f"{value:.2g} %"
+
+
+def beyond_dmax_notes(s: dict) -> list[str]:
+    """Plain sentences on the theory's assumption ``|d| <= dmax`` in the run summarised by
+    ``s`` (the ``summary.json`` dict): per axis whose wind exceeded ``dmax``, how often and
+    what it means (applied: the guarantee does not cover those steps; clipped: the run
+    checks the theory, not this wind). Empty when the wind cannot exceed ``dmax``
+    (none, worst-case)."""
+    mode = s["beyond_dmax"]
+    if mode is None:
+        return []
+    notes = []
+    for name, a in s["axes"].items():
+        share = a["beyond_dmax_share"]
+        if a["beyond_dmax_steps"] == 0:
+            continue
+        head = f"wind exceeded dmax on {percent(share)} of the steps of axis {name}"
+        if mode == "clip":
+            notes.append(f"{head} and was clipped to dmax there (beyond_dmax = clip): the run checks "
+                         "the theory, not this wind")
+        else:
+            v = a["violations"]
+            after = (f"{v} safety violation{'s' if v != 1 else ''} followed" if v
+                     else "no safety violation followed in this run")
+            notes.append(f"{head}: the guarantee does not cover those steps; {after}")
+    if not notes:
+        notes.append("the wind's |d| stayed within dmax on every step of every axis: the theory's "
+                     "assumption held")
+    return notes
+
+
+def _beyond_dmax_paragraph(s: dict) -> list[str]:
+    """The notes of :func:`beyond_dmax_notes` as a paragraph, led by a plain verdict."""
+    notes = beyond_dmax_notes(s)
+    if not notes:
+        return []
+    if s["beyond_dmax_steps"] == 0:
+        lead = "**Wind within dmax**:"
+    elif s["beyond_dmax"] == "clip":
+        lead = "**Wind clipped to dmax**:"
+    else:
+        lead = "**The theory's assumption |d| <= dmax failed**:"
+    return [f"{lead} " + "; ".join(notes) + ".", ""]
 
 
 def _energy_note(sc, s: dict) -> str:

@@ -123,6 +123,12 @@ def terminal_summary(s: dict, out: Path) -> str:
                                           f", peak {f(100 * s['utilisation_peak'], ' %', '{:.1f}')}; "
                                           f"{s['deadline_misses']} deadline misses ({s['drones_with_misses']} drones,"
                                           f" longest {f(s['max_miss_delay_s'], ' s')}), {s['lost_frames']} lost frames"))
+    if s["beyond_dmax"] is not None:
+        from .report import beyond_dmax_notes, percent
+
+        shares = ", ".join(f"{n} {percent(a['beyond_dmax_share'])}" for n, a in s["axes"].items())
+        rows.insert(3, ("wind beyond dmax", f"{shares} of the steps (beyond_dmax = {s['beyond_dmax']})"))
+        rows[4:4] = [("", note) for note in beyond_dmax_notes(s)]
     if "axis_steps_per_s" in s:
         rows.append(("speed", f"{s['wall_time_s']:.2f} s wall, {s['axis_steps_per_s']:.3g} axis-steps/s"))
     width = max(len(r[0]) for r in rows)

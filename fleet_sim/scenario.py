@@ -461,6 +461,9 @@ def _wind(t: Table, dt: float, file: str | None) -> dict:
     model = table.get("model", "none")
     t.raw("model", "none")
     if model == "worst-case":
+        if "beyond_dmax" in t:  # it would have no effect: refuse, never ignore
+            raise t.error("beyond_dmax", "has no effect with wind model 'worst-case' (the adversary's "
+                                         "|d| is dmax, never beyond): remove it")
         t.finish("for wind model 'worst-case' (it takes no parameters)")
         return {"model": "worst-case"}
     try:

@@ -145,13 +145,13 @@ def test_wake_together_shares_on_phases():
     assert together["comm_time_s"] < apart["comm_time_s"]
 
 
-def test_wind_is_clipped_and_reported():
-    """Wind beyond dmax is clipped, and the report says how often."""
+def test_wind_beyond_dmax_is_counted_and_reported():
+    """The steps where the wind's |d| exceeds dmax are counted per axis, and the summary says how often."""
     sc = fleet(drones=3, duration=1.0, dt=2e-3, rate=100.0,
                wind={"model": "constant", "velocity": [10.0, 0.0, 0.0]}, policy={"kind": "intermittent"})
     s = summary(Engine(sc).run())
-    assert s["axes"]["north"]["wind_clipped_fraction"] == pytest.approx(1.0)
-    assert s["axes"]["east"]["wind_clipped_fraction"] == 0.0
+    assert s["axes"]["north"]["beyond_dmax_share"] == pytest.approx(1.0)
+    assert s["axes"]["east"]["beyond_dmax_share"] == 0.0
 
 
 def test_frame_counts_add_up():
