@@ -17,14 +17,20 @@ __all__ = ["main"]
 
 def _design(args) -> int:
     from .scenario import load_scenario
+    from .wind import COVER_LEVEL, beyond_dmax
 
     scenario = load_scenario(args.scenario)
+    wind = _wind_statistics(scenario)
     result = {"scenario": scenario.name,
-              "axes": {name: spec.design.summary() for name, spec in scenario.axes.items()}}
+              "wind": {"model": scenario.wind.get("model", "none"), "beyond_dmax": beyond_dmax(scenario.wind),
+                       "covering_level": COVER_LEVEL},
+              "axes": {name: {**spec.design.summary(), "p_beyond_dmax": wind[name][0],
+                              "dmax_covering_wind": wind[name][1]}
+                       for name, spec in scenario.axes.items()}}
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(_design_table(scenario))
+        print(_design_table(scenario, wind))
     if args.plot:
         from .plots import plot_design, save_figure
 
@@ -36,15 +42,34 @@ def _design(args) -> int:
     return 0
 
 
-def _design_table(scenario) -> str:
-    rows = [("axis", "n", "v_max", "t_max s", "t_off* s", "t_max used", "t_off used", "duty", "feedback")]
+def _wind_statistics(scenario) -> dict[str, tuple[float | None, float | None]]:
+    """Per axis model: the share of time the scenario's wind puts ``|d|`` beyond its
+    ``dmax``, and the ``dmax`` (m/s^2) covering ``|d|`` to ``wind.COVER_LEVEL``; None
+    for the worst-case adversary (its ``|d|`` is ``dmax``)."""
+    from .wind import axis_disturbance, wind_config
+
+    if scenario.wind.get("model") == "worst-case":
+        return {name: (None, None) for name in scenario.axes}
+    config = wind_config(scenario.wind, dt=scenario.dt)
+    return {name: axis_disturbance(config, spec.component, spec.drag, spec.model.dmax)
+            for name, spec in scenario.axes.items()}
+
+
+def _design_table(scenario, wind) -> str:
+    from .wind import COVER_LEVEL, beyond_dmax, wind_config
+
+    cover = f"dmax {100 * COVER_LEVEL:g}%"
+    rows = [("axis", "n", "v_max", "t_max s", "t_off* s", "t_max used", "t_off used", "duty", "feedback",
+             "dmax", "P(|d|>dmax)", cover)]
     for name, spec in scenario.axes.items():
         s = spec.design.summary()
         m = s["margins"]
         fmt = lambda v: "-" if v is None else f"{v:.4f}"  # noqa: E731
+        share, covering = wind[name]
         rows.append((name, str(s["n"]), f"{s['v_max']:.4g}", fmt(s["t_max"]), fmt(s["t_off"]),
                      fmt(m["t_max_used"]), fmt(m["t_off_used"]), f"{s['duty']:.3f}",
-                     "needed" if s["feedback_needed"] else "never again"))
+                     "needed" if s["feedback_needed"] else "never again", f"{spec.model.dmax:.4g}",
+                     "-" if share is None else f"{share:.3g}", "-" if covering is None else f"{covering:.4g}"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
              for r in rows]
@@ -56,6 +81,19 @@ def _design_table(scenario) -> str:
                  f"{scenario.policy.lost_frames} lost frame(s), arrival tolerance "
                  f"{scenario.policy.arrival_tolerance:g}")
     lines.append("duty = t_max used / (t_max used + t_off used): worst-case fraction of time the link is on")
+    model = scenario.wind.get("model", "none")
+    if model == "worst-case":
+        lines.append("wind worst-case: the adversary's |d| is dmax, never beyond")
+    else:
+        mode = beyond_dmax(scenario.wind)
+        how = wind_config(scenario.wind, dt=scenario.dt).share_basis
+        lines.append(f"P(|d|>dmax): share of time the wind puts d = drag x wind beyond dmax ({model}: {how})")
+        lines.append(f"{cover}: the dmax that |d| stays within {100 * COVER_LEVEL:g} % of the time")
+        if mode == "apply":
+            lines.append("beyond_dmax = apply: where |d| > dmax the wind acts in full and the guarantee "
+                         "does not cover that time")
+        elif mode == "clip":
+            lines.append("beyond_dmax = clip: runs bound d to dmax (a check of the theory, not of this wind)")
     return "\n".join(lines)
 
 

@@ -1,4 +1,5 @@
-"""Wind beyond dmax: applied in full or clipped, counted per axis, reported plainly."""
+"""Wind beyond dmax: applied in full or clipped, counted per axis, reported plainly, and
+stated ahead of a run by ``fleet-sim design``."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from fleet_sim.metrics import axes_frame, summary
 from fleet_sim.report import run_report
 from fleet_sim.runner import terminal_summary
 from fleet_sim.scenario import parse_scenario
+from fleet_sim.wind import axis_disturbance, wind_config
 
 AXES = {
     "north": {"A": [[0.0, 1.0], [0.0, -0.4]], "B": [0.0, 1.0], "umax": 4.0, "dmax": 1.0,
@@ -121,6 +123,20 @@ def test_share_beyond_dmax_equals_a_direct_count_of_the_wind(mode, monkeypatch):
     assert s["beyond_dmax_share"] == pytest.approx(total / (sc.steps * len(result.drone_of)), rel=1e-12)
 
 
+def test_design_states_the_share_that_a_run_measures():
+    """The design's probability for a fast-changing bounded random wind matches the share a run measures."""
+    wind = {"model": "uniform", "bound": [2.0, 2.5, 1.5], "mean": [1.0, 0.0, 0.0], "hold": 0.01}
+    sc = scenario(wind, drones=20, duration=4.0)
+    config = wind_config(sc.wind, dt=sc.dt)
+    s = summary(Engine(sc).run())
+    n = sc.fleet.drones * sc.duration / wind["hold"]  # independent draws per axis
+    for name, spec in sc.axes.items():
+        p, cover = axis_disturbance(config, spec.component, spec.drag, spec.model.dmax)
+        assert 0.05 < p < 0.95
+        assert abs(s["axes"][name]["beyond_dmax_share"] - p) <= 4 * np.sqrt(p * (1 - p) / n)
+        assert cover > spec.model.dmax
+
+
 def write(tmp_path, wind: dict, name="scenario.toml") -> Path:
     lines = ['duration = 0.2', 'dt = 0.002', 'seed = 1', '[axes.north]', 'A = [[0.0, 1.0], [0.0, -0.4]]',
              'B = [0.0, 1.0]', 'umax = 4.0', 'dmax = 1.0', 'scales = [1.0, 1.5]', 'component = "north"',
@@ -132,13 +148,41 @@ def write(tmp_path, wind: dict, name="scenario.toml") -> Path:
     return path
 
 
+def test_design_reports_the_probability_and_the_covering_dmax(tmp_path, capsys):
+    """`fleet-sim design` gives, per axis, the wind's probability beyond dmax and the dmax
+    that covers the wind, from the wind module's statistics (table and --json)."""
+    wind = {"model": "dryden", "mean": [1.0, 0.5, 0.0], "beyond_dmax": "clip"}
+    path = write(tmp_path, wind)
+    assert main(["design", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    config = wind_config(wind, dt=0.002)
+    assert out["wind"] == {"model": "dryden", "beyond_dmax": "clip", "covering_level": wind_module.COVER_LEVEL}
+    north = out["axes"]["north"]
+    p = config.share_beyond(0, 0.4, 1.0)
+    assert 0 < p < 1 and north["p_beyond_dmax"] == pytest.approx(p, rel=1e-12)
+    assert north["dmax_covering_wind"] == pytest.approx(wind_module.covering_dmax(config, 0, 0.4), rel=1e-12)
+    assert out["axes"]["yaw"]["p_beyond_dmax"] == 0.0  # component none: no wind on it
+    assert main(["design", str(path)]) == 0
+    table = capsys.readouterr().out
+    header = table.splitlines()[0].split()
+    assert "P(|d|>dmax)" in header and "99.5%" in header
+    row = next(line.split() for line in table.splitlines() if line.startswith("north"))
+    assert header[-3:] == ["P(|d|>dmax)", "dmax", "99.5%"]  # the last two columns
+    assert float(row[-2]) == pytest.approx(p, rel=1e-2)
+    assert float(row[-1]) == pytest.approx(north["dmax_covering_wind"], rel=1e-3)
+    assert "beyond_dmax = clip" in table
+    worst = write(tmp_path, {"model": "worst-case"}, "worst.toml")
+    assert main(["design", str(worst), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["axes"]["north"]["p_beyond_dmax"] is None
+
+
 @pytest.mark.parametrize("wind, words", [
     ({"model": "none", "beyond_dmax": "clip"}, ["no effect", "'none'"]),
     ({"model": "worst-case", "beyond_dmax": "apply"}, ["no effect", "'worst-case'"]),
     ({"model": "dryden", "beyond_dmax": "saturate"}, ["apply", "clip"]),
     ({"model": "constant", "beyond_dmax": 1}, ["apply", "clip"]),
 ])
-@pytest.mark.parametrize("command", ["run"])
+@pytest.mark.parametrize("command", ["design", "run"])
 def test_bad_beyond_dmax_exits_2_naming_file_and_key(wind, words, command, tmp_path, capsys):
     path = write(tmp_path, wind)
     args = [command, str(path)] + (["--out", str(tmp_path / "out"), "--quiet"] if command == "run" else [])
