@@ -50,8 +50,8 @@ def run_report(result, s: dict) -> str:
             ["control effort, integral of |u| dt", s["control_effort"]],
             ["deadline misses", s["deadline_misses"]],
             ["max ||x||/alpha after entering S*", s["max_gauge"]],
-            [f"share of axis-steps where the wind's |d| exceeded dmax (beyond_dmax = {s['beyond_dmax'] or '-'})",
-             s["beyond_dmax_share"]],
+            [f"axis-steps where the wind's |d| exceeded dmax (beyond_dmax = {s['beyond_dmax'] or '-'})",
+             percent(s["beyond_dmax_share"])],
         ]),
         "",
         "## Axis designs and measured phases",
@@ -101,7 +101,9 @@ def _tables_note(result, s: dict) -> str:
 def percent(share: float) -> str:
     """A share (0..1) as a percentage for people: "23.6 %", "0.21 %", "0 %"."""
     value = 100.0 * share
-    return f"{value:.1f} %" if value >= 10 or value == 0 else f"{value:.2g} %"
+    if value == 0:
+        return "0 %"
+    return f"{value:.1f} %" if value >= 10 else f"{value:.2g} %"
 
 
 def beyond_dmax_notes(s: dict) -> list[str]:
