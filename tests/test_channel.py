@@ -124,7 +124,7 @@ def test_tdma_serves_each_drone_only_in_its_slot():
     (Frames that answer no sample, such as the plan commands of the drones waiting for
     their slot, go first and can crowd a slot out.)"""
     grants = []
-    sc = shared(channel__bitrate=360_000.0, scheduler__kind="tdma", duration=1.0, policy__kind="continuous")
+    sc = shared(channel__bitrate=360_000.0, scheduler__kind="tdma", duration=2.0, policy__kind="continuous")
     eng = Engine(sc, observers=[lambda v: grants.append((v.clock.tick, v.grants.granted.copy()))])
     s = summary(eng.run())
     tdma = eng.scheduler
@@ -155,7 +155,31 @@ def test_lost_frames_in_tlog_and_summary(tmp_path):
         proc = subprocess.run([sys.executable, tool, str(tlog)], capture_output=True, text=True,
                               env={"MAVLINK20": "1", "PATH": ""})
         assert proc.returncode == 0, proc.stderr
-        assert f" {s['lost_frames']} lost " in proc.stdout, proc.stdout
+        unseen = _losses_after_last_frame(records, r)  # mavloss sees a loss only by a later frame
+        assert 0 <= unseen < s["lost_frames"]
+        assert f" {s['lost_frames'] - unseen} lost " in proc.stdout, proc.stdout
+
+
+def _losses_after_last_frame(records, result) -> int:
+    """Lost frames that no later frame of their system follows in the tlog (a drone loses
+    only telemetry, the ground station only commands): sent frames minus the sequence
+    count up to each system's last logged frame."""
+    from fleet_sim.mavlink import GCS_SYSTEM_ID
+
+    frames: dict[int, list] = {}
+    for rec in records:
+        frames.setdefault(rec.src_system, []).append(rec)
+    unseen = 0
+    for system, recs in frames.items():
+        wraps = sum(b.seq < a.seq for a, b in zip(recs, recs[1:]))
+        counted = 256 * wraps + recs[-1].seq + 1  # frames sent up to the last logged one
+        if system == GCS_SYSTEM_ID:
+            lost = result.lost["SET_POSITION_TARGET_LOCAL_NED"]
+        else:
+            telemetry = sum(rec.msg_type == "LOCAL_POSITION_NED" for rec in recs)
+            lost = int(result.per_drone["samples"][system - 1]) - telemetry
+        unseen += len(recs) + lost - counted
+    return unseen
 
 
 def test_radio_energy_follows_airtime():
