@@ -106,8 +106,9 @@ class RunResult:
     """Everything a run produced, as plain arrays and tables (no plotting here).
 
     Times in s; ``gauge`` values are ``W``-gauges (``||x||/alpha`` for a ball).
-    ``trajectories`` maps an axis row to its recorded states (rows, 2) at
-    ``trajectory_time``; ``inputs`` holds the recorded control, disturbance and
+    ``trajectories`` maps an axis row to its recorded states (rows, M) at
+    ``trajectory_time`` (``M`` the largest axis order of the fleet; ``nan`` beyond the
+    axis's own order); ``inputs`` holds the recorded control, disturbance and
     phase of the same rows (see :class:`fleet_sim.records.Recorder`).
     """
 
@@ -167,6 +168,7 @@ class Engine:
                     f"{spec.model.n}", file=scenario.file, key=f"axes.{spec.name}.A")
         D, S = fleet.drones, len(specs)
         self.D, self.S, self.N = D, S, D * S
+        self.M = max(spec.model.n for spec in specs)  # states per axis row (the largest order)
         self.dt = scenario.dt
         seeds = np.random.SeedSequence(self.seed).spawn(3)
         self.rng_wind, self.rng_init, self.rng_channel = (np.random.default_rng(s) for s in seeds)
@@ -216,33 +218,38 @@ class Engine:
 
     # ------------------------------------------------------------------ setup
     def _initial_states(self) -> np.ndarray:
-        x = np.zeros((self.N, 2))
+        """Every axis's initial state (N, M), zero beyond its order."""
+        x = np.zeros((self.N, self.M))
         for slot, name in enumerate(self.names):
             rows = np.flatnonzero(self.slot_of == slot)
+            n = self.sc.axes[name].model.n
             value = self.sc.fleet.initial_state.get(name, "origin")
             if isinstance(value, str) and value == "random":
-                x[rows] = self._random_in_S_star(slot, rows.size)
+                x[rows, :n] = self._random_in_S_star(slot, rows.size)
             elif not isinstance(value, str):
-                x[rows] = value
+                x[rows, :n] = value
         return x
 
     def _random_in_S_star(self, slot: int, count: int) -> np.ndarray:
+        """``count`` states (count, n) drawn uniformly from ``S*_used`` of axis model ``slot``."""
         spec = self.sc.axes[self.names[slot]]
         fb = self.feedback[slot]
-        half = spec.design.support_S_star(np.eye(2))  # bounding box of S*
-        out = np.empty((0, 2))
+        n = spec.model.n
+        half = spec.design.support_S_star(np.eye(n))  # bounding box of S*
+        out = np.empty((0, n))
         while out.shape[0] < count:
-            cand = self.rng_init.uniform(-half, half, size=(max(64, 4 * count), 2))
+            cand = self.rng_init.uniform(-half, half, size=(max(64, 4 * count), n))
             keep = fb.min_time(cand) <= spec.design.t_max_used
             out = np.concatenate([out, cand[keep]])
         return out[:count]
 
     def _gauge(self, x: np.ndarray) -> np.ndarray:
-        """W-gauge of states ``x`` (N, 2) through each axis model's region."""
+        """W-gauge of states ``x`` (N, M) through each axis model's region."""
         g = np.empty(self.N)
         for slot, name in enumerate(self.names):
             rows = self.slot_of == slot
-            g[rows] = self.sc.axes[name].model.region.gauge(x[rows])
+            model = self.sc.axes[name].model
+            g[rows] = model.region.gauge(x[rows, :model.n])
         return g
 
     # --------------------------------------------------------------- helpers
@@ -252,15 +259,16 @@ class Engine:
 
     def plan_axes(self, rows: np.ndarray, x: np.ndarray):
         """Min-max plans (a :class:`policies.time_optimal.Plan` of (k,) arrays, relative s)
-        of the axes ``rows`` from their states ``x`` (k, 2)."""
+        of the axes ``rows`` from their states ``x`` (k, M)."""
         return self.planner.plan(self.tab.model_of[rows], x)
 
     def frame_fields(self, x_rows: np.ndarray, drones: int):
         """LOCAL_POSITION_NED position/velocity (k, 3) of ``drones`` drones from their axes'
-        states (k S, 2), as the frame carries them (float32)."""
+        states (k S, M), as the frame carries them (float32): an axis's first two state
+        components (its position and velocity; an actuator state stays onboard)."""
         pos = np.zeros((drones, 3))
         vel = np.zeros((drones, 3))
-        xs = x_rows.reshape(drones, self.S, 2)
+        xs = x_rows.reshape(drones, self.S, self.M)
         for slot, f in enumerate(self.ned_slots):
             if f >= 0:
                 pos[:, f] = xs[:, slot, 0]
@@ -296,7 +304,7 @@ class Engine:
         self.intervals, self.links, self.misses = IntervalLog(), LinkLog(), MissLog(D)
         self.gauges = GaugeHistogram()
         self.early_wakes = np.zeros(D, dtype=np.int64)
-        self.recorder = Recorder(self.record, self.drone_of, steps, self.dt)
+        self.recorder = Recorder(self.record, self.drone_of, steps, self.dt, self.tab.order)
         self.recorder.start(x0, st.on)
         ticks = -(-steps // m)
         L = self.frame_len
@@ -413,18 +421,19 @@ class Engine:
         )
 
 
-def _worst_case(spec) -> tuple[float, float]:
+def _worst_case(spec) -> tuple[float, tuple[float, ...]]:
     """Off-phase adversary ``d(s) = dmax sign(eta' e^{A (t_c - s)} B)`` of an axis model:
-    its sign at ``s = 0`` and the instant it flips (at most once for n = 2; ``inf``: never)."""
+    its sign at ``s = 0`` and the instants (s) where it flips (at most once for n = 2;
+    ``inf``: never)."""
     d = spec.design
     if d.t_contact is None:
-        return 0.0, np.inf
+        return 0.0, (np.inf,)
     c = d.eta_contact @ spec.model.P
     lam = spec.model.lam
     sign0 = 1.0 if float(np.exp(lam * d.t_contact) @ c) >= 0 else -1.0  # g(t_c) at s = 0
     with np.errstate(divide="ignore", invalid="ignore"):
         tau0 = math.log(-c[1] / c[0]) / (lam[0] - lam[1]) if c[0] * c[1] < 0 else -1.0
-    return sign0, (d.t_contact - tau0 if 0 < tau0 < d.t_contact else np.inf)
+    return sign0, (d.t_contact - tau0 if 0 < tau0 < d.t_contact else np.inf,)
 
 
 def _frame_slots(component) -> list[int]:

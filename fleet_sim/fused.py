@@ -23,8 +23,8 @@ from policies._kernels import serial_and_parallel
 from policies.link import wants_off
 
 from . import mavlink
-from .kernels import (advance_axis, count_gauges, estimate_d_one, install_one, link_change, plan_one,
-                      predict_one, settle_one, state_of, wake_drone, wake_one)
+from .kernels import (advance_2, advance_3, advance_4, count_gauges, estimate_d_one, install_one, link_change,
+                      plan_one, predict_one, segments, settle_one, state_of, wake_drone, wake_one, write_plan)
 from .ledger import heartbeats_in
 from .phases import Clock
 
@@ -50,11 +50,14 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, w
     is step ``k_base``. ``plans``: the planner's tables; ``out``: the chunk's records
     and counters (see :func:`run_fused`). Returns False if a telemetry value overflowed."""
     Z, la, lb, orient, span = plans
-    (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev, rows, at) = out
+    (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev_u, prev_t, rows,
+     at) = out
     # counts columns: samples, telemetry bytes, plan commands, link switches
     words = np.zeros(7, dtype=np.float32)
     pos = np.zeros(3)
     vel = np.zeros(3)
+    M, K = st.xi.shape[1], st.plan_t.shape[1]
+    ahead = np.zeros((1, M))  # the ground station's prediction (eigen-coordinates)
     first = d * S
     for tk in range(n_ticks):
         tick = c0 + tk
@@ -75,12 +78,13 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, w
                     st.on[i] = False
                     st.phase_start[i] = t0
                     st.off_until[i] = math.inf
-                    st.plan_te[i] = min(st.plan_te[i], t0)
+                    st.plan_t[i, K - 1] = min(st.plan_t[i, K - 1], t0)
         _link(d, S, t0, tick * 3, st, ln_n, ln_key, ln_start, ln_end, counts)
         # -- 2. plans computed one tick ago take effect
         if delay:
             for i in range(first, first + S):
-                prev[i, 0], prev[i, 1], prev[i, 2] = st.plan_sign[i], st.plan_ts[i], st.plan_te[i]
+                for k in range(K):
+                    prev_u[i, k], prev_t[i, k] = st.plan_u[i, k], st.plan_t[i, k]
             any_pend = False
             for i in range(first, first + S):
                 if st.pend[i]:
@@ -88,10 +92,11 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, w
                     st.pend[i] = False
                     if st.on[i]:
                         began = st.phase_start[i]
-                        if install_one(i, st.pend_sign[i], st.pend_ts[i], st.pend_te[i], st.pend_final[i],
-                                       tab.off_time, st.plan_sign, st.plan_ts, st.plan_te, st.entered, st.on,
-                                       st.phase_start, st.off_until):
-                            _interval(i, True, began, st.pend_te[i], iv_n, iv_on, iv_start, iv_end)
+                        u, c = segments(st.pend_u, st.pend_t, i)
+                        write_plan(st.plan_u, st.plan_t, i, u, c)
+                        if install_one(i, c[3], st.pend_final[i], tab.off_time, st.entered, st.on, st.phase_start,
+                                       st.off_until):
+                            _interval(i, True, began, c[3], iv_n, iv_on, iv_start, iv_end)
             if any_pend:
                 _link(d, S, t0, tick * 3 + 1, st, ln_n, ln_key, ln_start, ln_end, counts)
         # -- 3./4. every drone that asks gets a sample; the ground station plans its on-axes
@@ -101,7 +106,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, w
             for s in range(S):
                 f = ned_slots[s]
                 if f >= 0:
-                    x0, x1 = state_of(tab.P, first + s, st.xi[first + s, 0], st.xi[first + s, 1])
+                    x0, x1 = state_of(tab.P, first + s, st.xi, first + s, tab.order[first + s])
                     pos[f] = np.float32(x0)
                     vel[f] = np.float32(x1)
             length = mavlink.telemetry_length(words, pos, vel, overhead)
@@ -114,35 +119,46 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, w
                 if not st.on[i]:
                     continue
                 if delay:  # plan from the state predicted for when the command acts
-                    d_hat = estimate_d_one(i, st.xi, st.gs_xi, st.gs_t, tab.lam, tab.umax, tab.dmax, prev[:, 0],
-                                           prev[:, 1], prev[:, 2], tab.e_Ts, tab.psi_Ts, tab.psi_Ts_sq, t0, Ts)
-                    p0, p1 = predict_one(i, st.xi, tab.lam, tab.umax, st.plan_sign, st.plan_ts, st.plan_te, d_hat,
-                                         t0, t0 + Ts, tab.e_Ts, tab.psi_Ts)
-                    x0, x1 = state_of(tab.P, i, p0, p1)
-                    st.gs_xi[i, 0], st.gs_xi[i, 1] = st.xi[i, 0], st.xi[i, 1]
+                    u, c = segments(prev_u, prev_t, i)  # the plan over the last period
+                    d_hat = estimate_d_one(i, st.xi, st.gs_xi, st.gs_t, tab.order, tab.lam, tab.dmax, u, c, tab.e_Ts,
+                                           tab.psi_Ts, tab.psi_Ts_sq, t0, Ts)
+                    u, c = segments(st.plan_u, st.plan_t, i)  # the plan running now
+                    predict_one(i, st.xi, tab.order, tab.lam, u, c, d_hat, t0, t0 + Ts, tab.e_Ts, tab.psi_Ts, ahead[0])
+                    x0, x1 = state_of(tab.P, i, ahead, 0, tab.order[i])
+                    for q in range(M):
+                        st.gs_xi[i, q] = st.xi[i, q]
                     st.gs_t[i] = t0
                 else:
-                    x0, x1 = state_of(tab.P, i, st.xi[i, 0], st.xi[i, 1])
+                    x0, x1 = state_of(tab.P, i, st.xi, i, tab.order[i])
                 sg, tsw, tgo = plan_one(tab.model_of[i], x0, x1, Z, la, lb, orient, span)
-                sg, tsw, tgo, gone, final, switch, arrive = settle_one(i, sg, tsw, tgo, Ts, tab.t_max_used,
-                                                                       st.entered, t_apply)
+                u, c, gone, final, entered, switch, arrive = settle_one(
+                    sg, (tsw, math.inf, math.inf), tgo, tab.order[i], tab.umax[i], Ts, tab.t_max_used[i], t_apply)
+                if entered:
+                    st.entered[i] = True
                 if gone:
                     st.gone[i] = True
-                counts[d, 2] += switch + arrive
+                counts[d, 2] += switch[0] + switch[1] + switch[2] + arrive
                 if delay:
                     st.pend[i] = True
-                    st.pend_sign[i], st.pend_ts[i], st.pend_te[i], st.pend_final[i] = sg, tsw, tgo, final
+                    st.pend_final[i] = final
+                    write_plan(st.pend_u, st.pend_t, i, u, c)
                 else:
                     began = st.phase_start[i]
-                    if install_one(i, sg, tsw, tgo, final, tab.off_time, st.plan_sign, st.plan_ts, st.plan_te,
-                                   st.entered, st.on, st.phase_start, st.off_until):
-                        _interval(i, True, began, tgo, iv_n, iv_on, iv_start, iv_end)
+                    write_plan(st.plan_u, st.plan_t, i, u, c)
+                    if install_one(i, c[3], final, tab.off_time, st.entered, st.on, st.phase_start, st.off_until):
+                        _interval(i, True, began, c[3], iv_n, iv_on, iv_start, iv_end)
             # -- 5. deadlines: every drone that asks gets its sample
             st.last_ok[d] = t0
         _link(d, S, t0, tick * 3 + 2, st, ln_n, ln_key, ln_start, ln_end, counts)
         # -- 6. the dynamics up to the next tick
         for i in range(first, first + S):
-            advance_axis(i, k0, n_steps, k0 - k_base, dt, worst, clip, wind, tab, st, rec)
+            order = tab.order[i]
+            if order == 2:
+                advance_2(i, k0, n_steps, k0 - k_base, dt, worst, clip, wind, tab, st, rec)
+            elif order == 3:
+                advance_3(i, k0, n_steps, k0 - k_base, dt, worst, clip, wind, tab, st, rec)
+            else:
+                advance_4(i, k0, n_steps, k0 - k_base, dt, worst, clip, wind, tab, st, rec)
             if st.entered[i]:
                 hist[min(np.int64(st.gauge[i] / 0.01), hist.size - 1)] += 1
     return True
@@ -177,9 +193,9 @@ def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, worst, cli
     D = st.link_on.size
     n_blocks = (D + BLOCK - 1) // BLOCK
     for b in prange(n_blocks):
-        iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev, rows, at = out
-        mine = (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, block_hist[b], prev, rows,
-                at)
+        iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev_u, prev_t, rows, at = out
+        mine = (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, block_hist[b], prev_u, prev_t,
+                rows, at)
         for d in range(b * BLOCK, min(D, (b + 1) * BLOCK)):
             if not _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, worst, clip,
                                 overhead, ned_slots, wind, tab, rule, st, rec, plans, mine):
@@ -204,9 +220,10 @@ def run_fused(run, progress=None) -> None:
     counts = np.zeros((D, 4), dtype=np.int64)
     n_blocks = -(-D // BLOCK)
     block_hist = np.zeros((n_blocks, run.gauges.counts.size), dtype=np.int64)
-    prev = np.zeros((N, 3))
+    prev_u, prev_t = np.zeros_like(st.plan_u), np.zeros_like(st.plan_t)  # the plans of the last period
     rows, at = np.zeros(N, dtype=np.int64), np.zeros(N)
-    out = (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, block_hist[0], prev, rows, at)
+    out = (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, block_hist[0], prev_u, prev_t,
+           rows, at)
     planner = run.planner
     plans = (planner._Z, planner._la, planner._lb, planner._orient, planner._span)
     ned = np.asarray(run.ned_slots, dtype=np.int64)

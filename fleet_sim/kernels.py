@@ -5,22 +5,25 @@ call their array wrappers (a loop over the rows they are given), and the fused
 pass of :mod:`fleet_sim.fused` calls the per-axis and per-drone functions inside
 one compiled loop over many ticks. So there is one implementation of each rule.
 
-Between ticks nothing is decided: each axis follows its plan (first-arc sign until
-``plan_ts``, the opposite sign until ``plan_te``, ``u = 0`` after), the
+Between ticks nothing is decided: each axis follows its plan, a sequence of
+segments of constant control (``plan_u[i, k]`` until ``plan_t[i, k]``, absolute s;
+``u = 0`` after the last, the planned arrival: :mod:`fleet_sim.state`), the
 disturbance is given per step (or is the worst-case adversary), and the dynamics
 are exact. In eigen-coordinates (``P^-1 B = 1``) every mode obeys
 ``xi' = lam xi + w`` with ``w = u + d``; a stretch of length ``h`` with constant
 ``w`` maps ``xi -> e^{lam h} xi + psi(lam, h) w``, ``psi = (e^{lam h} - 1)/lam``.
-A step is split where the plan switches the control or the adversary switches.
+A step is split where a segment ends or the adversary switches.
 
 The arrays of every axis and drone are the fields of :class:`fleet_sim.state.FleetState`
 (``st``) and :class:`fleet_sim.state.AxisTable` (``tab``, constants); axes are stored
-drone by drone (axis ``i`` is slot ``i % S`` of drone ``i // S``). Times in s.
+drone by drone (axis ``i`` is slot ``i % S`` of drone ``i // S``), and an axis of
+order ``n = tab.order[i]`` uses the first ``n`` entries of its rows. Times in s.
 """
 
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 from numba import njit, prange
@@ -28,7 +31,8 @@ from numba import njit, prange
 from policies._kernels import _plan_one, serial_and_parallel
 from policies.link import wants_off, wants_on
 
-__all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "PARALLEL_WORK", "GAUGE_TOL", "ENTER_TOL"]
+__all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "control_level", "PARALLEL_WORK",
+           "GAUGE_TOL", "ENTER_TOL"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
 ENTER_TOL = 1e-12  # relative tolerance of the S* test t* <= t_max (floating point)
@@ -44,165 +48,277 @@ def _psi(lam, h):
     return math.expm1(lam * h) / lam
 
 
+MAX_SEGMENTS = 4  # plan segments an axis row holds at most (orders 2 to 4)
+
+
 @njit(cache=True, error_model="numpy")
-def _control(t, sign, ts, te):
-    """Planned control sign at absolute time ``t``."""
-    if t >= te:
+def segments(plan_u, plan_t, r):
+    """Row ``r`` of the segment plans ``plan_u``, ``plan_t`` ((N, K), input units and
+    absolute s; ``K <= MAX_SEGMENTS``) as two 4-tuples ``(u, c)``, the ends padded with
+    the arrival ``plan_t[r, K - 1]`` (empty segments; ``c[3]`` is the arrival).
+
+    Compiled code hands plans around as these tuples, with the number of arcs ``n`` (the
+    axis's order; only ``u[:n]``, ``c[:n - 1]`` and ``c[3]`` are read): a call that takes
+    arrays costs reference counting, which in the dynamics' loop costs more than the
+    step itself.
+    """
+    last = plan_t.shape[1] - 1
+    u = (plan_u[r, 0], plan_u[r, min(1, last)], plan_u[r, min(2, last)], plan_u[r, min(3, last)])
+    c = (plan_t[r, 0], plan_t[r, min(1, last)], plan_t[r, min(2, last)], plan_t[r, min(3, last)])
+    return u, c
+
+
+@njit(cache=True, error_model="numpy")
+def write_plan(plan_u, plan_t, r, u, c):
+    """Store the plan ``u``, ``c`` (4-tuples, :func:`segments`) in row ``r`` of the
+    segment plans ``plan_u``, ``plan_t`` ((N, K)): ``K`` segments, the last ending at the
+    arrival ``c[3]``."""
+    K = plan_t.shape[1]
+    plan_u[r, 0], plan_t[r, 0] = u[0], c[0]
+    plan_u[r, 1], plan_t[r, 1] = u[1], c[1] if K > 2 else c[3]
+    if K > 2:
+        plan_u[r, 2], plan_t[r, 2] = u[2], c[2] if K > 3 else c[3]
+    if K > 3:
+        plan_u[r, 3], plan_t[r, 3] = u[3], c[3]
+
+
+@njit(cache=True, error_model="numpy")
+def _level(t, u, c, n):
+    """Planned control at the absolute time ``t`` (s) of the ``n``-arc plan with levels ``u``
+    (input units) and segment ends ``c`` (absolute s; 4-tuples, :func:`segments`):
+    ``u[k]`` for the first ``k`` with ``t < c[k]`` (the last arc ends at ``c[3]``), and 0
+    from the plan's end ``c[3]`` on."""
+    if t >= c[3]:
         return 0.0
-    return sign if t < ts else -sign
+    if t < c[0]:
+        return u[0]
+    if n == 2 or t < c[1]:
+        return u[1]
+    if n == 3 or t < c[2]:
+        return u[2]
+    return u[3]
+
+
+@njit(cache=True, error_model="numpy")
+def control_level(t, plan_u, plan_t, r, n):
+    """Planned control (input units) of row ``r`` of the segment plans ``plan_u``, ``plan_t``
+    (an axis of order ``n``) at the absolute time ``t`` (s) (see :func:`_level`)."""
+    u, c = segments(plan_u, plan_t, r)
+    return _level(t, u, c, n)
+
+
+@njit(cache=True, error_model="numpy")
+def _closer(best, lo, cut):
+    """``cut`` if it lies in ``(lo, best)``, else ``best``."""
+    return cut if lo < cut < best else best
+
+
+@njit(cache=True, error_model="numpy")
+def _next_cut(c, t0, lo, span, n):
+    """The first instant after ``lo`` (s from ``t0``, at most ``span``) where a segment of
+    the ``n``-arc plan with ends ``c`` ends: the smallest ``c[k] - t0``, clamped to
+    ``[0, span]``, above ``lo``."""
+    best = _closer(span, lo, min(max(c[0] - t0, 0.0), span))
+    if n > 2:
+        best = _closer(best, lo, min(max(c[1] - t0, 0.0), span))
+    if n > 3:
+        best = _closer(best, lo, min(max(c[2] - t0, 0.0), span))
+    return _closer(best, lo, min(max(c[3] - t0, 0.0), span))
 
 
 @njit(cache=True)
-def state_of(P, r, xi0, xi1):
-    """``x = P[r] xi`` of one 2-state axis (the rounding of :meth:`AxisBatch.rows_state`)."""
+def state_of(P, r, xi, q, n):
+    """The first two state components ``x0, x1`` (position and velocity of a translational
+    axis) of ``x = P[r] xi[q]`` of an axis of order ``n`` (the rounding of
+    :meth:`AxisBatch.rows_state`; unrolled, at most four modes)."""
     x0 = 0.0
-    x0 += P[r, 0, 0] * xi0
-    x0 += P[r, 0, 1] * xi1
     x1 = 0.0
-    x1 += P[r, 1, 0] * xi0
-    x1 += P[r, 1, 1] * xi1
+    x0 += P[r, 0, 0] * xi[q, 0]
+    x1 += P[r, 1, 0] * xi[q, 0]
+    x0 += P[r, 0, 1] * xi[q, 1]
+    x1 += P[r, 1, 1] * xi[q, 1]
+    if n > 2:
+        x0 += P[r, 0, 2] * xi[q, 2]
+        x1 += P[r, 1, 2] * xi[q, 2]
+    if n > 3:
+        x0 += P[r, 0, 3] * xi[q, 3]
+        x1 += P[r, 1, 3] * xi[q, 3]
     return x0, x1
+
+
+@njit(cache=True)
+def state_into(P, r, xi, q, n, out):
+    """``out[:n] = P[r] xi[q]`` of an axis of order ``n`` (the rounding of :func:`state_of`)."""
+    for k in range(n):
+        acc = 0.0
+        for c in range(n):
+            acc += P[r, k, c] * xi[q, c]
+        out[k] = acc
 
 
 # ---------------------------------------------------------------------------- the ground station
 @njit(cache=True, error_model="numpy")
-def _follow(x, lam, umax, sign, t_sw, t_end, d, t0, t1, e_span, psi_span):
+def _follow(x, lam, u, c, n, d, t0, t1, e_span, psi_span):
     """Eigen-mode ``x`` (eigenvalue ``lam``, 1/s) carried from ``t0`` to ``t1`` (s) along
-    the plan (``sign``, ``t_sw``, ``t_end``: absolute s) with ``|u| = umax``, under a
-    constant disturbance ``d``: exact, in up to three stretches of constant input.
-    ``e_span``, ``psi_span``: ``e^{lam (t1 - t0)}`` and ``psi(lam, t1 - t0)``."""
+    the ``n``-arc plan ``u``, ``c`` (:func:`segments`) under a constant disturbance ``d``:
+    exact, in stretches of constant input between the segment ends. ``e_span``,
+    ``psi_span``: ``e^{lam (t1 - t0)}`` and ``psi(lam, t1 - t0)``."""
     span = t1 - t0
-    a = min(max(t_sw - t0, 0.0), span)
-    b = min(max(t_end - t0, 0.0), span)
-    if b < a:
-        a, b = b, a
-    if a >= span:  # the control does not change in the span (the usual case)
-        return e_span * x + (umax * _control(t0 + 0.5 * span, sign, t_sw, t_end) + d) * psi_span
+    if _next_cut(c, t0, -1.0, span, n) >= span:  # the control does not change in the span (the usual case)
+        return e_span * x + (_level(t0 + 0.5 * span, u, c, n) + d) * psi_span
     out = e_span * x
     lo = 0.0
-    for hi in (a, b, span):
-        if hi > lo:
-            v = umax * _control(t0 + 0.5 * (lo + hi), sign, t_sw, t_end) + d
-            out += v * math.exp(lam * (span - hi)) * _psi(lam, hi - lo)
-        lo = max(lo, hi)
+    while lo < span:
+        hi = _next_cut(c, t0, lo, span, n)
+        v = _level(t0 + 0.5 * (lo + hi), u, c, n) + d
+        out += v * math.exp(lam * (span - hi)) * _psi(lam, hi - lo)
+        lo = hi
     return out
 
 
 @njit(cache=True, error_model="numpy")
-def predict_one(r, xi, lam, umax, sign, t_sw, t_end, d, t0, t1, e_span, psi_span):
-    """Eigen-state of axis ``r`` at ``t1`` from ``xi[r]`` at ``t0`` along its plan under the
-    constant disturbance ``d`` (see :func:`predict`)."""
-    p0 = _follow(xi[r, 0], lam[r, 0], umax[r], sign[r], t_sw[r], t_end[r], d, t0, t1, e_span[r, 0],
-                 psi_span[r, 0])
-    p1 = _follow(xi[r, 1], lam[r, 1], umax[r], sign[r], t_sw[r], t_end[r], d, t0, t1, e_span[r, 1],
-                 psi_span[r, 1])
-    return p0, p1
+def predict_one(r, xi, order, lam, u, c, d, t0, t1, e_span, psi_span, out):
+    """Eigen-state (into ``out``, (M,)) of axis ``r`` at ``t1`` from ``xi[r]`` at ``t0`` along
+    its plan ``u``, ``c`` (:func:`segments`) under the constant disturbance ``d`` (see
+    :func:`predict`)."""
+    n = order[r]
+    for m in range(n):
+        out[m] = _follow(xi[r, m], lam[r, m], u, c, n, d, t0, t1, e_span[r, m], psi_span[r, m])
 
 
 @njit(cache=True, error_model="numpy")
-def predict(rows, xi, lam, umax, sign, t_sw, t_end, d, t0, t1, e_span, psi_span):
-    """Eigen-states (k, 2) at ``t1`` of the axes ``rows`` from ``xi`` at ``t0`` (s) when
-    they follow their plans (``sign``, ``t_sw``, ``t_end``: absolute s) with ``|u| = umax``
-    under constant disturbances ``d`` ((k,), input units): the ground station's
-    prediction. Arrays over all axes but ``d``; ``e_span``, ``psi_span`` (N, 2):
-    ``e^{lam (t1 - t0)}`` and ``psi(lam, t1 - t0)``."""
-    out = np.empty((rows.size, 2))
+def predict(rows, xi, order, lam, plan_u, plan_t, d, t0, t1, e_span, psi_span):
+    """Eigen-states (k, M) at ``t1`` of the axes ``rows`` from ``xi`` at ``t0`` (s) when
+    they follow their segment plans ``plan_u``, ``plan_t`` ((N, K): input units,
+    absolute s) under constant disturbances ``d`` ((k,), input units): the ground
+    station's prediction (zero beyond an axis's order). Arrays over all axes but
+    ``d``; ``e_span``, ``psi_span`` (N, M): ``e^{lam (t1 - t0)}`` and ``psi(lam, t1 - t0)``."""
+    out = np.zeros((rows.size, xi.shape[1]))
     for k in range(rows.size):
-        out[k, 0], out[k, 1] = predict_one(rows[k], xi, lam, umax, sign, t_sw, t_end, d[k], t0, t1,
-                                           e_span, psi_span)
+        u, c = segments(plan_u, plan_t, rows[k])
+        predict_one(rows[k], xi, order, lam, u, c, d[k], t0, t1, e_span, psi_span, out[k])
     return out
 
 
 @njit(cache=True, error_model="numpy")
-def estimate_d_one(r, xi, gs_xi, gs_t, lam, umax, dmax, sign, t_sw, t_end, e_Ts, psi_Ts, psi_sq, t0, Ts):
-    """The ground station's disturbance estimate of axis ``r`` (see :func:`estimate_d`)."""
+def estimate_d_one(r, xi, gs_xi, gs_t, order, lam, dmax, u, c, e_Ts, psi_Ts, psi_sq, t0, Ts):
+    """The ground station's disturbance estimate of axis ``r``, whose plan over the last
+    period was ``u``, ``c`` (:func:`segments`; see :func:`estimate_d`)."""
     if abs(gs_t[r] - (t0 - Ts)) < 1e-9 * Ts:
+        n = order[r]
         e = 0.0
-        for i in range(2):
-            nominal = _follow(gs_xi[r, i], lam[r, i], umax[r], sign[r], t_sw[r], t_end[r], 0.0, t0 - Ts, t0,
-                              e_Ts[r, i], psi_Ts[r, i])
+        for i in range(n):
+            nominal = _follow(gs_xi[r, i], lam[r, i], u, c, n, 0.0, t0 - Ts, t0, e_Ts[r, i], psi_Ts[r, i])
             e += psi_Ts[r, i] * (xi[r, i] - nominal)
         return min(max(e / psi_sq[r], -dmax[r]), dmax[r])
     return 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def estimate_d(rows, xi, gs_xi, gs_t, lam, umax, dmax, sign, t_sw, t_end, e_Ts, psi_Ts, psi_sq, t0, Ts):
+def estimate_d(rows, xi, gs_xi, gs_t, order, lam, dmax, plan_u, plan_t, e_Ts, psi_Ts, psi_sq, t0, Ts):
     """The ground station's estimate of a constant disturbance on the axes ``rows``
     (input units, (k,)): the least-squares ``d``, clipped to ``dmax``, that explains how
     each eigen-state moved from its sample ``gs_xi`` one period ``Ts`` before (at
-    ``gs_t``) to ``xi`` now (``t0``, s) under the plan then running (``sign``,
-    ``t_sw``, ``t_end``); 0 without such a sample. Arrays over all axes; ``e_Ts``,
-    ``psi_Ts`` (N, 2): ``e^{lam Ts}`` and the response to a unit ``d`` over ``Ts``;
+    ``gs_t``) to ``xi`` now (``t0``, s) under the segment plan then running
+    (``plan_u``, ``plan_t``); 0 without such a sample. Arrays over all axes; ``e_Ts``,
+    ``psi_Ts`` (N, M): ``e^{lam Ts}`` and the response to a unit ``d`` over ``Ts``;
     ``psi_sq`` the squared norm of the latter."""
     d = np.zeros(rows.size)
     for k in range(rows.size):
-        d[k] = estimate_d_one(rows[k], xi, gs_xi, gs_t, lam, umax, dmax, sign, t_sw, t_end, e_Ts, psi_Ts,
-                              psi_sq, t0, Ts)
+        u, c = segments(plan_u, plan_t, rows[k])
+        d[k] = estimate_d_one(rows[k], xi, gs_xi, gs_t, order, lam, dmax, u, c, e_Ts, psi_Ts, psi_sq, t0, Ts)
     return d
 
 
 @njit(cache=True, error_model="numpy")
 def plan_one(model, x0, x1, Z, la, lb, orient, span):
-    """(sign, t_switch, t_go) of one state ``(x0, x1)`` of plan model ``model``
+    """(sign, t_switch, t_go) of one state ``(x0, x1)`` of an order-2 plan model ``model``
     (the arrays of :class:`policies.time_optimal.PlanTable`)."""
     za = Z[model, 0, 0] * x0 + Z[model, 0, 1] * x1
     zb = Z[model, 1, 0] * x0 + Z[model, 1, 1] * x1
     return _plan_one(za, zb, la[model], lb[model], orient[model], span[model])
 
 
-@njit(cache=True)
-def settle_one(r, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply):
-    """Read a fresh plan of axis ``r`` (see :func:`settle_plans`); returns
-    ``(sign, t_switch, t_go, gone, final, switch, arrive)`` with absolute times."""
+@njit(cache=True, inline="always")
+def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply):
+    """Read a fresh plan of an axis of order ``n`` (see :func:`settle_plans`): first-arc
+    ``sign``, ``switches`` (a 3-tuple, the first ``n - 1`` used) and ``t_go`` relative s.
+
+    Returns ``(u, c, gone, final, entered, switch, arrive)``: the plan's segments as
+    4-tuples (:func:`segments`: ``n`` arcs of ``±umax``, absolute ends), outside ``X_0``,
+    arrives before the next command, has entered ``S*``; ``switch`` (a 3-tuple of
+    bools) whether each switch, and ``arrive`` whether the arrival (a control to stop),
+    falls between two samples. (Inlined where it is called: returning this many values
+    from a call costs as much as the rest of a sample's bookkeeping.)
+    """
     gone = False
     if not math.isfinite(t_go):
-        if sign != 0.0:
-            t_switch = t_go = 1.000001 * Ts
+        if sign != 0.0:  # past the horizon: the first arc until the next sample
+            t_go = 1.000001 * Ts
         else:
             gone = True
-            sign = t_switch = t_go = 0.0
-    if t_go <= t_max_used[r] * (1 + ENTER_TOL):
-        entered[r] = True
+            sign = t_go = 0.0
+    entered = t_go <= t_max_used * (1 + ENTER_TOL)
     final = t_go <= Ts * (1 + FINAL_TOL)
-    switch = t_switch > 0 and t_switch < t_go and t_switch < Ts
-    arrive = final and t_go > 0
-    return sign, t_apply + t_switch, t_apply + t_go, gone, final, switch, arrive
+    r0 = switches[0] if switches[0] < t_go else t_go
+    r1 = switches[1] if n > 2 and switches[1] < t_go else t_go
+    r2 = switches[2] if n > 3 and switches[2] < t_go else t_go
+    end = t_apply + t_go
+    u = (umax * sign, umax * -sign, umax * sign if n > 2 else 0.0, umax * -sign if n > 3 else 0.0)
+    c = (t_apply + r0, t_apply + r1 if n > 2 else end, t_apply + r2 if n > 3 else end, end)
+    switch = (0.0 < r0 < t_go and r0 < Ts, 0.0 < r1 < t_go and r1 < Ts, 0.0 < r2 < t_go and r2 < Ts)
+    return u, c, gone, final, entered, switch, final and t_go > 0
 
 
 @njit(cache=True)
-def settle_plans(rows, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply):
-    """Read fresh plans of the axes ``rows`` ((k,) arrays, changed in place).
+def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entered, t_apply, K):
+    """Read fresh plans of the axes ``rows`` (``sign``, ``t_go`` (k,), ``switches`` (k, W)
+    relative s, ``W >= n - 1`` per axis) into plans of ``K`` segments.
 
     A plan past the horizon (``t_go = inf`` with a sign: in ``X_0`` but far) keeps
     its first arc until the next sample; outside ``X_0`` (no sign) the control is 0
     (Lemma 12: nothing brings it back). An axis whose min-max time is within
-    ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). Then the
-    switch and arrival times become absolute (``t_apply`` + relative, s).
+    ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). The arcs
+    alternate ``±umax`` (``umax``, ``order`` over all axes); the segment ends become
+    absolute (``t_apply`` + relative, s).
 
     Returns
     -------
-    gone, final, switch, arrive : (k,) bool
-        Outside ``X_0``; the plan arrives before the next command (``Ts``, s); it
-        switches, or arrives with a control to stop, between two samples.
+    plan_u, plan_t : (k, K)
+        The plans' segments: control levels (input units) and end instants (s).
+    gone, final : (k,) bool
+        Outside ``X_0``; the plan arrives before the next command (``Ts``, s).
+    cmd : (k, K) bool
+        Column ``j < K - 1``: switch ``j`` falls between two samples; column ``K - 1``:
+        the plan arrives (a control to stop) between two samples.
     """
-    k = rows.size
+    k, W = rows.size, switches.shape[1]
+    plan_u, plan_t = np.zeros((k, K)), np.zeros((k, K))
     gone, final = np.zeros(k, dtype=np.bool_), np.zeros(k, dtype=np.bool_)
-    switch, arrive = np.zeros(k, dtype=np.bool_), np.zeros(k, dtype=np.bool_)
+    cmd = np.zeros((k, K), dtype=np.bool_)
     for j in range(k):
-        sign[j], t_switch[j], t_go[j], gone[j], final[j], switch[j], arrive[j] = settle_one(
-            rows[j], sign[j], t_switch[j], t_go[j], Ts, t_max_used, entered, t_apply)
-    return gone, final, switch, arrive
+        r = rows[j]
+        sw = (switches[j, 0], switches[j, 1] if W > 1 else math.inf, switches[j, 2] if W > 2 else math.inf)
+        u, c, gone[j], final[j], ent, switch, arrive = settle_one(sign[j], sw, t_go[j], order[r], umax[r], Ts,
+                                                                 t_max_used[r], t_apply)
+        if ent:
+            entered[r] = True
+        write_plan(plan_u, plan_t, j, u, c)
+        for q in range(min(K - 1, 3)):
+            cmd[j, q] = switch[q]
+        cmd[j, K - 1] = arrive
+    return plan_u, plan_t, gone, final, cmd
 
 
 # ---------------------------------------------------------------------------- plans taking effect
 @njit(cache=True)
-def install_one(r, sign, t_switch, t_end, final, off_time, plan_sign, plan_ts, plan_te, entered, on,
-                phase_start, off_until):
-    """A plan (absolute times, s) takes effect on axis ``r``; returns True when its
-    on-phase ends at the plan's arrival (``final``, with an off-time), the off-time
-    starting there (see :func:`install_plans`)."""
-    plan_sign[r], plan_ts[r], plan_te[r] = sign, t_switch, t_end
+def install_one(r, t_end, final, off_time, entered, on, phase_start, off_until):
+    """The plan just stored for axis ``r`` (:func:`write_plan`), arriving at ``t_end`` (s),
+    takes effect; returns True when its on-phase ends at the arrival (``final``, with an
+    off-time), the off-time starting there (see :func:`install_plans`).
+
+    (Compiled callers store the plan themselves, then call this: a compiled function
+    that passes arrays on to another costs reference counting at every call.)"""
     if final and off_time[r] > 0:
         entered[r] = True
         on[r] = False
@@ -213,11 +329,11 @@ def install_one(r, sign, t_switch, t_end, final, off_time, plan_sign, plan_ts, p
 
 
 @njit(cache=True)
-def install_plans(rows, sign, t_switch, t_end, final, off_time, plan_sign, plan_ts, plan_te, entered, on,
-                  phase_start, off_until):
-    """Plans (absolute times, s) take effect on the axes ``rows``; an on-phase whose
-    plan arrives before the next command (``final``, with an off-time) ends at the
-    arrival, and its off-time starts there (arrays over all axes changed in place).
+def install_plans(rows, u, t, final, off_time, plan_u, plan_t, entered, on, phase_start, off_until):
+    """Plans (segments ``u``, ``t`` (k, K): input units, absolute s) take effect on the
+    axes ``rows``; an on-phase whose plan arrives before the next command (``final``,
+    with an off-time) ends at the arrival, and its off-time starts there (arrays over
+    all axes changed in place).
 
     Returns the rows whose on-phase ended, with its start and end (s).
     """
@@ -227,9 +343,10 @@ def install_plans(rows, sign, t_switch, t_end, final, off_time, plan_sign, plan_
     for j in range(rows.size):
         r = rows[j]
         began = phase_start[r]
-        if install_one(r, sign[j], t_switch[j], t_end[j], final[j], off_time, plan_sign, plan_ts, plan_te,
-                       entered, on, phase_start, off_until):
-            ends[n], starts[n], stops[n] = r, began, t_end[j]
+        pu, pc = segments(u, t, j)
+        write_plan(plan_u, plan_t, r, pu, pc)
+        if install_one(r, pc[3], final[j], off_time, entered, on, phase_start, off_until):
+            ends[n], starts[n], stops[n] = r, began, pc[3]
             n += 1
     return ends[:n], starts[:n], stops[:n]
 
@@ -355,16 +472,87 @@ def link_changes(on, link_on, phase_start, t0, S):
 
 # ---------------------------------------------------------------------------- dynamics
 @njit(cache=True, error_model="numpy")
-def _adversary(t, sign, ts, te, dmax, flip, sign0):
-    """Worst-case disturbance: f_d* along the plan, the tight off signal after it."""
-    c = _control(t, sign, ts, te)
-    if c != 0.0:
-        return -dmax * c
-    return dmax * (sign0 if t - te < flip else -sign0)
+def _adversary(t, u, c, n, dmax, flips, sign0):
+    """Worst-case disturbance at ``t`` (s) against the ``n``-arc plan ``u``, ``c``
+    (:func:`segments`): ``f_d* = -dmax sign(u)`` along the plan, after its arrival
+    ``c[3]`` the tight off signal, ``dmax sign0`` flipped at each of the instants
+    ``flips`` (s after the arrival, a 3-tuple, the first ``n - 1`` used) passed."""
+    level = _level(t, u, c, n)
+    if level != 0.0:
+        return -dmax if level > 0.0 else dmax
+    since = t - c[3]
+    flipped = since >= flips[0]
+    if n > 2:
+        flipped += since >= flips[1]
+    if n > 3:
+        flipped += since >= flips[2]
+    return dmax * (sign0 if flipped % 2 == 0 else -sign0)
 
 
 @njit(cache=True, error_model="numpy")
-def advance_axis(i, k0, n_steps, j0, dt, worst, clip, wind, tab, st, rec):
+def _next_event(c, n, t, lo, dt, flips):
+    """The first instant after ``lo`` (s from ``t``, at most ``dt``) where the control (a
+    segment end of the ``n``-arc plan with ends ``c``) or the worst-case adversary (the
+    arrival ``c[3]`` plus one of its ``flips``) switches."""
+    best = _next_cut(c, t, lo, dt, n)
+    best = _closer(best, lo, min(max(c[3] + flips[0] - t, 0.0), dt))
+    if n > 2:
+        best = _closer(best, lo, min(max(c[3] + flips[1] - t, 0.0), dt))
+    if n > 3:
+        best = _closer(best, lo, min(max(c[3] + flips[2] - t, 0.0), dt))
+    return best
+
+
+@njit(cache=True, error_model="numpy")
+def _stretch(t, u, c, n, flips):
+    """The control of the ``n``-arc plan ``u``, ``c`` at ``t`` (s) and the next instant after
+    ``t`` where the control or the worst-case adversary (``flips``) switches (``inf``:
+    none): until then the control stays as it is."""
+    nxt = _closer(math.inf, t, c[0])
+    if n > 2:
+        nxt = _closer(nxt, t, c[1])
+    if n > 3:
+        nxt = _closer(nxt, t, c[2])
+    nxt = _closer(nxt, t, c[3])
+    nxt = _closer(nxt, t, c[3] + flips[0])
+    if n > 2:
+        nxt = _closer(nxt, t, c[3] + flips[1])
+    if n > 3:
+        nxt = _closer(nxt, t, c[3] + flips[2])
+    return _level(t, u, c, n), nxt
+
+
+@njit(cache=True, error_model="numpy")
+def _bang(u, c, n):
+    """Is the ``n``-arc plan ``u``, ``c`` bang-bang (one ``|u|`` on every non-empty arc), and
+    that ``|u|`` (input units). Its effort over a step ``[t, t + dt)`` is then
+    ``|u| min(max(c[3] - t, 0), dt)``; else :func:`_effort` sums the arcs."""
+    level = abs(u[0])
+    ends = c[1] if n > 2 else c[3]
+    bang = ends <= c[0] or abs(u[1]) == level
+    if n > 2:
+        bang = bang and ((c[2] if n > 3 else c[3]) <= c[1] or abs(u[2]) == level)
+    if n > 3:
+        bang = bang and (c[3] <= c[2] or abs(u[3]) == level)
+    return bang, level
+
+
+@njit(cache=True, error_model="numpy")
+def _effort(u, c, n, t, dt):
+    """``int |u|`` (input units x s) of the ``n``-arc plan ``u``, ``c`` over the step
+    ``[t, t + dt)``, summed over its arcs."""
+    e0 = min(max(c[0] - t, 0.0), dt)  # where each arc ends in the step (s from t)
+    e1 = max(min(max((c[1] if n > 2 else c[3]) - t, 0.0), dt), e0)
+    total = abs(u[0]) * e0 + abs(u[1]) * (e1 - e0)
+    if n > 2:
+        e2 = max(min(max((c[2] if n > 3 else c[3]) - t, 0.0), dt), e1)
+        total += abs(u[2]) * (e2 - e1)
+        if n > 3:
+            total += abs(u[3]) * (max(min(max(c[3] - t, 0.0), dt), e2) - e2)
+    return total
+
+
+def _advance(i, k0, n_steps, j0, dt, worst, clip, wind, tab, st, rec):
     """Advance axis ``i`` ``n_steps`` steps from step ``k0`` (in place), with its metrics.
 
     ``wind`` (steps, drones, 3): wind velocity (m/s, NED) whose row ``j0 + j`` is step
@@ -373,14 +561,36 @@ def advance_axis(i, k0, n_steps, j0, dt, worst, clip, wind, tab, st, rec):
     (``st.beyond[i]`` counts the steps where ``|d| > dmax``). ``tab``, ``st``: see the
     module docstring; ``rec``: the recording (:class:`fleet_sim.records.Recording`'s
     arrays) whose ``index[j0 + j]`` is the row of the state after step ``k0 + j`` (-1: none).
+    A step is split where a segment of the plan ends or the adversary flips.
+
+    Compiled once per axis order ``n = ORDER`` (2 to 4, :func:`_per_order`): the modes
+    and the axis's constants are locals (registers; a loop over the modes, or a
+    run-time order, would keep them in memory, at several times the cost), the ones
+    past ``n`` folded away. The plan does not change during the call: it is read once
+    (:func:`segments`), and the control is looked up only where it changes
+    (:func:`_stretch`).
     """
-    s, ts, te = st.plan_sign[i], st.plan_ts[i], st.plan_te[i]
-    a0, a1 = st.xi[i, 0], st.xi[i, 1]
-    l0, l1 = tab.lam[i, 0], tab.lam[i, 1]
-    E0, E1, F0, F1 = tab.E[i, 0], tab.E[i, 1], tab.F[i, 0], tab.F[i, 1]
-    p00, p01, p10, p11 = tab.P[i, 0, 0], tab.P[i, 0, 1], tab.P[i, 1, 0], tab.P[i, 1, 1]
-    s0, s1 = tab.inv_scale[i, 0], tab.inv_scale[i, 1]
-    um, dm, flip, sign0 = tab.umax[i], tab.dmax[i], tab.wc_flip[i], tab.wc_sign0[i]
+    n = ORDER
+    xi, lam, E, F, P, inv = st.xi, tab.lam, tab.E, tab.F, tab.P, tab.inv_scale
+    a0, a1, a2, a3 = xi[i, 0], xi[i, 1], xi[i, 2] if n > 2 else 0.0, xi[i, 3] if n > 3 else 0.0
+    l0, l1, l2, l3 = lam[i, 0], lam[i, 1], lam[i, 2] if n > 2 else 0.0, lam[i, 3] if n > 3 else 0.0
+    E0, E1, E2, E3 = E[i, 0], E[i, 1], E[i, 2] if n > 2 else 0.0, E[i, 3] if n > 3 else 0.0
+    F0, F1, F2, F3 = F[i, 0], F[i, 1], F[i, 2] if n > 2 else 0.0, F[i, 3] if n > 3 else 0.0
+    s0, s1, s2, s3 = inv[i, 0], inv[i, 1], inv[i, 2] if n > 2 else 0.0, inv[i, 3] if n > 3 else 0.0
+    p0 = (P[i, 0, 0], P[i, 0, 1], P[i, 0, 2] if n > 2 else 0.0, P[i, 0, 3] if n > 3 else 0.0)  # rows of P
+    p1 = (P[i, 1, 0], P[i, 1, 1], P[i, 1, 2] if n > 2 else 0.0, P[i, 1, 3] if n > 3 else 0.0)
+    p2 = (P[i, 2, 0], P[i, 2, 1], P[i, 2, 2], P[i, 2, 3] if n > 3 else 0.0) if n > 2 else p0
+    p3 = (P[i, 3, 0], P[i, 3, 1], P[i, 3, 2], P[i, 3, 3]) if n > 3 else p0
+    # the plan (n arcs, its arrival te = c[3]: :func:`segments`) and the adversary's flips
+    pu, pt = st.plan_u, st.plan_t
+    te = pt[i, pt.shape[1] - 1]
+    u_k = (pu[i, 0], pu[i, 1], pu[i, 2] if n > 2 else 0.0, pu[i, 3] if n > 3 else 0.0)
+    c = (pt[i, 0], pt[i, 1] if n > 2 else te, pt[i, 2] if n > 3 else te, te)
+    flips = (tab.wc_flip[i, 0] if worst else math.inf, tab.wc_flip[i, 1] if worst and n > 2 else math.inf,
+             tab.wc_flip[i, 2] if worst and n > 3 else math.inf)
+    dm, sign0 = tab.dmax[i], tab.wc_sign0[i]
+    bang, level = _bang(u_k, c, n)
+    u, nxt = 0.0, -math.inf
     g = st.gauge[i]
     drone, comp, gain = tab.drone_of[i], tab.wind_comp[i], tab.wind_gain[i]
     # per-axis state in locals (written back once)
@@ -390,52 +600,57 @@ def advance_axis(i, k0, n_steps, j0, dt, worst, clip, wind, tab, st, rec):
         st.outside_prev[i], st.trigger[i])
     for j in range(n_steps):
         t = (k0 + j) * dt
-        tau_s, tau_e = ts - t, te - t
-        tau_w = te + flip - t if worst else -1.0
-        d_wind = 0.0
-        if not worst:
-            d_wind = gain * wind[j0 + j, drone, comp]
-            if d_wind > dm:
+        if t >= nxt:
+            u, nxt = _stretch(t, u_k, c, n, flips)
+        if worst:
+            d = _adversary(t, u_k, c, n, dm, flips, sign0)
+        else:
+            d = gain * wind[j0 + j, drone, comp]
+            if d > dm:
                 n_beyond += 1
                 if clip:
-                    d_wind = dm
-            elif d_wind < -dm:
+                    d = dm
+            elif d < -dm:
                 n_beyond += 1
                 if clip:
-                    d_wind = -dm
-        if not ((0.0 < tau_s < dt) or (0.0 < tau_e < dt) or (0.0 < tau_w < dt)):
-            c = _control(t, s, ts, te)
-            d = _adversary(t, s, ts, te, dm, flip, sign0) if worst else d_wind
-            w = um * c + d
+                    d = -dm
+        if not nxt - t < dt:  # nothing switches inside the step (nxt > t)
+            w = u + d
             a0 = E0 * a0 + F0 * w
             a1 = E1 * a1 + F1 * w
+            if n > 2:
+                a2 = E2 * a2 + F2 * w
+            if n > 3:
+                a3 = E3 * a3 + F3 * w
         else:  # split the step where the control or the adversary switches
-            c1 = min(max(tau_s, 0.0), dt)
-            c2 = min(max(tau_e, 0.0), dt)
-            c3 = min(max(tau_w, 0.0), dt) if worst else 0.0
-            if c1 > c2:  # sort the three cuts
-                c1, c2 = c2, c1
-            if c2 > c3:
-                c2, c3 = c3, c2
-            if c1 > c2:
-                c1, c2 = c2, c1
             lo = 0.0
-            for hi in (c1, c2, c3, dt):
+            while lo < dt:
+                hi = _next_event(c, n, t, lo, dt, flips)
                 h = hi - lo
-                if h > 0.0:
-                    mid = t + 0.5 * (lo + hi)
-                    c = _control(mid, s, ts, te)
-                    d = _adversary(mid, s, ts, te, dm, flip, sign0) if worst else d_wind
-                    w = um * c + d
-                    a0 = math.exp(l0 * h) * a0 + _psi(l0, h) * w
-                    a1 = math.exp(l1 * h) * a1 + _psi(l1, h) * w
+                mid = t + 0.5 * (lo + hi)
+                w = _level(mid, u_k, c, n) + (_adversary(mid, u_k, c, n, dm, flips, sign0) if worst else d)
+                a0 = math.exp(l0 * h) * a0 + _psi(l0, h) * w
+                a1 = math.exp(l1 * h) * a1 + _psi(l1, h) * w
+                if n > 2:
+                    a2 = math.exp(l2 * h) * a2 + _psi(l2, h) * w
+                if n > 3:
+                    a3 = math.exp(l3 * h) * a3 + _psi(l3, h) * w
                 lo = hi
-        eff += um * min(max(tau_e, 0.0), dt)
-        x0 = p00 * a0 + p01 * a1
-        x1 = p10 * a0 + p11 * a1
-        y0 = abs(x0 * s0)
-        y1 = abs(x1 * s1)
-        g = max(y0, y1) if is_box else math.sqrt(y0 * y0 + y1 * y1)
+        eff += level * min(max(te - t, 0.0), dt) if bang else _effort(u_k, c, n, t, dt)
+        x0 = _dot(p0, a0, a1, a2, a3, n)  # x = P xi, and its W-gauge
+        x1 = _dot(p1, a0, a1, a2, a3, n)
+        y0, y1 = abs(x0 * s0), abs(x1 * s1)
+        acc = max(y0, y1) if is_box else y0 * y0 + y1 * y1
+        x2 = x3 = 0.0
+        if n > 2:
+            x2 = _dot(p2, a0, a1, a2, a3, n)
+            y2 = abs(x2 * s2)
+            acc = max(acc, y2) if is_box else acc + y2 * y2
+        if n > 3:
+            x3 = _dot(p3, a0, a1, a2, a3, n)
+            y3 = abs(x3 * s3)
+            acc = max(acc, y3) if is_box else acc + y3 * y3
+        g = acc if is_box else math.sqrt(acc)
         if has_entered:
             if g > top:
                 top = g
@@ -452,26 +667,67 @@ def advance_axis(i, k0, n_steps, j0, dt, worst, clip, wind, tab, st, rec):
         if slot >= 0:
             row = rec.index[j0 + j]
             if row >= 0:
-                t_mid = t
-                rec.x[row, slot, 0] = x0
-                rec.x[row, slot, 1] = x1
-                rec.u[row, slot] = um * _control(t_mid, s, ts, te)
-                rec.d[row, slot] = _adversary(t_mid, s, ts, te, dm, flip, sign0) if worst else d_wind
+                rec.x[row, slot, 0], rec.x[row, slot, 1] = x0, x1
+                if n > 2:
+                    rec.x[row, slot, 2] = x2
+                if n > 3:
+                    rec.x[row, slot, 3] = x3
+                rec.u[row, slot] = u
+                rec.d[row, slot] = d
                 rec.on[row, slot] = is_on
-    st.xi[i, 0], st.xi[i, 1] = a0, a1
+    xi[i, 0], xi[i, 1] = a0, a1
+    if n > 2:
+        xi[i, 2] = a2
+    if n > 3:
+        xi[i, 3] = a3
     st.gauge[i] = g
     st.beyond[i], st.effort[i], st.max_gauge[i], st.excursions[i] = n_beyond, eff, top, n_out
     st.time_outside[i], st.worst_excess[i], st.outside_prev[i], st.trigger[i] = t_out, excess, was_out, trig
 
 
+@njit(cache=True, error_model="numpy")
+def _dot(p, a0, a1, a2, a3, n):
+    """``sum_k p[k] a_k`` over the first ``n`` modes, left to right (a row of ``x = P xi``)."""
+    x = p[0] * a0 + p[1] * a1
+    if n > 2:
+        x += p[2] * a2
+    if n > 3:
+        x += p[3] * a3
+    return x
+
+
+ORDER = 2  # the axis order of a build of _advance (bound per build by _per_order)
+
+
+def _per_order(fn, order: int):
+    """``fn`` compiled for axes of order ``order``: its global ``ORDER`` bound to it (a
+    compile-time constant), under its own name (numba's cache keys a build by name)."""
+    scope = dict(fn.__globals__, ORDER=order)
+    twin = types.FunctionType(fn.__code__, scope, f"{fn.__name__}_{order}", fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = twin.__name__
+    return njit(cache=True, error_model="numpy")(twin)
+
+
+advance_2, advance_3, advance_4 = (_per_order(_advance, order) for order in (2, 3, 4))
+"""The builds of :func:`_advance` for axes of order 2, 3 and 4. Callers choose by
+``tab.order[i]`` at the call: a function in between that passes the fleet's records
+on costs reference counting of every array in them."""
+
+
 def _integrate_tick(k0, n_steps, dt, worst, clip, wind, tab, st, rec):
-    """Advance all axes ``n_steps`` steps from step ``k0`` (in place; see :func:`advance_axis`).
+    """Advance all axes ``n_steps`` steps from step ``k0`` (in place; see :func:`_advance`).
 
     Axes are independent between ticks, so they run in parallel threads, each axis
     through all the steps; results do not depend on the number of threads.
     """
     for i in prange(st.xi.shape[0]):
-        advance_axis(i, k0, n_steps, 0, dt, worst, clip, wind, tab, st, rec)
+        order = tab.order[i]
+        if order == 2:
+            advance_2(i, k0, n_steps, 0, dt, worst, clip, wind, tab, st, rec)
+        elif order == 3:
+            advance_3(i, k0, n_steps, 0, dt, worst, clip, wind, tab, st, rec)
+        else:
+            advance_4(i, k0, n_steps, 0, dt, worst, clip, wind, tab, st, rec)
 
 
 _serial, _parallel = serial_and_parallel(_integrate_tick)

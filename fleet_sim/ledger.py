@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from . import mavlink
+from .kernels import control_level
 
 __all__ = ["Ledger", "FrameLog", "TYPES", "heartbeats_in", "heartbeat_times"]
 
@@ -263,14 +264,15 @@ class FrameLog:
             self._add(ts, lambda d=d, ts=ts, a=a: [self.mav.command(d, ts, a)])
 
     def _accel(self, plan, drone: int, t: float) -> np.ndarray:
-        """Commanded acceleration (m/s^2, NED fields) of ``drone``'s planned axes at ``t``."""
+        """Commanded acceleration (m/s^2, NED fields) of ``drone``'s planned axes at ``t``
+        (s); ``plan``: axis rows and their segments ``(rows, plan_u, plan_t)``."""
         e = self.e
-        rows, sign, ts, te = plan
+        rows, plan_u, plan_t = plan
         acc = np.zeros(3)
         for k in np.flatnonzero(e.tab.drone_of[rows] == drone).tolist():
             f = e.ned_slots[e.tab.slot_of[rows[k]]]
-            if f >= 0 and t < te[k]:
-                acc[f] = e.tab.umax[rows[k]] * (sign[k] if t < ts[k] else -sign[k])
+            if f >= 0 and t < plan_t[k, -1]:
+                acc[f] = control_level(t, plan_u, plan_t, k, e.tab.order[rows[k]])
         return acc
 
     def heartbeats(self, t0: float, t1: float) -> None:

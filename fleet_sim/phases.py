@@ -112,12 +112,13 @@ def wake(run, rows: np.ndarray, at: np.ndarray) -> None:
     run.intervals.add(rows, False, began, at)
 
 
-def install(run, rows, sign, t_switch, t_end, final) -> None:
-    """Plans take effect; an on-phase whose plan reaches the origin before the next
-    command ends at the planned arrival, and its off-time starts there."""
+def install(run, rows, u, t, final) -> None:
+    """Plans (segments ``u``, ``t`` (k, K): input units, absolute s) take effect; an
+    on-phase whose plan reaches the origin before the next command ends at the planned
+    arrival, and its off-time starts there."""
     st = run.st
-    ends, start, end = install_plans(rows, sign, t_switch, t_end, final, run.tab.off_time, st.plan_sign,
-                                     st.plan_ts, st.plan_te, st.entered, st.on, st.phase_start, st.off_until)
+    ends, start, end = install_plans(rows, u, t, final, run.tab.off_time, st.plan_u, st.plan_t, st.entered, st.on,
+                                     st.phase_start, st.off_until)
     run.intervals.add(ends, True, start, end)
 
 
@@ -136,7 +137,7 @@ def wake_and_sleep(run, clock: Clock) -> None:
         st.on[rows] = False
         st.phase_start[rows] = t0
         st.off_until[rows] = np.inf
-        st.plan_te[rows] = np.minimum(st.plan_te[rows], t0)
+        st.plan_t[rows, -1] = np.minimum(st.plan_t[rows, -1], t0)  # the plan ends now
     update_links(run, t0)
 
 
@@ -148,11 +149,11 @@ def apply_commands(run, clock: Clock):
     st = run.st
     if not run.delay_ticks:
         return None
-    previous = (st.plan_sign.copy(), st.plan_ts.copy(), st.plan_te.copy())
+    previous = (st.plan_u.copy(), st.plan_t.copy())
     rows = np.flatnonzero(st.pend)
     if rows.size:
         live = rows[st.on[rows]]
-        install(run, live, st.pend_sign[live], st.pend_ts[live], st.pend_te[live], st.pend_final[live])
+        install(run, live, st.pend_u[live], st.pend_t[live], st.pend_final[live])
         st.pend[rows] = False
         update_links(run, clock.t0)  # a plan that arrives now ends its on-phase
     return previous
@@ -236,10 +237,10 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
         plan_rows = rows[keep]
         t_apply = t0 + run.delay_ticks * run.Ts
         if run.delay_ticks:  # plan from the state predicted for when the command acts
-            d_hat = estimate_d(plan_rows, st.xi, st.gs_xi, st.gs_t, tab.lam, tab.umax, tab.dmax, *previous,
+            d_hat = estimate_d(plan_rows, st.xi, st.gs_xi, st.gs_t, tab.order, tab.lam, tab.dmax, *previous,
                                tab.e_Ts, tab.psi_Ts, tab.psi_Ts_sq, float(t0), run.Ts)
-            ahead = predict(plan_rows, st.xi, tab.lam, tab.umax, st.plan_sign, st.plan_ts, st.plan_te, d_hat,
-                            float(t0), float(t0 + run.Ts), tab.e_Ts, tab.psi_Ts)
+            ahead = predict(plan_rows, st.xi, tab.order, tab.lam, st.plan_u, st.plan_t, d_hat, float(t0),
+                            float(t0 + run.Ts), tab.e_Ts, tab.psi_Ts)
             x_plan = run.batch.to_state(ahead, plan_rows)
             fresh = rows[st.on[rows]]
             st.gs_xi[fresh] = st.xi[fresh]
@@ -248,24 +249,27 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
             x_plan = run.batch.rows_state(st.xi, plan_rows)
         started = time.perf_counter()
         p = run.plan_axes(plan_rows, x_plan)
-        sg, tsw, tgo = p.sign, p.t_switch, p.t_go
         run.timing["plan"] += time.perf_counter() - started
-        # the plans' switch and arrival times become absolute (s)
-        gone, final, switch, arrive = settle_plans(plan_rows, sg, tsw, tgo, run.Ts, tab.t_max_used, st.entered,
-                                                   t_apply)
+        # the plans as segments with absolute times (s)
+        K = st.plan_t.shape[1]
+        switches = getattr(p, "switches", None)
+        switches = p.t_switch[:, None] if switches is None else switches
+        U, T, gone, final, cmd = settle_plans(plan_rows, p.sign, np.ascontiguousarray(switches, dtype=float),
+                                              p.t_go, tab.order, tab.umax, run.Ts, tab.t_max_used, st.entered,
+                                              t_apply, K)
         st.gone[plan_rows[gone]] = True
-        the_plan = (plan_rows, sg, tsw, tgo)
+        the_plan = (plan_rows, U, T)
         if run.ledger.log is not None:
             run.ledger.log.sample(ids, pos, vel, t0, the_plan, cmd_ok[tel_ok], granted[~tel_ok], g.offsets[tel_ok])
-        # extra commands: a switch or an arrival (u -> 0) between two samples
-        run.ledger.plan_commands(plan_rows[switch], tab.drone_of, tsw[switch], the_plan)
-        run.ledger.plan_commands(plan_rows[arrive], tab.drone_of, tgo[arrive], the_plan)
+        # extra commands: each switch, then the arrival (u -> 0), between two samples
+        for j in range(K):
+            run.ledger.plan_commands(plan_rows[cmd[:, j]], tab.drone_of, T[cmd[:, j], j], the_plan)
         if run.delay_ticks:
             st.pend[plan_rows] = True
-            st.pend_sign[plan_rows], st.pend_ts[plan_rows], st.pend_te[plan_rows] = sg, tsw, tgo
+            st.pend_u[plan_rows], st.pend_t[plan_rows] = U, T
             st.pend_final[plan_rows] = final
         else:
-            install(run, plan_rows, sg, tsw, tgo, final)
+            install(run, plan_rows, U, T, final)
     if run.everyone:
         return
     # drones without a fresh plan keep the last one: its switch and arrival commands
@@ -274,11 +278,13 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
     stale = np.flatnonzero(np.repeat(st.link_on & ~ok, S) & st.on)
     if stale.size:
         lo, hi = t0 + run.delay_ticks * run.Ts, t0 + (run.delay_ticks + 1) * run.Ts
-        ts_, te_ = st.plan_ts[stale], st.plan_te[stale]
-        old = (stale, st.plan_sign[stale], ts_, te_)
-        sw = (ts_ >= lo) & (ts_ < hi) & (ts_ < te_)
-        ar = (te_ >= lo) & (te_ < hi) & (st.plan_sign[stale] != 0)
-        run.ledger.plan_commands(stale[sw], tab.drone_of, ts_[sw], old)
+        U, T = st.plan_u[stale], st.plan_t[stale]
+        old = (stale, U, T)
+        te_ = T[:, -1]
+        for j in range(T.shape[1] - 1):
+            sw = (T[:, j] >= lo) & (T[:, j] < hi) & (T[:, j] < te_)
+            run.ledger.plan_commands(stale[sw], tab.drone_of, T[sw, j], old)
+        ar = (te_ >= lo) & (te_ < hi) & (U[:, 0] != 0)
         run.ledger.plan_commands(stale[ar], tab.drone_of, te_[ar], old)
 
 

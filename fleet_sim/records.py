@@ -170,12 +170,13 @@ class Recorder:
     """Time series of the axes of the recorded drones, filled by the dynamics kernel.
 
     Rows: the initial state at ``t = 0``, then the state after every ``every``-th step
-    and after the last one. Per row and recorded axis: the state ``x`` (state units),
-    the control ``u`` and disturbance ``d`` applied over the step that ends there
-    (input units; at its start), and whether feedback was on.
+    and after the last one. Per row and recorded axis: the state ``x`` (state units,
+    ``M`` components, the largest order in the fleet: ``nan`` beyond the axis's own
+    order ``order``), the control ``u`` and disturbance ``d`` applied over the step
+    that ends there (input units; at its start), and whether feedback was on.
     """
 
-    def __init__(self, record: Record, drone_of: np.ndarray, steps: int, dt: float):
+    def __init__(self, record: Record, drone_of: np.ndarray, steps: int, dt: float, order: np.ndarray):
         drones = record.rows_of(int(drone_of.max()) + 1 if drone_of.size else 0)
         self.drones = drones
         self.rows = np.flatnonzero(np.isin(drone_of, drones))
@@ -185,16 +186,20 @@ class Recorder:
         self.steps, self.dt = steps, dt
         capacity = (steps // self.every + 3) if self.rows.size else 0
         cols = self.rows.size
+        self.order = np.asarray(order, dtype=np.int64)[self.rows]
+        M = int(np.max(order)) if np.size(order) else 2
         self.t = np.zeros(capacity)
-        self.arrays = Recording(slot, np.full(1, -1, dtype=np.int64), np.zeros((capacity, cols, 2)),
+        x = np.zeros((capacity, cols, M))
+        x[:, np.arange(M)[None, :] >= self.order[:, None]] = np.nan  # beyond each axis's order
+        self.arrays = Recording(slot, np.full(1, -1, dtype=np.int64), x,
                                 np.full((capacity, cols), np.nan), np.full((capacity, cols), np.nan),
                                 np.zeros((capacity, cols), dtype=bool))
         self.count = 0
 
     def start(self, x0: np.ndarray, on: np.ndarray) -> None:
-        """The initial states (all axes, (N, 2)) at ``t = 0``."""
+        """The initial states (all axes, (N, M)) at ``t = 0``."""
         if self.rows.size:
-            self.arrays.x[0] = x0[self.rows]
+            self.arrays.x[0] = np.where(np.isnan(self.arrays.x[0]), np.nan, x0[self.rows])
             self.arrays.on[0] = on[self.rows]
             self.count = 1
 
@@ -210,7 +215,7 @@ class Recorder:
         return self.arrays._replace(index=index)
 
     def trajectories(self) -> dict[int, np.ndarray]:
-        """Axis row -> states (rows, 2)."""
+        """Axis row -> states (rows, M), ``nan`` beyond the axis's order."""
         return {int(r): self.arrays.x[:self.count, i] for i, r in enumerate(self.rows)}
 
     def times(self) -> np.ndarray:

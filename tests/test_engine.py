@@ -215,9 +215,9 @@ def test_ground_station_prediction_is_exact(p0, v0, sign, ts, te, d):
     x0 = np.array([p0, v0])
     t_sw, t_end = t0 + 0.01 + ts, t0 + 0.01 + te
     lam = model.lam[None, :]
-    xi = predict(np.array([0]), (model.P_inv @ x0)[None, :], lam, np.array([4.0]), np.array([sign]),
-                 np.array([t_sw]), np.array([t_end]), np.array([d]), t0, t1,
-                 np.exp(lam * (t1 - t0)), psi(lam, t1 - t0))
+    plan_u, plan_t = np.array([[4.0 * sign, -4.0 * sign]]), np.array([[t_sw, t_end]])  # the plan's segments
+    xi = predict(np.array([0]), (model.P_inv @ x0)[None, :], np.array([2]), lam, plan_u, plan_t, np.array([d]),
+                 t0, t1, np.exp(lam * (t1 - t0)), psi(lam, t1 - t0))
     cuts = sorted({t0, t1, *(t for t in (t_sw, t_end) if t0 < t < t1)})
     values = []
     for a, b in zip(cuts[:-1], cuts[1:]):
