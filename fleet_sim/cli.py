@@ -76,7 +76,7 @@ def _design_table(scenario, wind) -> str:
     lines.insert(1, "  ".join("-" * w for w in widths))
     ch = scenario.channel
     lines.append("")
-    delay = (" (a command acts at the next sample tick)" if ch.latency > 0 or ch.constrained else "")
+    delay = " (a command acts at the next sample tick)" if scenario.timing.delay_ticks else ""
     lines.append(f"margins for feedback at {ch.sample_rate:g} Hz, latency {ch.latency:g} s{delay}, "
                  f"{scenario.policy.lost_frames} lost frame(s), arrival tolerance "
                  f"{scenario.policy.arrival_tolerance:g}")

@@ -170,12 +170,9 @@ class Engine:
         self.dt = scenario.dt
         seeds = np.random.SeedSequence(self.seed).spawn(3)
         self.rng_wind, self.rng_init, self.rng_channel = (np.random.default_rng(s) for s in seeds)
-        self.period_steps = int(round(1.0 / (scenario.channel.sample_rate * self.dt)))
-        self.Ts = self.period_steps * self.dt
-        # Telemetry up and the command down take 2 latency <= one sample period (the
-        # scenario checks it), with their airtime on a shared channel: a command then
-        # acts at the next sample tick.
-        self.delay_ticks = 1 if scenario.channel.latency > 0 or scenario.channel.constrained else 0
+        self.period_steps = scenario.timing.tick_steps
+        self.Ts = scenario.timing.Ts
+        self.delay_ticks = scenario.timing.delay_ticks  # ticks until a command acts
 
         self.feedback = [MinMaxFeedback(s.model) for s in specs]
         self.planner = PlanTable(self.feedback)

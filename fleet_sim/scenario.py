@@ -19,6 +19,7 @@ from policies.sets import Design, Sampling
 
 from .errors import InputError
 from .tables import Table, as_array
+from .timing import Timing, resolve_timing, tick_steps
 
 __all__ = [
     "AxisSpec",
@@ -93,16 +94,16 @@ class ChannelSpec:
     ----------
     sample_rate : float
         Feedback samples per second while a drone's link is on (Hz); the sample
-        ticks are one fleet-wide grid of period ``Ts = 1 / sample_rate``.
+        ticks are one fleet-wide grid of period ``Ts = 1 / sample_rate``, a whole
+        number of steps ``dt`` (see :class:`~fleet_sim.timing.Timing`).
     latency : float
         One-way latency of a frame (s), at most half a sample period: telemetry
-        up and the command down fit in one period, and a command acts at the
-        next sample tick (the design's margins count a full period for it).
+        up and the command down fit in one period (when a command acts:
+        :attr:`Scenario.timing`).
     bitrate : float or None
         Air bitrate (bit/s); ``None`` for an unconstrained channel (every drone
         that wants a sample gets one at every tick). With a bitrate, the frames of
-        one tick must fit in ``(Ts - 2 latency) * bitrate`` bits of airtime, and a
-        command always acts at the next tick.
+        one tick must fit in ``(Ts - 2 latency) * bitrate`` bits of airtime.
     packet_overhead : int
         Airtime bytes added to every radio packet (preamble, sync word, packet
         header and CRC). 12 is an assumed value for a SiK-class FSK radio; set it
@@ -223,6 +224,8 @@ class Scenario:
     energy: EnergySpec
     file: str | None = None
     source: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    timing: Timing | None = None
+    """The resolved clock (sample tick, command delay, the design's sampling)."""
 
     @property
     def steps(self) -> int:
@@ -275,14 +278,10 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
 
     channel = _channel(top.sub("channel", {}), dt)
     policy = _policy(top.sub("policy", {}))
-    period = 1.0 / channel.sample_rate
-    sampling = Sampling(
-        period=period,
-        # a command acts at the sample tick after the one it answers (see the engine)
-        latency=0.5 * period if channel.latency > 0 or channel.constrained else 0.0,
-        arrival_tolerance=policy.arrival_tolerance,
-        lost_frames=policy.lost_frames,
-    )
+    timing = resolve_timing(channel.sample_rate, dt, latency=channel.latency, constrained=channel.constrained,
+                            lost_frames=policy.lost_frames, arrival_tolerance=policy.arrival_tolerance,
+                            file=file)
+    sampling = timing.sampling
     axes_table = top.sub("axes")
     if not axes_table.names():
         raise axes_table.error(None, "needs at least one axis model, e.g. [axes.x]")
@@ -310,20 +309,18 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
             file=file, key="wind.model",
         )
     return Scenario(name, duration, dt, seed, axes, fleet, wind, channel, scheduler, policy, energy,
-                    file, dict(data))
+                    file, dict(data), timing=timing)
 
 
 def _channel(t: Table, dt: float) -> ChannelSpec:
     sample_rate = t.number("sample_rate", 50.0, unit="Hz", positive=True)
-    if 1.0 / sample_rate < dt * (1 - 1e-9):
-        raise t.error("sample_rate", f"sample period 1/{sample_rate:g} s is shorter than dt = {dt:g} s")
+    period = tick_steps(sample_rate, dt, file=t.file) * dt  # the sample period, in whole steps
     latency = t.number("latency", 0.0, unit="s", minimum=0)
-    if 2 * latency > (1.0 / sample_rate) * (1 + 1e-9):
+    if 2 * latency > period * (1 + 1e-9):
         raise t.error("latency", f"the round trip 2 x {latency:g} s must fit in one sample period "
                                  f"1/{sample_rate:g} s (a command acts at the next sample tick); "
                                  "lower the sample rate or the latency")
     bitrate = t.number("bitrate", None, unit="bit/s", positive=True) if "bitrate" in t else None
-    period = round(1.0 / (sample_rate * dt)) * dt  # the engine's tick: whole steps
     if bitrate is not None and 2 * latency >= period * (1 - 1e-9):
         raise t.error("latency", f"with a bitrate the round trip 2 x {latency:g} s must leave airtime in the "
                                  f"sample period ({period:g} s in whole steps of dt); lower the latency")
