@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Protocol, Sequence
 
 import numpy as np
+from scipy.linalg import matrix_balance
 
 __all__ = [
     "ModelError",
@@ -73,14 +74,48 @@ class SafeRegion(Protocol):
     def describe(self) -> dict: ...
 
 
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def _numbers(values, key: str, expected: str) -> np.ndarray:
+    """``values`` (a number, or a list or nested list of numbers) as a float array;
+    strings and booleans are not numbers. ``expected`` says what ``key`` should be."""
+    if isinstance(values, np.ndarray) and values.dtype.kind in "iuf":
+        return values.astype(float)
+    items = [values] if _is_number(values) else np.asarray(values, dtype=object).reshape(-1)
+    if not all(_is_number(v) for v in items):
+        raise ModelError(f"must be {expected}, got {values!r}", key)
+    try:
+        return np.asarray(values, dtype=float)
+    except ValueError:  # rows of different lengths
+        raise ModelError(f"must be {expected} (rows of equal length), got {values!r}", key) from None
+
+
+MAGNITUDE_RANGE = (1e-100, 1e100)
+"""Magnitudes of the nonzero numbers of a model (entries of ``A`` and ``B``, ``umax``,
+``dmax``, the sizes of ``W``) that the design computes with: products and squares of
+them stay far from floating-point underflow and overflow."""
+
+
+def _check_magnitudes(arr: np.ndarray, key: str) -> None:
+    """Refuse nonzero magnitudes outside :data:`MAGNITUDE_RANGE` on ``key``."""
+    low, high = MAGNITUDE_RANGE
+    size = np.abs(arr[arr != 0])
+    if np.any(size < low) or np.any(size > high):
+        raise ModelError(f"nonzero values must lie between {low:g} and {high:g} in magnitude (choose other "
+                         f"units), got {arr.tolist()}", key)
+
+
 def _positive_vector(values, n: int, key: str) -> np.ndarray:
-    arr = np.asarray(values, dtype=float)
+    arr = _numbers(values, key, f"a number or a list of {n} numbers")
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
         raise ModelError(f"must be a number or a list of {n} numbers, got shape {arr.shape}", key)
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise ModelError(f"must be finite and > 0, got {arr.tolist()}", key)
+    _check_magnitudes(arr, key)
     return arr
 
 
@@ -289,62 +324,82 @@ class AxisModel:
 
 
 def _matrix(A) -> np.ndarray:
-    try:
-        A = np.asarray(A, dtype=float)
-    except (TypeError, ValueError):
-        raise ModelError("must be a square matrix of numbers (a list of rows)", "A") from None
+    A = _numbers(A, "A", "a square matrix of numbers (a list of rows)")
     if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] < 1:
         raise ModelError(f"must be a square matrix (list of n rows of n numbers), got shape {A.shape}", "A")
     if not np.all(np.isfinite(A)):
         raise ModelError("must hold finite numbers only", "A")
+    _check_magnitudes(A, "A")
     return A.copy()
 
 
 def _input_vector(B, n: int) -> np.ndarray:
-    try:
-        B = np.asarray(B, dtype=float)
-    except (TypeError, ValueError):
-        raise ModelError(f"must be a list of {n} numbers", "B") from None
+    B = _numbers(B, "B", f"a list of {n} numbers")
     if B.ndim == 2 and 1 in B.shape:
         B = B.reshape(-1)
     if B.shape != (n,):
         raise ModelError(f"must be a list of {n} numbers (one per row of A), got shape {B.shape}", "B")
     if not np.all(np.isfinite(B)):
         raise ModelError("must hold finite numbers only", "B")
+    _check_magnitudes(B, "B")
     return B.copy()
 
 
 def _scalar(value, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+    if not _is_number(value):
         raise ModelError(f"must be a number, got {value!r}", key)
     value = float(value)
     if not np.isfinite(value):
         raise ModelError(f"must be finite, got {value}", key)
     if value <= 0 and key == "umax":
         raise ModelError(f"must be > 0, got {value:g}", key)
+    _check_magnitudes(np.array([value]), key)
     return value
 
 
 def _check_controllable(A: np.ndarray, B: np.ndarray) -> None:
+    """Refuse an uncontrollable ``(A, B)``, by the Hautus test: ``[A - lam I, B]`` has
+    rank ``n`` at every eigenvalue ``lam`` of ``A``.
+
+    The test is scale-invariant: each matrix is equilibrated (rows and columns scaled
+    to unit norm, which changes no rank) before its smallest singular value is
+    compared with its largest, so a change of units of the states or of the input
+    (a diagonal similarity, ``B`` scaled) cannot make a controllable model look
+    uncontrollable, however far apart its time scales (e.g. ``A = [[0, 1], [0, -1e6]]``).
+    """
     n = A.shape[0]
-    cols = [B]
-    for _ in range(n - 1):
-        cols.append(A @ cols[-1])
-    C = np.column_stack(cols)
-    s = np.linalg.svd(C, compute_uv=False)
-    if s[-1] <= 1e-10 * max(s[0], 1e-300):
-        raise ModelError(
-            "(A, B) is not controllable: the input B cannot move every mode of A "
-            f"(controllability matrix rank {int(np.sum(s > 1e-10 * s[0]))} < {n}); "
-            "check B and the couplings in A",
-            "A",
-        )
+    if not np.any(B):
+        raise ModelError("must not be all zeros: the control would act on no state", "B")
+    for lam in np.linalg.eigvals(A):
+        M = _equilibrated(np.column_stack([A - lam * np.eye(n), B]))
+        s = np.linalg.svd(M, compute_uv=False)
+        if s[n - 1] <= CONTROLLABILITY_RTOL * s[0]:
+            raise ModelError(
+                "(A, B) is not controllable: the input B cannot move the mode of eigenvalue "
+                f"{np.round(lam, 9):g} (Hautus test); check B and the couplings in A",
+                "A",
+            )
+
+
+CONTROLLABILITY_RTOL = 1e-9
+"""Smallest singular value of an equilibrated Hautus matrix, relative to its largest,
+below which a mode counts as uncontrollable."""
+
+
+def _equilibrated(M: np.ndarray, rounds: int = 8) -> np.ndarray:
+    """``M`` with its nonzero rows and columns alternately scaled to unit 2-norm."""
+    M = np.array(M, dtype=complex)
+    for _ in range(rounds):
+        for axis in (1, 0):
+            norm = np.linalg.norm(M, axis=axis, keepdims=True)
+            M = np.divide(M, norm, out=np.zeros_like(M), where=norm > 0)
+    return M
 
 
 def _distinct_real_eigen(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lam, P = np.linalg.eig(A)
     n = A.shape[0]
-    scale = max(1.0, float(np.max(np.abs(lam))))
+    scale = float(np.max(np.abs(lam)))  # tolerances relative to A's own time scale
     if np.any(np.abs(lam.imag) > 1e-9 * scale):
         raise ModelError(
             f"A has complex eigenvalues {np.round(lam, 6).tolist()}; the policy needs distinct real "
@@ -352,8 +407,10 @@ def _distinct_real_eigen(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             "A",
         )
     lam = lam.real.copy()
-    # An eigenvalue within rounding of 0 is 0 (a neutral mode must not pass for stable).
-    lam[np.abs(lam) <= 64 * np.finfo(float).eps * max(1.0, float(np.max(np.abs(A))))] = 0.0
+    # An eigenvalue within rounding of 0 is 0 (a neutral mode must not pass for stable),
+    # rounding measured on A balanced by a diagonal similarity (units do not matter).
+    balanced = matrix_balance(A, permute=False, separate=False)[0]
+    lam[np.abs(lam) <= 64 * np.finfo(float).eps * float(np.max(np.abs(balanced)))] = 0.0
     order = np.argsort(lam)
     lam, P = lam[order], P.real[:, order]
     gaps = np.diff(lam)
@@ -369,7 +426,7 @@ def _distinct_real_eigen(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             f"real eigenvalues (paper, assumption 2){hint}",
             "A",
         )
-    if np.linalg.cond(P) > 1e10:
+    if np.linalg.cond(_equilibrated(P).real) > 1e10:  # a change of units alone costs no accuracy
         raise ModelError(
             f"A's eigenvalues {lam.tolist()} are too close together for a reliable eigen-basis "
             "(eigenvector matrix condition number > 1e10)",
