@@ -491,4 +491,5 @@ def count_gauges(gauge, entered, width, hist):
     top = hist.size - 1
     for i in range(gauge.size):
         if entered[i]:
-            hist[min(np.int64(gauge[i] / width), top)] += 1
+            b = gauge[i] / width
+            hist[np.int64(b) if b < top else top] += 1  # far out (even inf or nan): the last bin

@@ -783,7 +783,8 @@ def plot_trajectory(result, drone: int = 0, *, axes=None, ax=None, fig=None) -> 
                 xs = np.where(mask[:, None], x, np.nan)
                 a.plot(xs[:, 0], xs[:, 1], color=color, lw=1.1, label=label, zorder=5)
             a.plot(*x[0], "o", color="black", ms=4, label="start", zorder=6)
-            half = np.maximum(ss.window.half, np.max(np.abs(x), axis=0) * 1.08)
+            reach = np.minimum(np.max(np.abs(np.where(np.isfinite(x), x, 0.0)), axis=0), 1e300)  # a diverged axis
+            half = np.maximum(ss.window.half, reach * 1.08)
             a.set_xlim(-half[0], half[0])
             a.set_ylim(-half[1], half[1])
             a.set_title(title)
