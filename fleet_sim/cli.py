@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 
+from . import __version__
 from .errors import InputError
 
 __all__ = ["main"]
@@ -108,8 +110,6 @@ def _run(args) -> int:
 def _sweep(args) -> int:
     from .sweep import sweep_command
 
-    if args.workers is not None and args.workers < 1:
-        raise InputError("must be >= 1", key="--workers")
     return sweep_command(args)
 
 
@@ -121,22 +121,26 @@ def _compare(args) -> int:
 
 
 class _compiling:
-    """Say on stderr when numba compiles the kernels (a fresh install's first run), and how long it took."""
+    """Say when numba compiles the kernels (a fresh install's first run), and how long it took.
+
+    On stdout: stderr holds nothing but the one line of an error, and the compilation
+    may come before an input is found bad (the offline design compiles kernels too).
+    """
 
     def __enter__(self):
         from .compiling import CompileWatch
 
         self.watch = CompileWatch(on_start=lambda: print(
             "fleet-sim: compiling the simulation kernels (first run only: they are kept in numba's cache) ...",
-            file=sys.stderr, flush=True))
+            flush=True))
         self.watch.__enter__()
         return self.watch
 
-    def __exit__(self, *exc):
-        self.watch.__exit__(*exc)
-        if self.watch.count:
+    def __exit__(self, kind, *exc):
+        self.watch.__exit__(kind, *exc)
+        if self.watch.count and kind is None:
             print(f"fleet-sim: kernels compiled in {self.watch.seconds:.1f} s ({self.watch.count} functions)",
-                  file=sys.stderr)
+                  flush=True)
 
 
 def _size(args) -> int:
@@ -162,8 +166,37 @@ def _init(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr and exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"fleet-sim: error: {message} (see {self.prog} --help)\n")
+
+
+def _whole(text: str, minimum: int) -> int:
+    """A whole number >= ``minimum`` from the command line."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= {minimum}, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= {minimum}, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    """``--seed``: a whole number >= 0."""
+    return _whole(text, 0)
+
+
+def _workers(text: str) -> int:
+    """``--workers``: a whole number >= 1."""
+    return _whole(text, 1)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="fleet-sim", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"fleet-sim {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("design", help="offline design of every axis model of a scenario")
@@ -175,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="simulate a scenario and write its report")
     p.add_argument("scenario", help="scenario file (TOML)")
     p.add_argument("--out", default=None, help="output folder (default: out/NAME)")
-    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--seed", type=_seed, default=None, help="override the scenario's seed (>= 0)")
     p.add_argument("--tlog", default=None, help="write every MAVLink frame to this .tlog file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--intervals", choices=("auto", "csv", "parquet"), default="auto",
@@ -185,13 +218,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="a grid of scenario variants with replicates (resumable)")
     p.add_argument("sweep", help="sweep file (TOML)")
     p.add_argument("--out", required=True, help="output folder (results.csv, results.parquet, runs/)")
-    _where_and_quiet(p, workers_type=int)
+    _where_and_quiet(p, workers_type=_workers)
     p.set_defaults(func=_sweep)
 
     p = sub.add_parser("compare", help="the scenario under every link policy, side by side")
     p.add_argument("scenario", help="scenario file (TOML)")
     p.add_argument("--out", default=None, help="output folder (default: out/NAME-compare)")
-    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--seed", type=_seed, default=None, help="override the scenario's seed (>= 0)")
     p.set_defaults(func=_compare)
 
     p = sub.add_parser("size", help="the smallest bitrate that carries each fleet size safely (resumable)")
@@ -224,10 +257,14 @@ def _where_and_quiet(p: argparse.ArgumentParser, workers_type) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
-        return args.func(args)
-    except InputError as exc:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a bad flag (its one line is printed)
+        return int(exc.code or 0)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            status = args.func(args)
+    except InputError as exc:  # bad input: this one line, nothing else
         print(f"fleet-sim: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -236,6 +273,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into a command that stopped reading
         sys.stderr.close()
         return 0
+    for line in dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught):
+        print(f"fleet-sim: warning: {line}", file=sys.stderr)
+    return status
 
 
 if __name__ == "__main__":  # pragma: no cover

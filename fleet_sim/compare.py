@@ -12,6 +12,7 @@ from pathlib import Path
 import pandas as pd
 
 from .errors import InputError
+from .memory import check_memory
 from .metrics import summary
 from .scenario import POLICIES, load_scenario
 
@@ -53,10 +54,13 @@ def compare(path, policies=POLICIES, seed=None) -> pd.DataFrame:
 
     rows = []
     base = load_scenario(path)
-    for kind in policies:
+    variants = {}
+    for kind in policies:  # every variant is checked before the first run
         if kind not in POLICIES:
             raise InputError(f"unknown policy {kind!r}; choose from {', '.join(POLICIES)}", key="--policies")
-        scenario = load_scenario(path, policy_overrides(base, kind))
+        variants[kind] = load_scenario(path, policy_overrides(base, kind))
+        check_memory(variants[kind])
+    for kind, scenario in variants.items():
         started = time.perf_counter()
         s = summary(simulate(scenario, seed=seed))
         s["wall_time_s"] = time.perf_counter() - started

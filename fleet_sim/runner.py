@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from .errors import InputError
+from .memory import check_memory
 from .metrics import axes_frame, drones_frame, intervals_frame, summary
 from .outputs import write_table
 
@@ -28,8 +29,17 @@ __all__ = ["run_scenario", "simulate", "write_outputs"]
 
 
 def simulate(scenario, seed=None, tlog_path=None, progress: bool = False):
-    """Run the engine; returns the :class:`RunResult`."""
+    """Run the engine; returns the :class:`RunResult`.
+
+    Raises
+    ------
+    InputError
+        When the run would need more memory than is available (before anything is
+        allocated; see :mod:`fleet_sim.memory`).
+    """
     from .engine import Engine
+
+    check_memory(scenario)
 
     bar = None
     callback = None

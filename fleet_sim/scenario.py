@@ -7,8 +7,7 @@ unknown keys are refused. See the README for the full list of keys.
 from __future__ import annotations
 
 import copy
-import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -18,6 +17,7 @@ from policies.model import AxisModel, ModelError
 from policies.sets import Design, Sampling
 
 from .errors import InputError
+from .files import read_toml
 from .tables import Table, as_array
 from .timing import Timing, resolve_timing, tick_steps
 
@@ -44,6 +44,10 @@ COMPONENTS = ("north", "east", "down", "none")
 POLICIES = ("intermittent", "continuous", "periodic", "event-triggered")
 SCHEDULERS = ("edf", "round-robin", "tdma", "fifo")
 WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
+MIN_DT = 1e-9
+"""Shortest simulation step (s)."""
+MAX_STEPS = float(2 ** 53)
+"""Most steps of a run (step indices stay exact in floating point)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -233,20 +237,6 @@ class Scenario:
 
 
 # ----------------------------------------------------------------------------
-def read_toml(path: str | Path) -> dict:
-    """Parse a TOML file; a syntax error or a missing file is an :class:`InputError`."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError("no such file", file=str(path)) from None
-    except IsADirectoryError:
-        raise InputError("is a directory, not a scenario file", file=str(path)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"not valid TOML: {exc}", file=str(path)) from None
-
-
 def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """Read, override (dotted keys -> values) and validate a scenario file."""
     data = read_toml(path)
@@ -259,10 +249,11 @@ def set_dotted(data: dict, key: str, value: Any, *, file: str | None = None) -> 
     """Set ``data["a"]["b"] = value`` for ``key = "a.b"`` (creating tables)."""
     parts = key.split(".")
     node = data
-    for i, part in enumerate(parts[:-1]):
-        node = node.setdefault(part, {})
+    for i, part in enumerate(parts):
         if not isinstance(node, dict):
-            raise InputError(f"cannot set {key}: {'.'.join(parts[:i + 1])} is not a table", file=file, key=key)
+            raise InputError(f"cannot set {key}: {'.'.join(parts[:i])} is not a table", file=file, key=key)
+        if i < len(parts) - 1:
+            node = node.setdefault(part, {})
     node[parts[-1]] = copy.deepcopy(value)
 
 
@@ -271,9 +262,12 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     top = Table(data, "", file)
     name = top.string("name", Path(file).stem if file else "scenario")
     duration = top.number("duration", unit="s", positive=True)
-    dt = top.number("dt", unit="s", positive=True)
+    dt = top.number("dt", unit="s", positive=True, minimum=MIN_DT)
     if dt > duration:
         raise top.error("dt", f"must not exceed duration ({duration:g} s), got {dt:g}")
+    if duration / dt > MAX_STEPS:
+        raise top.error("duration", f"{duration:g} s in steps of dt = {dt:g} s are {duration / dt:.3g} steps, "
+                                    f"more than a run can count ({MAX_STEPS:.3g})")
     seed = top.integer("seed", 0, minimum=0)
 
     channel = _channel(top.sub("channel", {}), dt)
@@ -338,7 +332,7 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
     if "max_packet" in t and not radio["packing"]:
         raise t.error("max_packet", "only matters with packing = true (one packet per frame otherwise)")
     radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
-    t.finish()
+    t.finish(known=("bitrate",))
     return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, **radio)
 
 
@@ -352,7 +346,7 @@ def _scheduler(t: Table) -> SchedulerSpec:
         spec = SchedulerSpec(kind, early, lookahead)
     else:
         spec = SchedulerSpec(kind, early_wake=False)
-    t.finish(f"for scheduler '{kind}'")
+    t.finish(f"for scheduler '{kind}'", known=("lookahead",) if kind == "edf" else ())
     return spec
 
 
@@ -378,23 +372,86 @@ def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
         raise t.error("A", f"axes of order n = 2 are supported (state [position, velocity] or the paper's "
                            f"2-state form); this one has n = {n}: order 3 and more is not available yet")
     B = t.array("B", shape=(n,)) if A.shape[0] == A.shape[1] else t.array("B")
-    region = {k: t.raw(k) for k in ("alpha", "scales", "limits") if k in t}
+    region = _region(t, n)
     try:
-        model = AxisModel.build(A, B, t.raw("umax"), t.raw("dmax"), **region)
+        model = AxisModel.build(A, B, t.number("umax"), t.number("dmax"), **region)
     except ModelError as exc:
-        raise t.error(exc.key, exc.message) from None
+        raise t.error(_region_key(exc.key, region), exc.message) from None
     component = t.choice("component", COMPONENTS, "none")
     default_drag = max(-float(A[-1, -1]), 0.0)
     drag = t.number("drag", default_drag, unit="1/s", minimum=0)
-    t.finish()
+    t.finish(known=REGION_KEYS)
+    return AxisSpec(name, model, component, drag, _axis_design(t, model, sampling, region))
+
+
+REGION_KEYS = ("alpha", "scales", "limits")
+"""The keys of an axis's safe region ``W`` (exactly one of them)."""
+
+
+def _region(t: Table, n: int) -> dict:
+    """The safe-region keys given in the axis table ``t``, as numbers (``alpha``) or
+    lists of ``n`` numbers (``scales``, ``limits``; one number stands for all)."""
+    region = {}
+    for key in REGION_KEYS:
+        if key not in t:
+            continue
+        if key == "alpha" or not isinstance(t.data[key], list):
+            region[key] = t.number(key, unit="state units")
+        else:
+            region[key] = t.array(key, shape=(n,), unit="state units")
+    return region
+
+
+def _region_key(key: str | None, region: dict) -> str | None:
+    """The safe-region key the user wrote, for an error the model reports on ``alpha``."""
+    if key in REGION_KEYS and key not in region and len(region) == 1:
+        return next(iter(region))
+    return key
+
+
+def _axis_design(t: Table, model: AxisModel, sampling: Sampling, region: dict) -> Design:
+    """The design of the axis table ``t``; an :class:`InputError` on the key to blame."""
     try:
-        axis_design = _design(model, sampling)
+        return _design(model, sampling)
     except ModelError as exc:
-        key = exc.key
-        if key == "sample_rate":
-            raise InputError(exc.message, file=t.file, key="channel.sample_rate") from None
-        raise t.error(key, exc.message) from None
-    return AxisSpec(name, model, component, drag, axis_design)
+        if exc.key != "sample_rate":
+            raise t.error(_region_key(exc.key, region), exc.message) from None
+        failure: Exception = exc
+    except (ValueError, ArithmeticError, TypeError) as exc:  # the numerics of the design gave up
+        failure = exc
+    blame = _margin_to_blame(model, sampling)
+    if blame == "lost_frames":
+        raise InputError(f"{sampling.lost_frames} consecutive lost frames are more than the margins can allow "
+                         f"for: a plan would run open-loop for {sampling.horizon:g} s and the state could leave "
+                         "W (the design works with lost_frames = 0); lower it or raise channel.sample_rate",
+                         file=t.file, key="policy.lost_frames")
+    if blame == "arrival_tolerance":
+        raise InputError(f"an arrival ball of radius {sampling.arrival_tolerance:g} does not fit inside S* "
+                         f"of axis {t.path.split('.')[-1]!r} with the sampling margins (the design works "
+                         "without it); lower it", file=t.file, key="policy.arrival_tolerance")
+    if isinstance(failure, ModelError):
+        raise InputError(failure.message, file=t.file, key="channel.sample_rate") from None
+    raise t.error(None, f"the offline design cannot be computed for this axis model ({failure}); check A, B, "
+                        "umax, dmax and the safe region") from None
+
+
+def _margin_to_blame(model: AxisModel, sampling: Sampling) -> str | None:
+    """``"lost_frames"`` or ``"arrival_tolerance"`` when the design of ``model`` works
+    without that margin setting but not with it; ``None`` when the sampling itself fails."""
+    if sampling.lost_frames == 0 and sampling.arrival_tolerance == 0:
+        return None
+    if not _designs(model, replace(sampling, lost_frames=0, arrival_tolerance=0)):
+        return None
+    return "lost_frames" if _designs(model, replace(sampling, lost_frames=0)) else "arrival_tolerance"
+
+
+def _designs(model: AxisModel, sampling: Sampling) -> bool:
+    """True when the design of ``model`` under ``sampling`` can be computed."""
+    try:
+        _design(model, sampling)
+    except (ValueError, ArithmeticError, TypeError):  # ModelError is a ValueError
+        return False
+    return True
 
 
 _DESIGNS: dict = {}
@@ -439,8 +496,8 @@ def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
             continue
         fail = lambda msg, a=a: init_t.error(a, msg)  # noqa: E731
         arr = as_array(value, None, fail, "state units")
-        if arr.shape == (n,):
-            arr = np.broadcast_to(arr, (drones, n)).copy()
+        if arr.shape == (n,):  # one state for every drone: a read-only view, nothing allocated per drone
+            arr = np.broadcast_to(arr, (drones, n))
         elif arr.shape != (drones, n):
             raise fail(f'must be a list of {n} numbers, a list of {drones} such lists, "origin" or '
                        f'"random"; got shape {arr.shape}')

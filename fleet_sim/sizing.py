@@ -58,6 +58,7 @@ from pathlib import Path
 import pandas as pd
 
 from .errors import InputError
+from .memory import check_memory
 from .scenario import POLICIES, load_scenario, read_toml
 
 __all__ = [
@@ -81,6 +82,10 @@ WIDEN = 1.25
 MAX_STEPS = 8
 """Most doublings of ``hi`` and halvings of ``lo``."""
 MAX_BISECTIONS = 60
+MAX_SIZES = 1000
+"""Most fleet sizes of one sizing."""
+MAX_SEEDS = 10_000
+"""Most seeds per bitrate."""
 FLOOR_BPS = 1000.0
 """bit/s: start of the bracket when the reference runs carry no traffic at all."""
 SIZING_COLUMNS = ["drones", "policy", "min_bitrate", "found", "necessary_bps", "worst_case_bps", "duty",
@@ -132,6 +137,9 @@ def _parse_drones(text: str) -> tuple[int, ...]:
                          f"got {text!r}", key="--drones")
     if len(set(values)) != len(values):
         raise InputError(f"lists a fleet size twice: {text!r}", key="--drones")
+    if len(values) > MAX_SIZES:
+        raise InputError(f"lists {len(values)} fleet sizes, more than a sizing may search ({MAX_SIZES})",
+                         key="--drones")
     return tuple(sorted(values))
 
 
@@ -145,12 +153,12 @@ def _parse_policies(text: str) -> tuple[str, ...]:
     return tuple(names)
 
 
-def _parse_number(text, key: str, kind, what: str):
+def _parse_number(text, key: str, kind, what: str, maximum: float = math.inf):
     try:
         value = kind(text)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"must be {what}, got {text!r}", key=key) from None
-    if not math.isfinite(value) or value <= 0:
+    if not math.isfinite(value) or value <= 0 or value > maximum:
         raise InputError(f"must be {what}, got {text!r}", key=key)
     return value
 
@@ -162,7 +170,7 @@ def parse_request(scenario, drones, policies=None, seeds=3, tolerance=0.02, dura
         drones=_parse_drones(drones) if isinstance(drones, str) else _parse_drones(",".join(map(str, drones))),
         policies=DEFAULT_POLICIES if policies is None else
         _parse_policies(policies if isinstance(policies, str) else ",".join(policies)),
-        seeds=_parse_number(seeds, "--seeds", int, "an integer >= 1"),
+        seeds=_parse_number(seeds, "--seeds", int, f"an integer from 1 to {MAX_SEEDS}", MAX_SEEDS),
         tolerance=_parse_number(tolerance, "--tolerance", float, "a number > 0 (relative width of the bracket)"),
         duration=None if duration is None else _parse_number(duration, "--duration", float, "a duration > 0 (s)"),
     )
@@ -497,18 +505,25 @@ def _reference_figures(rows: list[dict], scenario) -> dict:
 # ----------------------------------------------------------------------------
 # The whole sizing
 # ----------------------------------------------------------------------------
-def _variants(request: SizeRequest, base) -> dict:
-    """The reference scenario of every ``(drones, policy)`` pair, each checked before anything runs."""
+def _variants(request: SizeRequest, base, parallel: int = 1) -> dict:
+    """The reference scenario of every ``(drones, policy)`` pair, each checked before anything
+    runs, also for memory with ``parallel`` runs at once."""
     out = {}
     for n in request.drones:
         for policy in request.policies:
             key = RunKey(n, policy, REFERENCE_BITRATE, base.seed)
             try:
                 out[n, policy] = load_scenario(request.scenario, _overrides(request, base, key))
+                check_memory(out[n, policy], parallel)
             except InputError as exc:
-                raise InputError(f"{exc.message} (with {n} drones, policy {policy})", file=exc.file,
-                                 key=exc.key) from None
+                flag = _FLAGS.get(exc.key) if exc.key != "duration" or request.duration is not None else None
+                raise InputError(f"{exc.message} (with {n} drones, policy {policy})",
+                                 file=None if flag else exc.file, key=flag or exc.key) from None
     return out
+
+
+_FLAGS = {"fleet.drones": "--drones", "duration": "--duration"}
+"""Scenario keys that a ``size`` flag sets."""
 
 
 def run_size(request: SizeRequest, out, workers: int | None = None, cluster: str | None = None,
@@ -518,7 +533,7 @@ def run_size(request: SizeRequest, out, workers: int | None = None, cluster: str
     ``base`` is the scenario of ``request`` loaded already, if the caller has it.
     """
     base = load_scenario(request.scenario) if base is None else base
-    variants = _variants(request, base)
+    variants = _variants(request, base, 1 if cluster is not None else workers or os.cpu_count() or 1)
     out = Path(out)
     seeds = [base.seed + i for i in range(request.seeds)]
     searches = [Search(n, p, request.tolerance) for n in request.drones for p in request.policies]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ from pathlib import Path
 import pandas as pd
 
 from .errors import InputError
+from .memory import check_memory
 from .scenario import load_scenario, read_toml
 from .tables import Table
 
@@ -56,8 +58,16 @@ class Sweep:
     runs: tuple[Run, ...]
 
 
-def load_sweep(path) -> Sweep:
-    """Read and check a sweep file, and every scenario variant of its grid."""
+MAX_RUNS = 100_000
+"""Most runs of one sweep (grid points x replicates)."""
+
+
+def load_sweep(path, parallel: int = 1) -> Sweep:
+    """Read and check a sweep file, and every scenario variant of its grid.
+
+    ``parallel`` runs at once on this machine must fit in its memory at every grid
+    point (:func:`fleet_sim.memory.check_memory`).
+    """
     path = Path(path)
     t = Table(read_toml(path), "", str(path))
     base = (path.parent / t.string("base")).resolve()
@@ -72,19 +82,33 @@ def load_sweep(path) -> Sweep:
             raise grid_t.error(key, "must be a non-empty list of values")
         grid[key] = values
     t.finish()
+    points = math.prod(len(v) for v in grid.values())
+    if points * replicates > MAX_RUNS:
+        raise t.error("grid" if points > MAX_RUNS else "replicates",
+                      f"{points} grid point(s) x {replicates} replicate(s) are {points * replicates} runs, more than "
+                      f"a sweep may hold ({MAX_RUNS})")
     base_seed = load_scenario(base).seed
     runs, index = [], 0
     for combo in itertools.product(*grid.values()) if grid else [()]:
         values = dict(zip(grid, combo))
-        try:  # every variant must be a valid scenario before anything runs
-            load_scenario(base, values)
+        try:  # every variant must be a valid scenario that fits in memory before anything runs
+            check_memory(load_scenario(base, values), parallel)
         except InputError as exc:
-            raise InputError(f"grid point {values}: {exc.message}", file=str(path),
-                             key=f"grid.{exc.key}" if exc.key else "grid") from None
+            raise _at_grid_point(exc, values, str(path)) from None
+        first = values.get("seed", base_seed)  # a grid over seed: each grid seed plus the replicate
         for r in range(replicates):
-            runs.append(Run(index, values, base_seed + r))
+            runs.append(Run(index, values, first + r))
             index += 1
     return Sweep(str(path), base, replicates, grid, tuple(runs))
+
+
+def _at_grid_point(exc: InputError, values: dict, file: str) -> InputError:
+    """The error ``exc`` of the grid point ``values``: on the grid key that set the bad
+    value (``grid.KEY`` in the sweep file), else where the base scenario holds it."""
+    for key in values:
+        if exc.key is not None and (exc.key == key or exc.key.startswith(key + ".")):
+            return InputError(f"grid point {values}: {exc.message}", file=file, key=f"grid.{exc.key}")
+    return InputError(f"at grid point {values}: {exc.message}", file=exc.file, key=exc.key)
 
 
 def _execute(base: str, run: Run) -> dict:

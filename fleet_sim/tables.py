@@ -7,6 +7,7 @@ so a typo is an error, never a silently ignored setting.
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Mapping
 from numbers import Integral, Real
@@ -82,13 +83,21 @@ class Table:
         """Keys of this table (for tables keyed by user-chosen names)."""
         return list(self.data)
 
-    def finish(self, hint: str = "") -> None:
-        """Refuse every key that no getter asked for."""
+    def finish(self, hint: str = "", known: tuple[str, ...] = ()) -> None:
+        """Refuse every key that no getter asked for.
+
+        ``known`` names the keys valid here that no getter asked for because they
+        are optional and absent; the message lists them with the others and
+        proposes the closest one to a misspelt key.
+        """
         unknown = [k for k in self.data if k not in self._seen]
         if unknown:
-            known = ", ".join(sorted(self._seen)) or "none"
+            keys = sorted(self._seen | set(known))
+            close = difflib.get_close_matches(str(unknown[0]), keys, n=1, cutoff=0.6)
+            guess = f"did you mean {close[0]!r}? " if close else ""
             raise self.error(
-                unknown[0], f"unknown key{(' ' + hint) if hint else ''}; known keys here: {known}"
+                unknown[0], f"unknown key{(' ' + hint) if hint else ''}; {guess}known keys here: "
+                            f"{', '.join(keys) or 'none'}"
             )
 
     # -- getters ---------------------------------------------------------------

@@ -23,6 +23,8 @@ __all__ = ["Timing", "resolve_timing", "tick_steps"]
 
 WHOLE_STEPS_RTOL = 1e-9
 """Relative tolerance within which ``1 / (sample_rate dt)`` counts as a whole number."""
+MAX_TICK_STEPS = float(2 ** 53)
+"""Most steps in one sample period (step counts stay exact in floating point)."""
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,10 @@ def tick_steps(sample_rate: float, dt: float, *, file: str | None = None) -> int
         whole number of steps (relative tolerance :data:`WHOLE_STEPS_RTOL`); the
         message names the nearest valid rates.
     """
-    steps = 1.0 / (sample_rate * dt)
+    steps = (1.0 / sample_rate) / dt
+    if not steps <= MAX_TICK_STEPS:
+        raise InputError(f"sample period 1/{sample_rate:g} s is {steps:.3g} steps of dt = {dt:g} s, more than "
+                         f"{MAX_TICK_STEPS:.3g}", file=file, key="channel.sample_rate")
     if steps < 1.0 - WHOLE_STEPS_RTOL:
         raise InputError(f"sample period 1/{sample_rate:g} s is shorter than dt = {dt:g} s",
                          file=file, key="channel.sample_rate")

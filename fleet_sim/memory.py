@@ -1,0 +1,144 @@
+"""How much memory a simulation needs, checked before anything is allocated.
+
+The engine keeps every axis of every drone in arrays, so its memory grows with
+the fleet and, through its records, with the length of the run. The estimate of
+one run (bytes) is
+
+    M = D (DRONE_BYTES + 24 m)  +  N AXIS_BYTES  +  P PHASE_BYTES  +  T TICK_BYTES  +  16 R
+
+with ``D`` drones, ``N = D S`` axes (``S`` axes per drone), ``m`` steps per sample
+tick and ``T = ceil(steps / m)`` ticks:
+
+* ``D (DRONE_BYTES + 24 m)``: per-drone state (links, deadlines, channel and radio
+  counters, the wind model's state) and the wind block of one tick, ``m x D x 3``
+  velocities of 8 bytes;
+* ``N AXIS_BYTES``: per-axis state (eigen-coordinates, plans, the ground station's
+  samples, region and design constants) and accumulators;
+* ``P PHASE_BYTES``: the interval records, ``P = N (1 + 2 duration / cycle)``
+  on/off phases, with ``cycle`` the shortest off-time of the design (intermittent
+  and event-triggered feedback), ``on_time + off_time`` (periodic), or no cycle
+  (continuous feedback, or no axis needs feedback again: ``P = N``); each phase is
+  recorded as it ends and then sorted into the interval table;
+* ``T TICK_BYTES``: the channel's utilisation record and per-tick chunks;
+* ``16 R``: the recorded trajectories, ``R = (min(steps, 20000) + 3) x 2 x`` the
+  axes of the first three drones.
+
+The constants are 1.5 to 3 times the peaks measured with ``tracemalloc`` (numpy
+buffers of the engine and the summary; the compiled kernels' scratch is not traced),
+so the estimate errs on the safe side. A run is refused when it, times the number
+of runs at once, exceeds the memory the machine has available now.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+from .errors import InputError
+
+__all__ = ["available_bytes", "check_memory", "engine_bytes", "format_bytes"]
+
+DRONE_BYTES = 800
+"""Bytes per drone besides its axes and the wind block."""
+AXIS_BYTES = 600
+"""Bytes per axis (state and accumulators)."""
+PHASE_BYTES = 600
+"""Bytes per recorded on/off phase (record, interval table, its sort)."""
+TICK_BYTES = 16
+"""Bytes per sample tick."""
+RECORDED_DRONES = 3
+"""Drones whose trajectories are recorded."""
+RECORDED_SAMPLES = 20000
+"""Most recorded trajectory samples per axis."""
+
+
+def _phases(scenario) -> float:
+    """Expected on/off phases of the run (see the module docstring)."""
+    axes = len(scenario.fleet.axes) * scenario.fleet.drones
+    policy = scenario.policy
+    if policy.kind == "continuous":
+        return float(axes)
+    if policy.kind == "periodic":
+        cycle = policy.on_time + policy.off_time
+    else:
+        offs = [scenario.axes[a].design.t_off for a in scenario.fleet.axes]
+        offs = [t for t in offs if t is not None]
+        if not offs:
+            return float(axes)
+        cycle = max(min(offs), scenario.timing.Ts)
+    return axes * (1.0 + 2.0 * scenario.duration / cycle)
+
+
+def _parts(scenario) -> tuple[float, float]:
+    """The estimate of one run split into what grows with the fleet and what grows with
+    the duration (bytes)."""
+    D = scenario.fleet.drones
+    S = len(scenario.fleet.axes)
+    m = scenario.timing.tick_steps
+    steps = scenario.steps
+    ticks = math.ceil(steps / m)
+    fleet = D * (DRONE_BYTES + 24.0 * m) + D * S * (AXIS_BYTES + PHASE_BYTES)
+    recorded = (min(steps, RECORDED_SAMPLES) + 3) * 2 * min(D, RECORDED_DRONES) * S
+    length = (_phases(scenario) - D * S) * PHASE_BYTES + ticks * TICK_BYTES + 16.0 * recorded
+    return fleet, length
+
+
+def engine_bytes(scenario) -> float:
+    """Estimated peak memory of one run of ``scenario`` (bytes); the formula is in the
+    module docstring."""
+    return sum(_parts(scenario))
+
+
+def available_bytes() -> float | None:
+    """Memory available to new allocations now (bytes): ``MemAvailable`` of
+    ``/proc/meminfo``, else free physical pages; ``None`` when neither is known."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES")) * float(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def format_bytes(n: float) -> str:
+    """``3.9 TB``, ``512 MB``, ``800 B`` (decimal prefixes, 2-3 significant digits)."""
+    for scale, prefix in ((1e15, "P"), (1e12, "T"), (1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if n >= scale:
+            return f"{n / scale:.3g} {prefix}B"
+    return f"{n:.0f} B"
+
+
+def check_memory(scenario, parallel: int = 1, available: float | None = None) -> float:
+    """Refuse ``scenario`` when ``parallel`` runs of it at once need more memory than
+    is available; returns the estimate of one run (bytes).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    parallel : int
+        Runs at the same time on this machine (worker processes).
+    available : float, optional
+        Available memory (bytes); default :func:`available_bytes`.
+
+    Raises
+    ------
+    InputError
+        Naming ``fleet.drones`` when the fleet alone does not fit, else ``duration``,
+        and saying how much memory the runs would need.
+    """
+    fleet, length = _parts(scenario)
+    need = fleet + length
+    available = available_bytes() if available is None else available
+    if available is None or need * parallel <= available:
+        return need
+    key = "fleet.drones" if fleet * parallel > available else "duration"  # too many drones for any duration
+    runs = f" each, {parallel} runs at once" if parallel > 1 else ""
+    raise InputError(f"{scenario.fleet.drones} drones x {len(scenario.fleet.axes)} axes for {scenario.duration:g} s "
+                     f"need about {format_bytes(need)} of memory{runs}, more than the {format_bytes(available)} "
+                     f"available; {'use fewer drones' if key == 'fleet.drones' else 'shorten the run'}",
+                     file=scenario.file, key=key)
