@@ -18,9 +18,12 @@ __all__ = ["main"]
 
 
 def _design(args) -> int:
+    from .files import check_out_file
     from .scenario import load_scenario
     from .wind import COVER_LEVEL, beyond_dmax
 
+    if args.plot:
+        check_out_file(args.plot, "--plot")
     scenario = load_scenario(args.scenario)
     wind = _wind_statistics(scenario)
     result = {"scenario": scenario.name,
@@ -104,7 +107,8 @@ def _run(args) -> int:
 
     with _compiling():
         return run_scenario(args.scenario, out=args.out, seed=args.seed, tlog=args.tlog,
-                            progress=not args.quiet, intervals=args.intervals)
+                            progress=not args.quiet, intervals=args.intervals,
+                            command=args.command_line)
 
 
 def _sweep(args) -> int:
@@ -117,7 +121,7 @@ def _compare(args) -> int:
     from .compare import run_compare
 
     with _compiling():
-        return run_compare(args.scenario, out=args.out, seed=args.seed)
+        return run_compare(args.scenario, out=args.out, seed=args.seed, command=args.command_line)
 
 
 class _compiling:
@@ -261,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a bad flag (its one line is printed)
         return int(exc.code or 0)
+    args.command_line = ["fleet-sim", *(sys.argv[1:] if argv is None else argv)]
     try:
         with warnings.catch_warnings(record=True) as caught:
             status = args.func(args)

@@ -1,22 +1,29 @@
 """``fleet-sim compare``: one scenario under every link policy, side by side.
 
 Writes ``compare.csv`` (one row per policy with the summary keys), ``compare.png``
-(bar charts) and ``compare.md`` (a report page) into the output folder.
+(bar charts), ``compare.md`` (a report page), ``scenario.toml`` and ``metadata.json``
+into the output folder, and each policy's run into ``runs/`` (a restart reuses the
+runs whose scenario, seed and fleet-sim version are unchanged; see
+:mod:`fleet_sim.store`).
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
 import pandas as pd
 
 from .errors import InputError
+from .files import check_out_dir, default_out
 from .memory import check_memory
 from .metrics import summary
+from .provenance import Clock
 from .scenario import POLICIES, load_scenario
+from .store import Job, RunStore, fingerprint
 
-__all__ = ["compare", "policy_overrides", "run_compare"]
+__all__ = ["compare", "compare_jobs", "policy_overrides", "run_compare"]
 
 COLUMNS = ["policy", "safety_violations", "deadline_misses", "max_miss_delay_s", "comm_time_s", "link_duty",
            "messages", "bytes", "offered_load_bps", "air_load_bps", "airtime_s", "utilisation_mean", "lost_frames", "energy_j",
@@ -48,35 +55,60 @@ def policy_overrides(base, kind: str) -> dict:
     return {"policy": table}
 
 
-def compare(path, policies=POLICIES, seed=None) -> pd.DataFrame:
-    """Run the scenario at ``path`` under each policy; one row per policy."""
+def _execute(path: str, kind: str, overrides: dict, seed: int | None) -> dict:
+    """Run the scenario at ``path`` under the policy ``kind``; its row of ``compare.csv``."""
     from .runner import simulate
 
-    rows = []
+    scenario = load_scenario(path, overrides)
+    started = time.perf_counter()
+    s = summary(simulate(scenario, seed=seed))
+    return {"policy": kind, **{k: s[k] for k in COLUMNS[1:]}, "wall_time_s": time.perf_counter() - started}
+
+
+def compare_jobs(path, policies=POLICIES, seed=None) -> list[Job]:
+    """One run per policy of the scenario at ``path``, every variant checked (also for
+    memory) before the first run."""
     base = load_scenario(path)
-    variants = {}
-    for kind in policies:  # every variant is checked before the first run
+    jobs = []
+    for kind in policies:
         if kind not in POLICIES:
             raise InputError(f"unknown policy {kind!r}; choose from {', '.join(POLICIES)}", key="--policies")
-        variants[kind] = load_scenario(path, policy_overrides(base, kind))
-        check_memory(variants[kind])
-    for kind, scenario in variants.items():
-        started = time.perf_counter()
-        s = summary(simulate(scenario, seed=seed))
-        s["wall_time_s"] = time.perf_counter() - started
-        rows.append({"policy": kind, **{k: s[k] for k in COLUMNS[1:]}, "wall_time_s": s["wall_time_s"]})
-    return pd.DataFrame(rows)
+        overrides = policy_overrides(base, kind)
+        variant = load_scenario(path, overrides)
+        check_memory(variant)
+        run_seed = variant.seed if seed is None else seed
+        jobs.append(Job(kind, {"policy": kind, "seed": run_seed}, fingerprint(variant.source, run_seed),
+                        (str(Path(path).resolve()), kind, overrides, seed)))
+    return jobs
 
 
-def run_compare(path, out=None, seed=None) -> int:
-    """The ``compare`` command."""
+def compare(path, policies=POLICIES, seed=None, store: RunStore | None = None) -> pd.DataFrame:
+    """Run the scenario at ``path`` under each policy; one row per policy.
+
+    With a ``store``, finished runs are kept in it and reused.
+    """
+    return _table(compare_jobs(path, policies, seed), store)
+
+
+def _table(jobs: list[Job], store: RunStore | None) -> pd.DataFrame:
+    """The rows of ``jobs``, from ``store`` (or computed here without one), in job order."""
+    rows = store.run(jobs) if store is not None else {job.name: _execute(*job.args) for job in jobs}
+    return pd.DataFrame([rows[job.name] for job in jobs])
+
+
+def run_compare(path, out=None, seed=None, command=None) -> int:
+    """The ``compare`` command; ``command`` is the command line, for ``metadata.json``."""
     from .plots import plot_compare, save_figure
     from .report import markdown_table
+    from .runner import write_record
 
-    name = load_scenario(path).name
-    out = Path(out) if out is not None else Path("out") / f"{name}-compare"
-    out.mkdir(parents=True, exist_ok=True)
-    table = compare(path, seed=seed)
+    clock = Clock()
+    scenario = load_scenario(path)
+    name = scenario.name
+    jobs = compare_jobs(path, seed=seed)  # every variant valid and in memory before the folder is made
+    out = check_out_dir(Path(out) if out is not None else default_out(name, "-compare"))
+    with RunStore(out / "runs", _execute, workers=0) as store:
+        table = _table(jobs, store)
     table.to_csv(out / "compare.csv", index=False)
     save_figure(plot_compare(table), out / "compare.png")
     shown = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
@@ -96,8 +128,12 @@ def run_compare(path, out=None, seed=None) -> int:
                   f"{int(ref.loc['intermittent', 'deadline_misses'])} deadline miss(es) against "
                   f"{int(ref.loc['continuous', 'safety_violations'])} and "
                   f"{int(ref.loc['continuous', 'deadline_misses'])}.", ""]
-    lines += ["![comparison](compare.png)", ""]
+    lines += ["![comparison](compare.png)", "", f"Runs: {store.tally.sentence()}.", ""]
     (out / "compare.md").write_text("\n".join(lines))
+    write_record(out, scenario, clock, command, scenario.seed if seed is None else seed)
     print(markdown_table(shown, rows))
-    print(f"\noutputs: {out}/ (compare.csv, compare.md, compare.png)")
+    print(f"\n{store.tally.sentence()}")
+    for warning in store.tally.warnings:
+        print(f"fleet-sim: warning: {warning}", file=sys.stderr)
+    print(f"outputs: {out}/ (compare.csv, compare.md, compare.png, scenario.toml, metadata.json, runs/)")
     return 0

@@ -12,6 +12,8 @@ Writes into the output folder:
 ``gauge.png``      distribution of ``||x||/alpha`` (the ``W``-gauge)
 ``channel.png``    shared channel only: utilisation over time, queueing delays, deadline misses
 ``report.md``      a readable report with the figures
+``scenario.toml``  the scenario as run (overrides and seed written out): runs again to the same results
+``metadata.json``  versions, git commit, command line, seed, start and wall time
 """
 
 from __future__ import annotations
@@ -21,11 +23,13 @@ import time
 from pathlib import Path
 
 from .errors import InputError
+from .files import check_out_dir, check_out_file, default_out
 from .memory import check_memory
 from .metrics import axes_frame, drones_frame, intervals_frame, summary
 from .outputs import write_table
+from .provenance import Clock, resolved_data, write_metadata, write_toml
 
-__all__ = ["run_scenario", "simulate", "write_outputs"]
+__all__ = ["run_scenario", "simulate", "write_outputs", "write_record"]
 
 
 def simulate(scenario, seed=None, tlog_path=None, progress: bool = False):
@@ -55,9 +59,7 @@ def simulate(scenario, seed=None, tlog_path=None, progress: bool = False):
         if tlog_path is not None:
             from .mavlink import TlogWriter
 
-            if scenario.fleet.drones > 254:
-                raise InputError("--tlog needs at most 254 drones (MAVLink system ids)", file=scenario.file,
-                                 key="fleet.drones")
+            check_tlog(scenario, tlog_path)
             with TlogWriter(tlog_path) as tlog:
                 result = Engine(scenario, seed=seed, tlog=tlog).run(callback)
         else:
@@ -95,18 +97,42 @@ def write_outputs(result, out: Path, elapsed: float | None = None, intervals: st
     return summ
 
 
-def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True, intervals: str = "auto") -> int:
-    """The ``run`` command."""
+def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True, intervals: str = "auto",
+                 command=None) -> int:
+    """The ``run`` command: check everything, simulate, write the outputs and print a summary.
+
+    ``intervals``: the interval table's form (:data:`fleet_sim.outputs.FORMATS`);
+    ``command``: the command line, for ``metadata.json``.
+    """
     from .scenario import load_scenario
 
+    clock = Clock()
     scenario = load_scenario(path)
-    out = Path(out) if out is not None else Path("out") / scenario.name
+    check_memory(scenario)
+    if tlog is not None:
+        check_tlog(scenario, tlog)
+    out = check_out_dir(Path(out) if out is not None else default_out(scenario.name))
     started = time.perf_counter()
     result = simulate(scenario, seed=seed, tlog_path=tlog, progress=progress)
-    elapsed = time.perf_counter() - started
-    summ = write_outputs(result, out, elapsed, intervals=intervals)
+    summ = write_outputs(result, out, time.perf_counter() - started, intervals=intervals)
+    write_record(out, scenario, clock, command, result.seed)
     print(terminal_summary(summ, out))
     return 0
+
+
+def check_tlog(scenario, path) -> None:
+    """Refuse a ``--tlog`` file that cannot be written, or a fleet MAVLink cannot number."""
+    if scenario.fleet.drones > 254:
+        raise InputError("--tlog needs at most 254 drones (MAVLink system ids)", file=scenario.file,
+                         key="fleet.drones")
+    check_out_file(path, "--tlog")
+
+
+def write_record(out: Path, scenario, clock, command, seed: int, **extra) -> None:
+    """``scenario.toml`` (the scenario as run, with ``seed``) and ``metadata.json`` in ``out``."""
+    write_toml(out / "scenario.toml", resolved_data(scenario, seed),
+               header=f"The scenario {scenario.name!r} as run by fleet-sim (overrides applied).")
+    write_metadata(out, clock, command, seed, **extra)
 
 
 def terminal_summary(s: dict, out: Path) -> str:
@@ -139,10 +165,13 @@ def terminal_summary(s: dict, out: Path) -> str:
         shares = ", ".join(f"{n} {percent(a['beyond_dmax_share'])}" for n, a in s["axes"].items())
         rows.insert(3, ("wind beyond dmax", f"{shares} of the steps (beyond_dmax = {s['beyond_dmax']})"))
         rows[4:4] = [("", note) for note in beyond_dmax_notes(s)]
+    if s["axes_outside_X0"]:
+        rows.append(("outside X_0", f"{s['axes_outside_X0']} axis state(s) outside the null-controllable region: "
+                                    "no admissible feedback brings them back (Lemma 12)"))
     if "axis_steps_per_s" in s:
         rows.append(("speed", f"{s['wall_time_s']:.2f} s wall, {s['axis_steps_per_s']:.3g} axis-steps/s"))
     width = max(len(r[0]) for r in rows)
     lines = [f"{k.ljust(width)}  {v}" for k, v in rows]
     lines.append(f"{'outputs'.ljust(width)}  {out}/ (report.md, summary.json, {s.get('intervals_file', 'intervals.csv')}, "
-                 "plots)")
+                 "plots, scenario.toml, metadata.json)")
     return "\n".join(lines)

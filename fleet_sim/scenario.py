@@ -30,6 +30,7 @@ __all__ = [
     "EnergySpec",
     "Scenario",
     "load_scenario",
+    "override",
     "parse_scenario",
     "read_toml",
     "set_dotted",
@@ -239,10 +240,15 @@ class Scenario:
 # ----------------------------------------------------------------------------
 def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """Read, override (dotted keys -> values) and validate a scenario file."""
-    data = read_toml(path)
+    return parse_scenario(override(read_toml(path), overrides, file=str(path)), file=str(path))
+
+
+def override(data: Mapping[str, Any], overrides: Mapping[str, Any] | None, *, file: str | None = None) -> dict:
+    """A deep copy of the parsed scenario ``data`` with ``overrides`` (dotted keys -> values) set."""
+    data = copy.deepcopy(dict(data))
     for key, value in (overrides or {}).items():
-        set_dotted(data, key, value, file=str(path))
-    return parse_scenario(data, file=str(path))
+        set_dotted(data, key, value, file=file)
+    return data
 
 
 def set_dotted(data: dict, key: str, value: Any, *, file: str | None = None) -> None:

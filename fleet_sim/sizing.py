@@ -38,28 +38,29 @@ the round are submitted together, to local processes or a Dask scheduler. A
 proposal depends only on finished results, and a run only on its scenario,
 bitrate and seed, so the outcome is the same on any number of workers.
 
-Every finished run is written at once to ``DIR/runs/`` (through a temporary file
-and a rename), named by fleet size, policy, bitrate (6 significant digits, the
-value actually simulated) and seed, together with the identity of the scenario;
-a restarted ``size`` reuses them and refuses a folder holding runs of another
-scenario.
+Every finished run is written at once to ``DIR/runs/`` (the run store of
+:mod:`fleet_sim.store`), named by fleet size, policy, bitrate (6 significant
+digits, the value actually simulated) and seed; a restarted ``size`` reuses the
+runs whose scenario (after the overrides), seed and fleet-sim version are
+unchanged, and computes the others again.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
 
 from .errors import InputError
+from .files import check_out_dir, default_out
 from .memory import check_memory
-from .scenario import POLICIES, load_scenario, read_toml
+from .provenance import Clock, resolved_data, write_metadata, write_toml
+from .store import Job, RunStore, Tally, fingerprint, progress_bar
+from .scenario import POLICIES, load_scenario, override, read_toml
 
 __all__ = [
     "RunKey",
@@ -199,15 +200,6 @@ class RunKey:
         return f"n{self.drones}_{self.policy}_b{self.bitrate:.6g}_s{self.seed}"
 
 
-def scenario_identity(request: SizeRequest) -> str:
-    """A fingerprint of what a run depends on besides its key: the parsed scenario with
-    the duration override (comments and the file's location do not matter)."""
-    data = read_toml(request.scenario)
-    if request.duration is not None:
-        data["duration"] = request.duration
-    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
 def _overrides(request: SizeRequest, base, key: RunKey) -> dict:
     """Dotted scenario overrides of the run ``key``."""
     from .compare import policy_overrides
@@ -219,7 +211,7 @@ def _overrides(request: SizeRequest, base, key: RunKey) -> dict:
     return out
 
 
-def _execute(path: str, key: RunKey, overrides: dict, identity: str) -> dict:
+def _execute(path: str, key: RunKey, overrides: dict) -> dict:
     """Simulate one run; the few summary figures the sizing needs."""
     from .metrics import summary
     from .runner import simulate
@@ -227,7 +219,7 @@ def _execute(path: str, key: RunKey, overrides: dict, identity: str) -> dict:
     scenario = load_scenario(path, overrides)
     s = summary(simulate(scenario, seed=key.seed))
     return {
-        "identity": identity, "drones": key.drones, "policy": key.policy, "bitrate": key.bitrate,
+        "drones": key.drones, "policy": key.policy, "bitrate": key.bitrate,
         "seed": key.seed, "deadline_misses": s["deadline_misses"], "safety_violations": s["safety_violations"],
         "link_duty": s["link_duty"], "air_load_bps": s["air_load_bps"], "air_bits": 8.0 * s["air_bytes"],
         "samples": int(s["messages_by_type"].get("LOCAL_POSITION_NED", 0)), "duration_s": s["duration_s"],
@@ -236,85 +228,26 @@ def _execute(path: str, key: RunKey, overrides: dict, identity: str) -> dict:
 
 
 class _Runs:
-    """The run store ``DIR/runs/`` and the workers that fill it.
+    """The runs of a sizing: its :class:`~fleet_sim.store.RunStore` under ``DIR/runs/``,
+    by :class:`RunKey`. ``run(keys)`` returns the rows of ``keys``, reading finished
+    runs from the store and simulating the others together."""
 
-    ``run(keys)`` returns the rows of ``keys``, reading finished runs from disk and
-    simulating the others together (in a process pool created on first use, or on
-    the Dask scheduler at ``cluster``).
-    """
-
-    def __init__(self, request: SizeRequest, base, out: Path, workers: int | None, cluster: str | None, bar):
+    def __init__(self, request: SizeRequest, base, store: RunStore):
         self.request = request
         self.base = base
-        self.identity = scenario_identity(request)
-        self.dir = out / "runs"
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.workers = workers or os.cpu_count() or 1
-        self.cluster = cluster
-        self.bar = bar
-        self._pool = None
-        self._client = None
-        self._check_folder(out)
+        self.store = store
+        self.path = str(Path(request.scenario).resolve())  # workers of a cluster may run elsewhere
+        self.data = read_toml(request.scenario)
 
-    def _check_folder(self, out: Path) -> None:
-        for p in sorted(self.dir.glob("*.json")):
-            if json.loads(p.read_text()).get("identity") != self.identity:
-                raise InputError(f"{out} holds runs of another scenario (or duration) ({p.name}); "
-                                 "use a new --out folder", file=self.request.scenario)
-
-    def close(self) -> None:
-        if self._pool is not None:  # after an interrupt: drop the runs not started yet
-            self._pool.shutdown(wait=True, cancel_futures=True)
-        if self._client is not None:
-            self._client.close()
-
-    def _path(self, key: RunKey) -> Path:
-        return self.dir / f"{key.stem}.json"
-
-    def _save(self, key: RunKey, row: dict) -> None:
-        target = self._path(key)
-        tmp = target.with_name(target.name + ".tmp")
-        tmp.write_text(json.dumps(row))
-        os.replace(tmp, target)  # atomic: a run is either recorded whole or not at all
+    def job(self, key: RunKey) -> Job:
+        overrides = _overrides(self.request, self.base, key)
+        resolved = override(self.data, overrides, file=self.request.scenario)
+        return Job(key.stem, {"drones": key.drones, "policy": key.policy, "bitrate": key.bitrate, "seed": key.seed},
+                   fingerprint(resolved, key.seed), (self.path, key, overrides))
 
     def run(self, keys: list[RunKey]) -> dict[RunKey, dict]:
-        rows = {k: json.loads(self._path(k).read_text()) for k in keys if self._path(k).exists()}
-        todo = [k for k in keys if k not in rows]
-        if self.bar is not None:
-            self.bar.total += len(keys)
-            self.bar.update(len(rows))
-        if not todo:
-            return rows
-        path = str(Path(self.request.scenario).resolve())  # workers of a cluster may run elsewhere
-        jobs = [(path, k, _overrides(self.request, self.base, k), self.identity) for k in todo]
-        if self.cluster is not None:
-            from dask.distributed import as_completed as dask_completed
-
-            futures = {self._dask().submit(_execute, *job, pure=False): job[1] for job in jobs}
-            finished = ((futures[f], f) for f in dask_completed(list(futures)))
-        else:
-            futures = {self._local().submit(_execute, *job): job[1] for job in jobs}
-            finished = ((futures[f], f) for f in as_completed(futures))
-        for key, fut in finished:
-            rows[key] = fut.result()
-            self._save(key, rows[key])
-            if self.bar is not None:
-                self.bar.update(1)
-        return rows
-
-    def _local(self):
-        if self._pool is None:
-            from .sweep import _one_thread
-
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_one_thread)
-        return self._pool
-
-    def _dask(self):
-        if self._client is None:
-            from dask.distributed import Client
-
-            self._client = Client(self.cluster)
-        return self._client
+        rows = self.store.run([self.job(k) for k in keys])
+        return {k: rows[k.stem] for k in keys}
 
 
 # ----------------------------------------------------------------------------
@@ -527,34 +460,39 @@ _FLAGS = {"fleet.drones": "--drones", "duration": "--duration"}
 
 
 def run_size(request: SizeRequest, out, workers: int | None = None, cluster: str | None = None,
-             progress: bool = True, base=None) -> tuple[pd.DataFrame, pd.DataFrame]:
+             progress: bool = True, base=None, command=None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run every search of ``request`` into ``out``; returns ``(sizing, runs)`` tables.
 
-    ``base`` is the scenario of ``request`` loaded already, if the caller has it.
+    ``base`` is the scenario of ``request`` loaded already, if the caller has it;
+    ``command`` the command line, for ``metadata.json``. The run store's tally of
+    reused and recomputed runs is ``sizing.attrs["tally"]``.
     """
+    clock = Clock()
     base = load_scenario(request.scenario) if base is None else base
-    variants = _variants(request, base, 1 if cluster is not None else workers or os.cpu_count() or 1)
-    out = Path(out)
+    local = workers or os.cpu_count() or 1
+    variants = _variants(request, base, 1 if cluster is not None else local)
+    out = check_out_dir(out)
     seeds = [base.seed + i for i in range(request.seeds)]
     searches = [Search(n, p, request.tolerance) for n in request.drones for p in request.policies]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=0, unit="run", desc="size")
-    store = _Runs(request, base, out, workers, cluster, bar)
-    try:
-        figures, history = _lockstep(searches, seeds, store, variants)
-    finally:
-        store.close()
-        if bar is not None:
-            bar.close()
+    with RunStore(out / "runs", _execute, workers=local, cluster=cluster) as store, \
+            progress_bar(progress, "size") as store.bar:
+        figures, history = _lockstep(searches, seeds, _Runs(request, base, store), variants)
     sizing = _sizing_table(searches, figures, request)
     runs = _runs_table(history, request)
     sizing.to_csv(out / "sizing.csv", index=False)
     runs.to_csv(out / "sizing_runs.csv", index=False)
-    write_report(sizing, request, base, out)
+    write_report(sizing, request, base, out, store.tally)
+    _write_record(request, base, out, clock, command)
+    sizing.attrs["tally"] = store.tally
     return sizing, runs
+
+
+def _write_record(request: SizeRequest, base, out: Path, clock: Clock, command) -> None:
+    """``scenario.toml`` (the scenario sized) and ``metadata.json`` with the request in ``out``."""
+    write_toml(out / "scenario.toml", resolved_data(base), header=f"The scenario {base.name!r} as sized.")
+    study = {"drones": list(request.drones), "policies": list(request.policies), "seeds": request.seeds,
+             "tolerance": request.tolerance, "duration": request.duration}
+    write_metadata(out, clock, command, base.seed, size=study)
 
 
 def _lockstep(searches: list[Search], seeds: list[int], store: _Runs, variants: dict) -> tuple[dict, list[dict]]:
@@ -697,7 +635,7 @@ def _method_lines(request: SizeRequest) -> list[str]:
     ]
 
 
-def write_report(sizing: pd.DataFrame, request: SizeRequest, base, out: Path) -> None:
+def write_report(sizing: pd.DataFrame, request: SizeRequest, base, out: Path, tally: Tally | None = None) -> None:
     """``report.md`` and ``sizing.png`` next to the tables."""
     from .plots import plot_sizing, save_figure
     from .report import markdown_table
@@ -722,6 +660,8 @@ def write_report(sizing: pd.DataFrame, request: SizeRequest, base, out: Path) ->
     notes = [f"* {int(r['drones'])} drones, {r['policy']}: {r['note']}" for _, r in sizing.iterrows() if r["note"]]
     if notes:
         lines += ["Notes:", "", *notes, ""]
+    if tally is not None:
+        lines += [f"Runs: {tally.sentence()}.", ""]
     lines += _method_lines(request)
     (out / "report.md").write_text("\n".join(lines))
 
@@ -741,8 +681,12 @@ def size_command(args) -> int:
     else:
         workers = None
     base = load_scenario(request.scenario)
-    out = Path(args.out) if args.out is not None else Path("out") / f"{base.name}-size"
+    out = Path(args.out) if args.out is not None else default_out(base.name, "-size")
     sizing, _ = run_size(request, out, workers=workers, cluster=args.cluster, progress=not args.quiet,
-                         base=base)
+                         base=base, command=getattr(args, "command_line", None))
+    tally = sizing.attrs["tally"]
+    for warning in tally.warnings:
+        print(f"fleet-sim: warning: {warning}", file=sys.stderr)
     print(terminal_summary(sizing, out))
+    print(tally.sentence())
     return 0

@@ -8,27 +8,32 @@ Sweep file (TOML)::
     "fleet.drones" = [10, 50]
     "policy.kind" = ["intermittent", "continuous"]
 
-Every finished run is written at once to ``DIR/runs/NNNNN.json`` (through a
-temporary file and a rename), so an interrupted sweep, restarted, skips what is
-done and loses nothing. ``results.csv`` and ``results.parquet`` hold one row per
-run, in run order, whatever the number of workers or where they ran: each run
-depends only on its scenario and seed.
+Every finished run is written at once to ``DIR/runs/NNNNN.json`` (the run store of
+:mod:`fleet_sim.store`), so an interrupted sweep, restarted, skips what is done and
+loses nothing; a run whose scenario (after the grid's overrides), seed or fleet-sim
+version changed since, or whose file is damaged, is computed again. A grid over
+``seed`` sets each grid point's first seed (its replicates follow it). ``results.csv``
+and ``results.parquet`` hold one row per run, in run order, whatever the number of
+workers or where they ran: each run depends only on its scenario and seed.
 """
 
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import sys
 from dataclasses import dataclass
 from pathlib import Path
+
 import pandas as pd
 
 from .errors import InputError
+from .files import check_out_dir
 from .memory import check_memory
+from .provenance import Clock, resolved_data, write_metadata, write_toml
 from .scenario import load_scenario, read_toml
+from .store import Job, RunStore, Tally, fingerprint, progress_bar
 from .tables import Table
 
 __all__ = ["Sweep", "Run", "load_sweep", "run_sweep"]
@@ -36,15 +41,22 @@ __all__ = ["Sweep", "Run", "load_sweep", "run_sweep"]
 
 @dataclass(frozen=True)
 class Run:
-    """One run of a sweep: its index, grid values (dotted keys) and seed."""
+    """One run of a sweep: its index, grid values (dotted keys), seed, and the
+    fingerprint of what produces it (:func:`fleet_sim.store.fingerprint`)."""
 
     index: int
     values: dict
     seed: int
+    fingerprint: str = ""
 
     @property
     def overrides(self) -> dict:
         return {**self.values, "seed": self.seed}
+
+    @property
+    def key(self) -> dict:
+        """What the run is, in its record: index, grid values and seed."""
+        return {"run": self.index, "values": self.values, "seed": self.seed}
 
 
 @dataclass(frozen=True)
@@ -56,6 +68,8 @@ class Sweep:
     replicates: int
     grid: dict
     runs: tuple[Run, ...]
+    base_scenario: object = None
+    """The base scenario, loaded."""
 
 
 MAX_RUNS = 100_000
@@ -87,19 +101,19 @@ def load_sweep(path, parallel: int = 1) -> Sweep:
         raise t.error("grid" if points > MAX_RUNS else "replicates",
                       f"{points} grid point(s) x {replicates} replicate(s) are {points * replicates} runs, more than "
                       f"a sweep may hold ({MAX_RUNS})")
-    base_seed = load_scenario(base).seed
+    base_scenario = load_scenario(base)
     runs, index = [], 0
     for combo in itertools.product(*grid.values()) if grid else [()]:
         values = dict(zip(grid, combo))
         try:  # every variant must be a valid scenario that fits in memory before anything runs
-            check_memory(load_scenario(base, values), parallel)
+            variant = load_scenario(base, values)
+            check_memory(variant, parallel)
         except InputError as exc:
             raise _at_grid_point(exc, values, str(path)) from None
-        first = values.get("seed", base_seed)  # a grid over seed: each grid seed plus the replicate
-        for r in range(replicates):
-            runs.append(Run(index, values, first + r))
+        for r in range(replicates):  # seeds: the variant's (a grid over seed sets it) plus the replicate
+            runs.append(Run(index, values, variant.seed + r, fingerprint(variant.source, variant.seed + r)))
             index += 1
-    return Sweep(str(path), base, replicates, grid, tuple(runs))
+    return Sweep(str(path), base, replicates, grid, tuple(runs), base_scenario)
 
 
 def _at_grid_point(exc: InputError, values: dict, file: str) -> InputError:
@@ -119,94 +133,78 @@ def _execute(base: str, run: Run) -> dict:
     scenario = load_scenario(base, run.overrides)
     s = summary(simulate(scenario, seed=run.seed))
     row = {"run": run.index, **run.values, "seed": run.seed}
+    if "seed" in run.values:  # a grid over seed: the grid point's seed apart from the run's
+        row["grid_seed"] = run.values["seed"]
     for key, value in s.items():
         if not isinstance(value, (dict, list)):
             row[key] = value
     return row
 
 
-def _one_thread() -> None:
-    """Pool workers run one simulation each: no compiled-kernel threads on top of them."""
-    import numba
-
-    numba.set_num_threads(1)
-
-
-def _save(runs_dir: Path, row: dict) -> None:
-    target = runs_dir / f"{row['run']:05d}.json"
-    tmp = target.with_suffix(".tmp")
-    tmp.write_text(json.dumps(row))
-    os.replace(tmp, target)  # atomic: a run is either recorded whole or not at all
-
-
 def run_sweep(path, out, workers: int | None = None, cluster: str | None = None,
-              progress: bool = True) -> pd.DataFrame:
-    """Run every missing run of the sweep at ``path`` into ``out``; returns the results."""
-    sweep = load_sweep(path)
-    out = Path(out)
-    runs_dir = out / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    done = {int(p.stem) for p in runs_dir.glob("*.json")}
-    for r in sweep.runs:  # finished runs must be runs of this sweep
-        if r.index in done:
-            row = json.loads((runs_dir / f"{r.index:05d}.json").read_text())
-            if row.get("seed") != r.seed or any(row.get(k) != v for k, v in r.values.items()):
-                raise InputError(f"{out} holds results of another sweep (run {r.index} differs); "
-                                 "use a new --out folder", file=sweep.file)
-    todo = [r for r in sweep.runs if r.index not in done]
-    bar = None
-    if progress:
-        from tqdm import tqdm
+              progress: bool = True, command=None) -> pd.DataFrame:
+    """Run every missing run of the sweep at ``path`` into ``out``; returns the results.
 
-        bar = tqdm(total=len(sweep.runs), initial=len(done), unit="run", desc="sweep")
-    base = str(sweep.base)
-    try:
-        if cluster is not None:
-            from dask.distributed import Client, as_completed as dask_completed
-
-            with Client(cluster) as client:
-                futures = [client.submit(_execute, base, r, pure=False) for r in todo]
-                for fut in dask_completed(futures):
-                    _save(runs_dir, fut.result())
-                    if bar is not None:
-                        bar.update(1)
-        elif todo:
-            workers = workers or os.cpu_count() or 1
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), initializer=_one_thread) as pool:
-                futures = [pool.submit(_execute, base, r) for r in todo]
-                for fut in as_completed(futures):
-                    _save(runs_dir, fut.result())
-                    if bar is not None:
-                        bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
-    rows = [json.loads((runs_dir / f"{r.index:05d}.json").read_text()) for r in sweep.runs]
-    table = pd.DataFrame(rows).sort_values("run", kind="stable").reset_index(drop=True)
+    ``out`` gets ``runs/`` (one record per run, :mod:`fleet_sim.store`), the tables, the
+    report, ``scenario.toml`` and ``sweep.toml`` (the study as run: ``fleet-sim sweep
+    OUT/sweep.toml`` repeats it) and ``metadata.json`` (``command``: the command line).
+    The store's tally of reused and recomputed runs is ``table.attrs["tally"]``.
+    """
+    clock = Clock()
+    local = workers or os.cpu_count() or 1
+    sweep = load_sweep(path, parallel=1 if cluster is not None else local)
+    out = check_out_dir(out)
+    jobs = [Job(f"{r.index:05d}", r.key, r.fingerprint, (str(sweep.base), r)) for r in sweep.runs]
+    with RunStore(out / "runs", _execute, workers=local, cluster=cluster) as store:
+        other = store.other_run(jobs)
+        if other is not None:  # finished runs must be runs of this sweep
+            raise InputError(f"{out} holds results of another sweep (run {other[0].name} differs); "
+                             "use a new --out folder", file=sweep.file)
+        with progress_bar(progress, "sweep") as store.bar:
+            rows = store.run(jobs)
+    table = pd.DataFrame([rows[j.name] for j in jobs]).sort_values("run", kind="stable").reset_index(drop=True)
     table.to_csv(out / "results.csv", index=False)
     table = pd.read_csv(out / "results.csv")  # what is on disk, None read back as NaN
     try:
         table.to_parquet(out / "results.parquet", index=False)
     except ImportError:  # pyarrow is optional: the CSV holds the same rows
         pass
-    write_report(table, sweep, out)
+    write_report(table, sweep, out, store.tally)
+    _write_record(sweep, out, clock, command)
+    table.attrs["tally"] = store.tally
     return table
+
+
+def _write_record(sweep: Sweep, out: Path, clock: Clock, command) -> None:
+    """``scenario.toml`` (the base scenario), ``sweep.toml`` (the study, on it) and
+    ``metadata.json`` in ``out``."""
+    base = sweep.base_scenario
+    write_toml(out / "scenario.toml", resolved_data(base), header=f"The base scenario {base.name!r} of the sweep.")
+    study = {"base": "scenario.toml", "replicates": sweep.replicates, "grid": sweep.grid}
+    write_toml(out / "sweep.toml", study, header=f"The sweep {Path(sweep.file).name} as run.")
+    write_metadata(out, clock, command, base.seed, runs=len(sweep.runs))
 
 
 FIGURES = ["safety_violations", "deadline_misses", "link_duty", "comm_time_s", "messages", "offered_load_bps",
            "energy_j", "control_effort", "max_gauge"]
 
 
+def grid_columns(sweep: Sweep) -> list[str]:
+    """The columns of ``results.csv`` that hold the grid keys (a grid over ``seed``:
+    ``grid_seed``, the ``seed`` column being each run's own)."""
+    return ["grid_seed" if k == "seed" else k for k in sweep.grid]
+
+
 def grid_summary(table: pd.DataFrame, sweep: Sweep) -> pd.DataFrame:
     """Per grid point: violations and misses summed over the replicates, the other figures averaged."""
-    keys = list(sweep.grid) or ["seed"]
+    keys = grid_columns(sweep) or ["seed"]
     agg = {f: ("sum" if f in ("safety_violations", "deadline_misses") else "mean") for f in FIGURES}
     out = table.groupby(keys, sort=False).agg(agg).reset_index()
     out.insert(len(keys), "runs", table.groupby(keys, sort=False).size().to_numpy())
     return out
 
 
-def write_report(table: pd.DataFrame, sweep: Sweep, out: Path) -> None:
+def write_report(table: pd.DataFrame, sweep: Sweep, out: Path, tally: Tally | None = None) -> None:
     """``report.md`` (a table per grid point) and ``sweep.png`` next to the results."""
     from .plots import plot_sweep, save_figure
     from .report import markdown_table
@@ -218,15 +216,23 @@ def write_report(table: pd.DataFrame, sweep: Sweep, out: Path) -> None:
              f"{sweep.replicates} replicate(s). Violations and deadline misses are summed over the "
              "replicates; the other figures are means.", "",
              markdown_table(list(summary.columns), summary.values.tolist()), ""]
-    save_figure(plot_sweep(table, list(sweep.grid)), out / "sweep.png")
+    save_figure(plot_sweep(table, grid_columns(sweep)), out / "sweep.png")
     lines += ["![sweep](sweep.png)", ""]
-    lines += ["Data: `results.csv` (one row per run), `grid_summary.csv` (this table).", ""]
+    if tally is not None:
+        lines += [f"Runs: {tally.sentence()}.", ""]
+    lines += ["Data: `results.csv` (one row per run), `grid_summary.csv` (this table); `sweep.toml` and "
+              "`scenario.toml` run the study again.", ""]
     (out / "report.md").write_text("\n".join(lines))
 
 
 def sweep_command(args) -> int:
     table = run_sweep(args.sweep, args.out, workers=args.workers, cluster=args.cluster,
-                      progress=not args.quiet)
-    print(f"{len(table)} runs: {args.out}/results.csv"
-          + (" and results.parquet" if (Path(args.out) / "results.parquet").exists() else ""))
+                      progress=not args.quiet, command=getattr(args, "command_line", None))
+    tally = table.attrs["tally"]
+    for warning in tally.warnings:
+        print(f"fleet-sim: warning: {warning}", file=sys.stderr)
+    print(f"{len(table)} runs: {tally.sentence()}")
+    print(f"outputs: {args.out}/results.csv"
+          + (" and results.parquet" if (Path(args.out) / "results.parquet").exists() else "")
+          + ", report.md, sweep.toml, scenario.toml, metadata.json")
     return 0

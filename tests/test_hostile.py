@@ -276,3 +276,58 @@ def test_installed_command_one_line_for_a_binary_file(tmp_path):
                           timeout=120)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert f"{path}: is a binary file" in proc.stderr
+
+
+# ----------------------------------------------------------------------------
+# Outputs: checked before anything runs, names never paths
+# ----------------------------------------------------------------------------
+PAPER_FILE = ROOT / "scenarios" / "paper-example.toml"
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["run", PAPER_FILE, "--tlog", "{tmp}/missing/run.tlog"], "--tlog"),
+    (["run", PAPER_FILE, "--tlog", "{tmp}"], "--tlog"),
+    (["run", PAPER_FILE, "--out", "{tmp}/file.txt"], "--out"),
+    (["run", PAPER_FILE, "--out", "{tmp}/file.txt/below"], "--out"),
+    (["compare", ROOT / "scenarios" / "fleet-10.toml", "--out", "{tmp}/file.txt/below"], "--out"),
+    (["sweep", ROOT / "scenarios" / "sweep-example.toml", "--out", "{tmp}/file.txt/below"], "--out"),
+    (["size", SHARED, "--drones", "5", "--out", "{tmp}/file.txt/below"], "--out"),
+    (["design", PAPER_FILE, "--plot", "{tmp}/missing/design.png"], "--plot"),
+])
+def test_unwritable_output_is_refused_before_the_run(tmp_path, capsys, monkeypatch, argv, flag):
+    (tmp_path / "file.txt").write_text("a file, not a folder")
+
+    def never(*args, **kwargs):
+        raise AssertionError("simulated before the outputs were checked")
+
+    monkeypatch.setattr("fleet_sim.runner.simulate", never)
+    line = refused(capsys, [str(a).replace("{tmp}", str(tmp_path)) for a in argv])
+    assert f"error: {flag}: " in line
+
+
+def test_scenario_name_never_becomes_a_path(tmp_path, capsys, monkeypatch):
+    """``name = "../../x"`` or an absolute path: the default folder is a slug under out/."""
+    monkeypatch.chdir(tmp_path)
+    for name, folder in (("../../escaped", "escaped"), ("/tmp/absolute", "tmp-absolute"), ("..", "scenario")):
+        path = write(tmp_path, "named.toml", changed(PAPER, 'name = "paper-example"', f"name = {name!r}"))
+        assert main(["run", str(path), "--quiet"]) == 0
+        assert (tmp_path / "out" / folder / "summary.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["named.toml", "out"]
+    assert not Path("/tmp/absolute").exists()
+
+
+def test_cluster_without_dask(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "dask", None)
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
+    write(tmp_path, "base.toml", changed(FLEET, "duration = 60.0", "duration = 0.2"))
+    sweep = write(tmp_path, "sweep.toml", 'base = "base.toml"\n')
+    line = refused(capsys, ["sweep", sweep, "--out", tmp_path / "out", "--cluster", "tcp://127.0.0.1:8786"])
+    assert "--cluster: needs Dask" in line
+
+
+def test_cluster_that_cannot_be_reached(tmp_path, capsys):
+    pytest.importorskip("dask.distributed")
+    write(tmp_path, "base.toml", changed(FLEET, "duration = 60.0", "duration = 0.2"))
+    sweep = write(tmp_path, "sweep.toml", 'base = "base.toml"\n')
+    line = refused(capsys, ["sweep", sweep, "--out", tmp_path / "out", "--cluster", "tcp://127.0.0.1:9"])
+    assert "--cluster: cannot reach a Dask scheduler" in line

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,10 +15,10 @@ import pytest
 from fleet_sim.cli import main
 from fleet_sim.errors import InputError
 from fleet_sim.scenario import load_scenario
+from fleet_sim.store import RunStore
 from fleet_sim.sizing import (
     MAX_STEPS,
     Search,
-    _Runs,
     bounds,
     format_bitrate,
     parse_request,
@@ -103,7 +105,7 @@ def test_rerun_recomputes_nothing(sized, monkeypatch):
     def no_pool(self):
         raise AssertionError("a finished run was computed again")
 
-    monkeypatch.setattr(_Runs, "_local", no_pool)
+    monkeypatch.setattr(RunStore, "_local", no_pool)
     assert main(["size", str(SCENARIO), *FAST, "--workers", "2", "--out", str(sized)]) == 0
     assert {p.name: p.stat().st_mtime_ns for p in (sized / "runs").glob("*.json")} == before
     assert (sized / "sizing.csv").read_text() == table
@@ -127,11 +129,22 @@ def test_dask_local_cluster_gives_the_same_tables(sized, tmp_path):
         assert (out / name).read_text() == (sized / name).read_text()
 
 
-def test_folder_of_another_scenario_is_refused(sized):
-    """Runs of another duration are never mixed in."""
-    request = parse_request(SCENARIO, "6", seeds=1, tolerance=TOLERANCE, duration=3.0)
-    with pytest.raises(InputError, match="another scenario"):
-        run_size(request, sized, workers=1, progress=False)
+def test_runs_of_another_scenario_are_recomputed(sized, tmp_path):
+    """Runs of another duration are never mixed in: their fingerprints differ, so they are
+    computed again (and counted), and what the folder then holds are runs of the new duration."""
+    out = tmp_path / "other"
+    shutil.copytree(sized, out)
+    request = parse_request(SCENARIO, "6", policies="continuous", seeds=1, tolerance=TOLERANCE, duration=1.0)
+    sizing, runs = run_size(request, out, workers=1, progress=False)
+    tally = sizing.attrs["tally"]
+    assert tally.reused == 0 and tally.stale >= 1 and tally.computed == len(runs)
+    assert (runs["seed"] == load_scenario(SCENARIO).seed).all()
+    records = [json.loads(p.read_text()) for p in (out / "runs").glob("n6_continuous_*.json")]
+    used = [r for r in records if r["key"]["bitrate"] in set(runs["bitrate"])]
+    assert len(used) == len(runs) and {r["row"]["duration_s"] for r in used} == {1.0}  # old runs replaced
+    assert f"{tally.stale} recomputed because their scenario" in (out / "report.md").read_text()
+    again, _ = run_size(request, out, workers=1, progress=False)
+    assert again.attrs["tally"].reused == len(runs) and again.attrs["tally"].computed == 0
 
 
 # ----------------------------------------------------------------------------

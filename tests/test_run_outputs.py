@@ -1,0 +1,44 @@
+"""What ``fleet-sim run`` tells: a drone outside X_0 on the terminal, no frame after the end in the tlog."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from fleet_sim.cli import main
+from fleet_sim.mavlink import read_tlog
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_initial_state_outside_X0_is_on_the_terminal(tmp_path, capsys):
+    text = (ROOT / "scenarios" / "paper-example.toml").read_text().replace("paper = [-0.14, 0.01]",
+                                                                           "paper = [1.0, 1.0]")
+    path = tmp_path / "outside.toml"
+    path.write_text(text)
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["axes_outside_X0"] == 1
+    printed = capsys.readouterr().out
+    assert "outside X_0" in printed and "1 axis state(s) outside the null-controllable region" in printed
+
+
+def test_no_drone_outside_X0_no_line(tmp_path, capsys):
+    assert main(["run", str(ROOT / "scenarios" / "paper-example.toml"), "--out", str(tmp_path / "out"),
+                 "--quiet"]) == 0
+    assert "outside X_0" not in capsys.readouterr().out
+
+
+def test_no_frame_after_the_end_of_the_run(tmp_path):
+    """On a shared channel commands go out one tick ahead; none is logged (or counted) after the end."""
+    text = ((ROOT / "scenarios" / "fleet-30-shared.toml").read_text()
+            .replace("duration = 30.0", "duration = 2.0").replace("drones = 30", "drones = 10"))
+    path = tmp_path / "shared.toml"
+    path.write_text(text)
+    out, tlog = tmp_path / "out", tmp_path / "run.tlog"
+    assert main(["run", str(path), "--out", str(out), "--tlog", str(tlog), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    records = read_tlog(tlog)
+    start = records[0].timestamp_s  # the first heartbeat, at t = 0
+    assert len(records) == summary["messages"]
+    assert max(r.timestamp_s - start for r in records) < summary["duration_s"]
