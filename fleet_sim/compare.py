@@ -106,7 +106,7 @@ def run_compare(path, out=None, seed=None, command=None) -> int:
     scenario = load_scenario(path)
     name = scenario.name
     jobs = compare_jobs(path, seed=seed)  # every variant valid and in memory before the folder is made
-    out = check_out_dir(Path(out) if out is not None else default_out(name, "-compare"))
+    out = check_out_dir(out if out is not None else default_out(name, "-compare"))
     with RunStore(out / "runs", _execute, workers=0) as store:
         table = _table(jobs, store)
     table.to_csv(out / "compare.csv", index=False)

@@ -35,7 +35,7 @@ def read_toml(path: str | Path) -> dict:
     text = _read_text(path)
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: an integer of thousands of digits
         raise InputError(f"not valid TOML: {exc}", file=str(path)) from None
     except RecursionError:
         raise InputError(f"not readable: arrays or tables nested deeper than {MAX_DEPTH}", file=str(path)) from None
@@ -74,12 +74,16 @@ def _read_text(path: Path) -> str:
 
 
 def _check_depth(data: Any, file: str) -> None:
-    """Refuse tables and arrays nested deeper than :data:`MAX_DEPTH`, naming the key."""
+    """Refuse tables and arrays nested deeper than :data:`MAX_DEPTH`, and integers beyond
+    the 64 bits TOML allows, naming the key."""
     stack = [(data, "", 0)]
     while stack:
         node, key, depth = stack.pop()
         if depth > MAX_DEPTH:
             raise InputError(f"tables or arrays nested deeper than {MAX_DEPTH}", file=file, key=key or None)
+        if isinstance(node, int) and not isinstance(node, bool) and not -2 ** 63 <= node < 2 ** 63:
+            raise InputError(f"an integer of {node.bit_length()} bits is beyond the 64-bit range of TOML "
+                             "integers", file=file, key=key or None)
         if isinstance(node, dict):
             stack.extend((v, f"{key}.{k}" if key else str(k), depth + 1) for k, v in node.items())
         elif isinstance(node, list):
@@ -115,6 +119,8 @@ def check_out_dir(path: str | Path, key: str = "--out") -> Path:
     InputError
         On ``key``, saying why the folder cannot be written.
     """
+    if not str(path).strip():
+        raise InputError("must name a folder, got an empty string", key=key)
     path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -138,6 +144,8 @@ def check_out_file(path: str | Path, key: str) -> Path:
     InputError
         On ``key``, saying why.
     """
+    if not str(path).strip():
+        raise InputError("must name a file, got an empty string", key=key)
     path = Path(path)
     parent = path.parent
     if path.is_dir():

@@ -59,7 +59,7 @@ def _phases(scenario) -> float:
     if policy.kind == "continuous":
         return float(axes)
     if policy.kind == "periodic":
-        cycle = policy.on_time + policy.off_time
+        cycle = max(policy.on_time + policy.off_time, scenario.dt)
     else:
         offs = [scenario.axes[a].design.t_off for a in scenario.fleet.axes]
         offs = [t for t in offs if t is not None]

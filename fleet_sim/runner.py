@@ -111,7 +111,7 @@ def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True, in
     check_memory(scenario)
     if tlog is not None:
         check_tlog(scenario, tlog)
-    out = check_out_dir(Path(out) if out is not None else default_out(scenario.name))
+    out = check_out_dir(out if out is not None else default_out(scenario.name))
     started = time.perf_counter()
     result = simulate(scenario, seed=seed, tlog_path=tlog, progress=progress)
     summ = write_outputs(result, out, time.perf_counter() - started, intervals=intervals)

@@ -47,6 +47,8 @@ SCHEDULERS = ("edf", "round-robin", "tdma", "fifo")
 WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
 MIN_DT = 1e-9
 """Shortest simulation step (s)."""
+MAX_DRONES = 2 ** 31
+"""Most drones of a fleet."""
 MAX_STEPS = float(2 ** 53)
 """Most steps of a run (step indices stay exact in floating point)."""
 
@@ -302,6 +304,10 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     top.finish()
     if policy.kind == "periodic" and (policy.on_time is None or policy.off_time is None):
         raise InputError("policy 'periodic' needs on_time and off_time (s)", file=file, key="policy.on_time")
+    for key in ("on_time", "off_time"):
+        value = getattr(policy, key)
+        if value is not None and value < dt:
+            raise InputError(f"must be at least one step dt = {dt:g} s, got {value:g}", file=file, key=f"policy.{key}")
     if wind.get("model") == "worst-case" and policy.kind not in ("intermittent", "continuous"):
         raise InputError(
             "the worst-case wind is the adversary of the min-max feedback; use it with the "
@@ -482,6 +488,8 @@ def _design(model: AxisModel, sampling: Sampling) -> Design:
 
 def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
     drones = t.integer("drones", minimum=1)
+    if drones > MAX_DRONES:
+        raise t.error("drones", f"must be at most {MAX_DRONES} (a fleet the engine can index), got {drones}")
     names = t.raw("axes", list(axes))
     if not isinstance(names, list) or not names or not all(isinstance(a, str) for a in names):
         raise t.error("axes", f"must be a non-empty list of axis names from [axes]: {', '.join(axes)}")

@@ -681,7 +681,7 @@ def size_command(args) -> int:
     else:
         workers = None
     base = load_scenario(request.scenario)
-    out = Path(args.out) if args.out is not None else default_out(base.name, "-size")
+    out = args.out if args.out is not None else default_out(base.name, "-size")
     sizing, _ = run_size(request, out, workers=workers, cluster=args.cluster, progress=not args.quiet,
                          base=base, command=getattr(args, "command_line", None))
     tally = sizing.attrs["tally"]

@@ -52,6 +52,7 @@ def write(tmp_path, name: str, content) -> Path:
     ("x = " + "[" * 5000 + "]" * 5000 + "\n", "nested deeper"),
     ("[fleet]\nx = " + "[" * 40 + "1" + "]" * 40 + "\n", "nested deeper"),
     ("", "duration: is required"),
+    ("x = 1" + "0" * 5000 + "\n", "not valid TOML"),
 ])
 def test_file_that_is_not_a_scenario(tmp_path, capsys, content, fragment):
     path = write(tmp_path, "hostile.toml", content)
@@ -132,6 +133,12 @@ HOSTILE = [
     ('model = "worst-case"', "model = 5", "wind.model", "wind model"),
     ("[axes.paper]", "[axes.paper]\n[axes.paper]", "axes", "not valid TOML"),
     ('kind = "intermittent"', 'kind = ["intermittent"]', "policy.kind", "must be one of"),
+    ("duration = 0.6615", "duration = 1" + "0" * 30, "duration", "64-bit"),
+    ("seed = 1", "seed = -1" + "0" * 30, "seed", "64-bit"),
+    ("paper = [-0.14, 0.01]", "paper = [1" + "0" * 400 + ", 0]", "fleet.initial_state.paper", "64-bit"),
+    ("drones = 1", "drones = 9223372036854775807", "fleet.drones", "at most"),
+    ('kind = "intermittent"', 'kind = "periodic"\non_time = 1e-300\noff_time = 0.1', "policy.on_time",
+     "at least one step"),
 ]
 
 
@@ -293,6 +300,8 @@ PAPER_FILE = ROOT / "scenarios" / "paper-example.toml"
     (["sweep", ROOT / "scenarios" / "sweep-example.toml", "--out", "{tmp}/file.txt/below"], "--out"),
     (["size", SHARED, "--drones", "5", "--out", "{tmp}/file.txt/below"], "--out"),
     (["design", PAPER_FILE, "--plot", "{tmp}/missing/design.png"], "--plot"),
+    (["run", PAPER_FILE, "--out", ""], "--out"),
+    (["run", PAPER_FILE, "--tlog", ""], "--tlog"),
 ])
 def test_unwritable_output_is_refused_before_the_run(tmp_path, capsys, monkeypatch, argv, flag):
     (tmp_path / "file.txt").write_text("a file, not a folder")

@@ -250,3 +250,13 @@ def test_format_bitrate():
     assert format_bitrate(340_200.0) == "340 kbit/s"
     assert format_bitrate(850.0) == "850 bit/s"
     assert format_bitrate(float("nan")) == "-"
+
+
+def test_the_folder_records_what_produced_it(sized):
+    """scenario.toml is the scenario sized; metadata.json holds the sizing's flags and the command line."""
+    assert load_scenario(sized / "scenario.toml").source == {**load_scenario(SCENARIO).source,
+                                                             "name": load_scenario(SCENARIO).name}
+    meta = json.loads((sized / "metadata.json").read_text())
+    assert meta["size"] == {"drones": [6], "policies": ["intermittent", "continuous"], "seeds": 1,
+                            "tolerance": TOLERANCE, "duration": 2.0}
+    assert meta["command"][:3] == ["fleet-sim", "size", str(SCENARIO)]
