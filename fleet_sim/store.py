@@ -116,7 +116,10 @@ class RunStore:
     def __init__(self, folder: Path, task: Callable[..., dict], *, workers: int | None = None,
                  cluster: str | None = None, bar=None):
         self.dir = Path(folder)
-        self.dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"cannot keep runs in {self.dir}: {exc.strerror or exc}", key="--out") from None
         self.task = task
         self.workers = (os.cpu_count() or 1) if workers is None else workers
         self.cluster = cluster
@@ -177,6 +180,8 @@ class RunStore:
         record = {"format": FORMAT, "version": VERSION, "key": job.key, "fingerprint": job.fingerprint,
                   "row": row, "checksum": _checksum(job.key, job.fingerprint, row)}
         target = self.path(job)
+        if target.is_dir():
+            raise InputError(f"{target} is a folder where a run record belongs; remove it", key="--out")
         tmp = target.with_name(f"{target.name}.{os.getpid()}.tmp")
         tmp.write_text(json.dumps(record))
         os.replace(tmp, target)

@@ -70,6 +70,19 @@ def test_damaged_record_is_named_and_recomputed(tmp_path, damage):
     assert RunStore(tmp_path / "runs", _square, workers=0).read(_job(3))["row"] == _square(3)  # repaired
 
 
+def test_a_folder_in_place_of_a_record_or_of_the_store(tmp_path):
+    from fleet_sim.errors import InputError
+
+    (tmp_path / "runs" / "r3.json").mkdir(parents=True)
+    with pytest.raises(InputError, match="is a folder where a run record belongs") as err:
+        RunStore(tmp_path / "runs", _square, workers=0).run([_job(3)])
+    assert err.value.key == "--out"
+    (tmp_path / "file").write_text("")
+    with pytest.raises(InputError, match="cannot keep runs in") as err:
+        RunStore(tmp_path / "file" / "runs", _square, workers=0)
+    assert err.value.key == "--out"
+
+
 def test_fingerprint_follows_scenario_seed_and_nothing_else():
     data = {"duration": 1.0, "fleet": {"drones": 3, "axes": ["x"]}}
     same = {"fleet": {"axes": ["x"], "drones": 3}, "duration": 1.0}  # another key order
