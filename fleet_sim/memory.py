@@ -26,7 +26,8 @@ tick and ``T = ceil(steps / m)`` ticks:
 The constants are 1.5 to 3 times the peaks measured with ``tracemalloc`` (numpy
 buffers of the engine and the summary; the compiled kernels' scratch is not traced),
 so the estimate errs on the safe side. A run is refused when it, times the number
-of runs at once, exceeds the memory the machine has available now.
+of runs at once (each in a worker process of its own, :data:`WORKER_BYTES` more),
+exceeds the memory the machine has available now.
 """
 
 from __future__ import annotations
@@ -46,6 +47,9 @@ PHASE_BYTES = 600
 """Bytes per recorded on/off phase (record, interval table, its sort)."""
 TICK_BYTES = 16
 """Bytes per sample tick."""
+WORKER_BYTES = 300e6
+"""Bytes of one more worker process before it simulates anything (Python, numpy, numba
+and the compiled kernels: about 260 MB measured)."""
 RECORDED_DRONES = 3
 """Drones whose trajectories are recorded."""
 RECORDED_SAMPLES = 20000
@@ -132,12 +136,14 @@ def check_memory(scenario, parallel: int = 1, available: float | None = None) ->
         and saying how much memory the runs would need.
     """
     fleet, length = _parts(scenario)
+    if parallel > 1:  # each run in a worker process of its own
+        fleet += WORKER_BYTES
     need = fleet + length
     available = available_bytes() if available is None else available
     if available is None or need * parallel <= available:
         return need
     key = "fleet.drones" if fleet * parallel > available else "duration"  # too many drones for any duration
-    runs = f" each, {parallel} runs at once" if parallel > 1 else ""
+    runs = f" each, {parallel} runs at once in worker processes" if parallel > 1 else ""
     raise InputError(f"{scenario.fleet.drones} drones x {len(scenario.fleet.axes)} axes for {scenario.duration:g} s "
                      f"need about {format_bytes(need)} of memory{runs}, more than the {format_bytes(available)} "
                      f"available; {'use fewer drones' if key == 'fleet.drones' else 'shorten the run'}",

@@ -47,6 +47,8 @@ SCHEDULERS = ("edf", "round-robin", "tdma", "fifo")
 WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
 MIN_DT = 1e-9
 """Shortest simulation step (s)."""
+MAX_AXES = 64
+"""Most axis models of a scenario."""
 MAX_DRONES = 2 ** 31
 """Most drones of a fleet."""
 MAX_STEPS = float(2 ** 53)
@@ -287,6 +289,9 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     axes_table = top.sub("axes")
     if not axes_table.names():
         raise axes_table.error(None, "needs at least one axis model, e.g. [axes.x]")
+    if len(axes_table.names()) > MAX_AXES:
+        raise axes_table.error(None, f"holds {len(axes_table.names())} axis models, more than a scenario may "
+                                     f"({MAX_AXES}; each is designed offline)")
     axes = {n: _axis(axes_table.sub(n), n, sampling) for n in axes_table.names()}
     fleet = _fleet(top.sub("fleet"), axes)
     wind = _wind(top.sub("wind", {}), dt, file)

@@ -222,13 +222,14 @@ class RunStore:
             for job in jobs:
                 yield job, self.task(*job.args)
         else:
-            futures = {self._local().submit(self.task, *job.args): job for job in jobs}
+            futures = {self._local(len(jobs)).submit(self.task, *job.args): job for job in jobs}
             for fut in as_completed(futures):
                 yield futures[fut], fut.result()
 
-    def _local(self) -> ProcessPoolExecutor:
+    def _local(self, runs: int) -> ProcessPoolExecutor:
+        """The pool of local workers, made on first use with at most ``runs`` processes."""
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=worker_init,
+            self._pool = ProcessPoolExecutor(max_workers=min(self.workers, runs), initializer=worker_init,
                                              initargs=(os.getpid(),))
         return self._pool
 

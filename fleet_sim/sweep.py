@@ -79,8 +79,8 @@ MAX_RUNS = 100_000
 def load_sweep(path, parallel: int = 1) -> Sweep:
     """Read and check a sweep file, and every scenario variant of its grid.
 
-    ``parallel`` runs at once on this machine must fit in its memory at every grid
-    point (:func:`fleet_sim.memory.check_memory`).
+    ``parallel`` runs at once on this machine (at most as many as the sweep has) must
+    fit in its memory at every grid point (:func:`fleet_sim.memory.check_memory`).
     """
     path = Path(path)
     t = Table(read_toml(path), "", str(path))
@@ -107,7 +107,7 @@ def load_sweep(path, parallel: int = 1) -> Sweep:
         values = dict(zip(grid, combo))
         try:  # every variant must be a valid scenario that fits in memory before anything runs
             variant = load_scenario(base, values)
-            check_memory(variant, parallel)
+            check_memory(variant, min(parallel, points * replicates))
         except InputError as exc:
             raise _at_grid_point(exc, values, str(path)) from None
         for r in range(replicates):  # seeds: the variant's (a grid over seed sets it) plus the replicate

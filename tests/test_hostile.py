@@ -53,6 +53,7 @@ def write(tmp_path, name: str, content) -> Path:
     ("[fleet]\nx = " + "[" * 40 + "1" + "]" * 40 + "\n", "nested deeper"),
     ("", "duration: is required"),
     ("x = 1" + "0" * 5000 + "\n", "not valid TOML"),
+    (PAPER + "".join(f"[axes.a{i}]\nA = 1\n" for i in range(100)), "axes: holds 101 axis models"),
 ])
 def test_file_that_is_not_a_scenario(tmp_path, capsys, content, fragment):
     path = write(tmp_path, "hostile.toml", content)

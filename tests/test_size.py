@@ -102,7 +102,7 @@ def test_rerun_recomputes_nothing(sized, monkeypatch):
     before = {p.name: p.stat().st_mtime_ns for p in (sized / "runs").glob("*.json")}
     table = (sized / "sizing.csv").read_text()
 
-    def no_pool(self):
+    def no_pool(self, runs):
         raise AssertionError("a finished run was computed again")
 
     monkeypatch.setattr(RunStore, "_local", no_pool)
