@@ -4,7 +4,7 @@ The engine keeps every axis of every drone in arrays, so its memory grows with
 the fleet and, through its records, with the length of the run. The estimate of
 one run (bytes) is
 
-    M = D (DRONE_BYTES + 24 m)  +  N AXIS_BYTES  +  P PHASE_BYTES  +  T TICK_BYTES  +  16 R
+    M = D (DRONE_BYTES + 24 m)  +  N AXIS_BYTES  +  P PHASE_BYTES  +  T TICK_BYTES  +  16 R  +  CHUNK_BYTES
 
 with ``D`` drones, ``N = D S`` axes (``S`` axes per drone), ``m`` steps per sample
 tick and ``T = ceil(steps / m)`` ticks:
@@ -21,11 +21,13 @@ tick and ``T = ceil(steps / m)`` ticks:
   recorded as it ends and then sorted into the interval table;
 * ``T TICK_BYTES``: the channel's utilisation record and per-tick chunks;
 * ``16 R``: the recorded trajectories, ``R = (min(steps, 20000) + 3) x 2 x`` the
-  axes of the first three drones.
+  axes of the first three drones;
+* ``CHUNK_BYTES``: the compiled pass that runs independent drones through many ticks
+  at once, its wind (at most 16 MB) and its per-tick records.
 
-The constants are 1.5 to 3 times the peaks measured with ``tracemalloc`` (numpy
-buffers of the engine and the summary; the compiled kernels' scratch is not traced),
-so the estimate errs on the safe side. A run is refused when it, times the number
+The constants lie above the peaks measured with ``tracemalloc`` (numpy buffers of the
+engine and the summary; the compiled kernels' scratch is not traced), by 1.3 to 3
+times, so the estimate errs on the safe side. A run is refused when it, times the number
 of runs at once (each in a worker process of its own, :data:`WORKER_BYTES` more),
 exceeds the memory the machine has available now.
 """
@@ -39,14 +41,16 @@ from .errors import InputError
 
 __all__ = ["available_bytes", "check_memory", "engine_bytes", "format_bytes"]
 
-DRONE_BYTES = 800
+DRONE_BYTES = 1200
 """Bytes per drone besides its axes and the wind block."""
-AXIS_BYTES = 600
+AXIS_BYTES = 1000
 """Bytes per axis (state and accumulators)."""
 PHASE_BYTES = 600
 """Bytes per recorded on/off phase (record, interval table, its sort)."""
 TICK_BYTES = 16
 """Bytes per sample tick."""
+CHUNK_BYTES = 64e6
+"""Bytes of the compiled multi-tick pass (about 50 MB measured at most)."""
 WORKER_BYTES = 300e6
 """Bytes of one more worker process before it simulates anything (Python, numpy, numba
 and the compiled kernels: about 260 MB measured)."""
@@ -83,7 +87,7 @@ def _parts(scenario) -> tuple[float, float]:
     ticks = math.ceil(steps / m)
     fleet = D * (DRONE_BYTES + 24.0 * m) + D * S * (AXIS_BYTES + PHASE_BYTES)
     recorded = (min(steps, RECORDED_SAMPLES) + 3) * 2 * min(D, RECORDED_DRONES) * S
-    length = (_phases(scenario) - D * S) * PHASE_BYTES + ticks * TICK_BYTES + 16.0 * recorded
+    length = (_phases(scenario) - D * S) * PHASE_BYTES + ticks * TICK_BYTES + 16.0 * recorded + CHUNK_BYTES
     return fleet, length
 
 
