@@ -164,7 +164,10 @@ def _init(args) -> int:
             print(f"{t.name.ljust(width)}  {t.description}{extra}")
         return 0
     chosen = template(args.template or DEFAULT_TEMPLATE)
-    written = write_template(chosen.name, args.file, force=args.force)
+    try:
+        written = write_template(chosen.name, args.file, force=args.force)
+    except OSError as exc:  # a folder that cannot be made or written
+        raise InputError(f"cannot write {exc.filename or args.file}: {exc.strerror or exc}", key="FILE") from None
     command = "sweep" if chosen.kind == "sweep" else "run"
     print(f"wrote {', '.join(map(str, written))}; run it with: fleet-sim {command} {written[0]}")
     return 0

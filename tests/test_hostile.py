@@ -341,3 +341,9 @@ def test_cluster_that_cannot_be_reached(tmp_path, capsys):
     sweep = write(tmp_path, "sweep.toml", 'base = "base.toml"\n')
     line = refused(capsys, ["sweep", sweep, "--out", tmp_path / "out", "--cluster", "tcp://127.0.0.1:9"])
     assert "--cluster: cannot reach a Dask scheduler" in line
+
+
+def test_init_into_a_path_below_a_file(tmp_path, capsys):
+    (tmp_path / "file.txt").write_text("a file, not a folder")
+    line = refused(capsys, ["init", "fleet-10", tmp_path / "file.txt" / "x.toml"])
+    assert "error: FILE: cannot write" in line
