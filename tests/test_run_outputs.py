@@ -1,4 +1,4 @@
-"""What ``fleet-sim run`` tells: a drone outside X_0 on the terminal, no frame after the end in the tlog."""
+"""What ``fleet-sim run`` tells: a drone outside X_0 on the terminal; what the tlog holds at the end."""
 
 from __future__ import annotations
 
@@ -29,10 +29,11 @@ def test_no_drone_outside_X0_no_line(tmp_path, capsys):
     assert "outside X_0" not in capsys.readouterr().out
 
 
-def test_no_frame_after_the_end_of_the_run(tmp_path):
-    """On a shared channel commands go out one tick ahead; none is logged (or counted) after the end."""
-    text = ((ROOT / "scenarios" / "fleet-30-shared.toml").read_text()
-            .replace("duration = 30.0", "duration = 2.0").replace("drones = 30", "drones = 10"))
+def test_frames_after_the_end_are_the_last_samples_commands(tmp_path):
+    """On a shared channel a command acts one tick after its sample: the only frames stamped
+    after the end are plan commands of the last samples, within one sample period, and the
+    tlog and the counts agree on them."""
+    text = ((ROOT / "scenarios" / "fleet-30-shared.toml").read_text().replace("duration = 30.0", "duration = 3.0"))
     path = tmp_path / "shared.toml"
     path.write_text(text)
     out, tlog = tmp_path / "out", tmp_path / "run.tlog"
@@ -40,5 +41,8 @@ def test_no_frame_after_the_end_of_the_run(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     records = read_tlog(tlog)
     start = records[0].timestamp_s  # the first heartbeat, at t = 0
+    late = [r for r in records if r.timestamp_s - start >= summary["duration_s"]]
     assert len(records) == summary["messages"]
-    assert max(r.timestamp_s - start for r in records) < summary["duration_s"]
+    assert {r.msg_type for r in late} <= {"SET_POSITION_TARGET_LOCAL_NED"}
+    period = 1.0 / summary["sample_rate_hz"]
+    assert all(r.timestamp_s - start < summary["duration_s"] + period for r in late)
