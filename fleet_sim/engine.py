@@ -65,6 +65,7 @@ from .channel import Channel
 from .errors import InputError
 from .kernels import ENTER_TOL
 from .ledger import Ledger
+from .loss import GilbertElliott
 from .records import GaugeHistogram, IntervalLog, LinkLog, MissLog, Record, Recorder
 from .scenario import Scenario
 from .scheduler import make_scheduler
@@ -208,8 +209,9 @@ class Engine:
         self.clip = beyond_dmax(scenario.wind) == "clip"  # else the wind's d acts in full beyond dmax
         self.together = scenario.policy.wake_together
         self.loss = scenario.channel.loss
+        self.lossy = scenario.channel.lossy  # independent or Gilbert-Elliott loss: frames can be lost
         self.slack = (1 + scenario.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
-        self.fused = (fused and not scenario.channel.constrained and self.loss == 0 and tlog is None)
+        self.fused = (fused and not scenario.channel.constrained and not self.lossy and tlog is None)
 
     # ------------------------------------------------------------------ setup
     def _initial_states(self) -> np.ndarray:
@@ -303,7 +305,9 @@ class Engine:
             from .ledger import FrameLog
 
             log = FrameLog(self.mav, self.tlog, self)
-        self.ledger = Ledger(D, chan, L, log, self.hb_phase)
+        self.ledger = Ledger(D, chan, L, log, self.hb_phase, slack=sc.policy.lost_frames)
+        # each drone's Gilbert-Elliott chain (fleet_sim.loss), or None
+        self.loss_chain = None if sc.channel.bursty is None else GilbertElliott(sc.channel.bursty, D, self.seed)
         self.scheduler = None
         self.samples_per_tick = None
         if chan.constrained:
@@ -315,7 +319,7 @@ class Engine:
             slots = chan.slots(longest, 3, beats)
             self.scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts)
         # every drone that asks gets a good sample: no stale plans, no deadline to miss
-        self.everyone = self.scheduler is None and self.loss == 0
+        self.everyone = self.scheduler is None and not self.lossy
         if self.fused:
             from .fused import run_fused
 
@@ -379,7 +383,7 @@ class Engine:
                      "energy": energy, "tx_airtime": tx_time, "rx_airtime": rx_time,
                      "deadline_misses": m.count.copy(), "miss_delay": m.delay.copy(),
                      "max_miss_delay": m.longest.copy(), "early_wakes": self.early_wakes.copy(),
-                     "lost_frames": traffic["lost_frames"]}
+                     "lost_frames": traffic["lost_frames"], **self.ledger.burst_columns()}
         channel = {
             "constrained": chan.constrained, "budget_bytes": chan.budget, "byte_time": chan.byte_time,
             "air_bytes": chan.air_total, "overhead_bytes": chan.overhead, "utilisation": chan.utilisation,
@@ -389,6 +393,7 @@ class Engine:
             "delay_quantiles": {q: chan.delay_quantile(q) for q in (0.5, 0.95, 0.99)},
             "miss_delays": m.delays(),
             "lost_bytes": self.ledger.lost_bytes,
+            "loss_bursts": self.ledger.bursts.summary(),
         }
         per_axis = {
             "excursions": st.excursions, "time_outside": st.time_outside,

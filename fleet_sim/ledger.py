@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from . import mavlink
+from .loss import BurstLog
 
 __all__ = ["Ledger", "FrameLog", "TYPES", "heartbeats_in", "heartbeat_times"]
 
@@ -62,9 +63,12 @@ class Ledger:
         Receives every frame for the tlog or a live stream.
     hb_phase : ndarray (drones + 1,)
         Heartbeat phase of each system (s past the second; 0: the ground station).
+    slack : int
+        The design's ``lost_frames``: :attr:`bursts` counts the bursts of lost samples
+        longer than it apart.
     """
 
-    def __init__(self, drones: int, channel, frame_len: dict, log=None, hb_phase=None):
+    def __init__(self, drones: int, channel, frame_len: dict, log=None, hb_phase=None, slack: int = 0):
         self.D = drones
         self.channel = channel
         self.len = frame_len
@@ -78,6 +82,7 @@ class Ledger:
         self.lost_bytes = 0  # bytes of the lost frames (they took airtime)
         self.samples = np.zeros(drones, dtype=np.int64)  # samples granted (telemetry sent)
         self.gcs_heartbeats = 0
+        self.bursts = BurstLog(drones, slack)  # runs of consecutive lost samples
 
     # ------------------------------------------------------------------ frames
     def heartbeats(self, t0: float, t1: float) -> None:
@@ -103,6 +108,8 @@ class Ledger:
         self.count_link_switches(np.bincount(drones, minlength=self.D))
         self.channel.reserve(up=(drones, self.len["COMMAND_ACK"]), down=(drones, self.len["COMMAND_LONG"]),
                              next_tick=True)
+        if not on:  # a burst of lost samples ends with the link-on phase
+            self.bursts.end(drones)
         if self.log is not None:
             (self.log.link_on if on else self.log.link_off)(drones, times)
 
@@ -118,6 +125,8 @@ class Ledger:
         if not granted.size:
             return
         self.samples[granted] += 1
+        ok = tel_ok & cmd_ok
+        self.bursts.samples(granted[~ok], granted[ok])
         delivered = granted[tel_ok]
         answered = granted[tel_ok & cmd_ok]
         self.frames[TELEMETRY, delivered] += 1
@@ -168,6 +177,7 @@ class Ledger:
         """The run ended: the channel accounts the frames reserved past its last tick,
         and the frame log writes what it holds."""
         self.channel.finish()
+        self.bursts.end(np.arange(self.D))
         if self.log is not None:
             self.log.flush()
 
@@ -185,6 +195,12 @@ class Ledger:
         """Per drone: samples, frames and bytes delivered (sent by it or to it), lost frames."""
         return {"samples": self.samples.copy(), "messages": self.frames.sum(0), "bytes": self.bytes.sum(0),
                 "lost_frames": self.lost.sum(0)}
+
+    def burst_columns(self) -> dict[str, np.ndarray]:
+        """Per drone: bursts of lost samples, the longest (samples), those longer than the slack."""
+        b = self.bursts
+        return {"loss_bursts": b.count.copy(), "longest_loss_burst": b.longest.copy(),
+                "loss_bursts_beyond_slack": b.beyond.copy()}
 
 
 class FrameLog:

@@ -10,7 +10,7 @@ import pandas as pd
 
 from .wind import beyond_dmax
 
-__all__ = ["intervals_frame", "axes_frame", "drones_frame", "summary"]
+__all__ = ["intervals_frame", "axes_frame", "drones_frame", "loss_model", "summary"]
 
 
 def intervals_frame(result) -> pd.DataFrame:
@@ -88,6 +88,9 @@ def drones_frame(result, axes: pd.DataFrame | None = None) -> pd.DataFrame:
         "max_miss_delay_s": pd_["max_miss_delay"],
         "early_wakes": pd_["early_wakes"],
         "lost_frames": pd_["lost_frames"],
+        "loss_bursts": pd_["loss_bursts"],
+        "longest_loss_burst": pd_["longest_loss_burst"],
+        "loss_bursts_beyond_slack": pd_["loss_bursts_beyond_slack"],
     })
     return df.join(per, on="drone")
 
@@ -172,6 +175,8 @@ def summary(result) -> dict:
         "airtime_by_type_s": airtime_by_type,
         "lost_frames": int(sum(result.lost.values())),
         "lost_by_type": dict(result.lost),
+        "loss_model": loss_model(sc.channel),
+        "loss_bursts": ch["loss_bursts"],
         "offered_load_bps": total_bytes * 8.0 / dur,
         "air_bytes": float(ch["air_bytes"]) if constrained else None,
         "air_load_bps": float(ch["air_bytes"]) * 8.0 / dur if constrained else None,
@@ -185,6 +190,21 @@ def summary(result) -> dict:
         "beyond_dmax_share": float(pa["beyond_dmax_steps"].sum() / (steps * pa["beyond_dmax_steps"].size)),
         "axes": axis_entries,
     }
+
+
+def loss_model(channel) -> dict:
+    """The loss model of ``channel`` as plain data: ``kind`` (``none``, ``independent``,
+    ``gilbert-elliott``) and, for Gilbert-Elliott, per parameter set its ``p``, ``r``,
+    ``good``, ``bad``, stationary frame loss rate and mean stay in the bad state (ticks
+    and s)."""
+    b = channel.bursty
+    if b is None:
+        return {"kind": "independent" if channel.loss else "none", "loss": channel.loss}
+    ticks = b.mean_bad_ticks()
+    return {"kind": "gilbert-elliott", "sets": [
+        {"p": b.p[k], "r": b.r[k], "good": b.good[k], "bad": b.bad[k], "loss_rate": float(b.loss_rate()[k]),
+         "mean_bad_ticks": float(ticks[k]), "mean_bad_s": float(ticks[k] / channel.sample_rate)}
+        for k in range(b.sets)]}
 
 
 def _mean(s) -> float | None:

@@ -192,7 +192,9 @@ def schedule(run, clock: Clock) -> Grants:
         due = due_of(st.link_start[granted], st.last_ok[granted], run.Ts)  # early ones: due now
         offsets = chan.uplink_offsets(granted, tel_len)
         chan.add_delays(t0 - due + offsets)
-    if run.loss > 0 and granted.size:
+    if run.loss_chain is not None:  # Gilbert-Elliott: every drone's chain steps at every tick
+        tel_ok, cmd_ok = run.loss_chain.frames_ok(clock.tick, granted)
+    elif run.loss > 0 and granted.size:
         tel_ok = run.rng_channel.random(granted.size) >= run.loss
         cmd_ok = run.rng_channel.random(granted.size) >= run.loss
     else:
@@ -226,7 +228,7 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
         else:
             pos, vel = g.fields[0][granted], g.fields[1][granted]
         run.ledger.samples_sent(granted, tel_len, tel_ok, cmd_ok)
-        if run.loss > 0:  # the ground station has the fresh state of ids, and answers those
+        if run.lossy:  # the ground station has the fresh state of ids, and answers those
             ids = granted[tel_ok]
             rows, pos, vel = rows[np.repeat(tel_ok, S)], pos[tel_ok], vel[tel_ok]
             keep = st.on[rows] & np.repeat(cmd_ok[tel_ok], S)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["run_report", "markdown_table", "beyond_dmax_notes", "percent"]
+__all__ = ["run_report", "markdown_table", "beyond_dmax_notes", "loss_paragraph", "percent"]
+
+from .loss import loss_sentence
 
 
 def markdown_table(header: list[str], rows: list[list]) -> str:
@@ -35,6 +37,7 @@ def run_report(result, s: dict) -> str:
         verdict,
         "",
         *_beyond_dmax_paragraph(s),
+        *loss_paragraph(sc, s),
         "## Summary",
         "",
         markdown_table(["quantity", "value"], [
@@ -149,6 +152,25 @@ def _beyond_dmax_paragraph(s: dict) -> list[str]:
     return [f"{lead} " + "; ".join(notes) + ".", ""]
 
 
+def loss_paragraph(sc, s: dict) -> list[str]:
+    """Frame loss of a lossy run: the model, and the bursts of lost samples against the
+    ``lost_frames`` slack of the design (empty without loss)."""
+    if not sc.channel.lossy:
+        return []
+    b = s["loss_bursts"]
+    L = b["slack"]
+    if b["count"]:
+        hist = ", ".join(f"{n}: {c}" for n, c in b["histogram"].items())
+        bursts = (f"{b['count']} burst(s) of consecutive lost samples, mean {b['mean']:.3g} and longest "
+                  f"{b['longest']} sample(s); **{b['longer_than_slack']} ({percent(b['share_longer_than_slack'])}) "
+                  f"longer than the {L} lost frame(s) the margins allow for**, each a deadline miss for a drone "
+                  f"sampled at every tick (bursts by length: {hist}).")
+    else:
+        bursts = "no sample was lost."
+    return [f"**Frame loss**: {loss_sentence(sc.channel)}; {s['lost_frames']} frame(s) lost, {bursts} "
+            "Per drone: `loss_bursts`, `longest_loss_burst`, `loss_bursts_beyond_slack` in `drones.csv`.", ""]
+
+
 def _energy_note(sc, s: dict) -> str:
     if s["scheduler"] is None:
         return ("Energy: radio power while the link is on (tx power "
@@ -181,7 +203,7 @@ def _channel_section(result, s: dict) -> list[str]:
         f"{sc.channel.bitrate:g} bit/s half-duplex, `{s['scheduler']}` scheduler, "
         f"{sc.channel.packet_overhead} bytes of overhead per radio packet"
         + (f" (frames packed into packets of up to {sc.channel.max_packet} bytes)" if sc.channel.packing else "")
-        + f", frame loss {sc.channel.loss:g}.",
+        + f"; {loss_sentence(sc.channel)}.",
         "",
         verdict,
         "",

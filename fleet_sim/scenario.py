@@ -125,7 +125,10 @@ class ChannelSpec:
         packet per frame.
     loss : float
         Probability that a telemetry frame or a command frame answering it is
-        lost (independent draws from the scenario seed).
+        lost (independent draws from the scenario seed); 0 with ``bursty``.
+    bursty : BurstyLoss or None
+        ``[channel.loss]`` as a table: a Gilbert-Elliott chain per drone link, one
+        step per sample tick (:mod:`fleet_sim.loss`); ``None`` for the scalar ``loss``.
     signing : bool
         Sign every MAVLink 2 frame (13 bytes more each).
     """
@@ -138,10 +141,16 @@ class ChannelSpec:
     max_packet: int = 250
     packing: bool = True
     loss: float = 0.0
+    bursty: Any = None
 
     @property
     def constrained(self) -> bool:
         return self.bitrate is not None
+
+    @property
+    def lossy(self) -> bool:
+        """Frames can be lost (either loss model)."""
+        return self.loss > 0 or self.bursty is not None
 
 
 @dataclass(frozen=True)
@@ -336,7 +345,13 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
         raise t.error("latency", f"with a bitrate the round trip 2 x {latency:g} s must leave airtime in the "
                                  f"sample period ({period:g} s in whole steps of dt); lower the latency")
     signing = t.boolean("signing", False)
-    loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
+    bursty = None
+    if isinstance(t.data.get("loss"), Mapping):  # [channel.loss]: a Gilbert-Elliott chain per drone link
+        from .loss import parse_bursty
+
+        bursty, loss = parse_bursty(t.sub("loss")), 0.0
+    else:
+        loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
     if loss >= 1.0:
         raise t.error("loss", "must be < 1 (every frame lost leaves no feedback)")
     radio = {}
@@ -350,7 +365,7 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
         raise t.error("max_packet", "only matters with packing = true (one packet per frame otherwise)")
     radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
     t.finish(known=("bitrate",))
-    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, **radio)
+    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, bursty=bursty, **radio)
 
 
 def _scheduler(t: Table) -> SchedulerSpec:
