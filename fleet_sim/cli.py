@@ -234,11 +234,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=None, help="override the scenario's seed (>= 0)")
     p.set_defaults(func=_compare)
 
-    p = sub.add_parser("size", help="the smallest bitrate that carries each fleet size safely (resumable)")
+    p = sub.add_parser("size", help="the smallest bitrate that carries each fleet size safely, or the largest "
+                                    "fleet a bitrate carries (resumable)")
     p.add_argument("scenario", help="scenario file (TOML)")
-    p.add_argument("--drones", required=True, help="fleet sizes, a comma list, e.g. 10,50,100")
+    question = p.add_mutually_exclusive_group(required=True)
+    question.add_argument("--drones", default=None, help="fleet sizes, a comma list, e.g. 10,50,100: find the "
+                                                         "smallest bitrate of each")
+    question.add_argument("--bitrate", default=None, help="air bitrates (bit/s), a comma list, e.g. 250000 or "
+                                                          "250k,1M: find the largest fleet of each")
     p.add_argument("--policies", default=None, help="link policies, a comma list (default: intermittent,continuous)")
-    p.add_argument("--seeds", default="3", help="runs per bitrate, seeds seed+0, 1, ... (default: 3)")
+    p.add_argument("--seeds", default="3", help="search seeds, seed+0, 1, ... (default: 3)")
+    p.add_argument("--holdout", default="10", help="held-out seeds that must pass the answer, the next ones "
+                                                   "after the search seeds; 0: no validation (default: 10)")
+    p.add_argument("--target-misses", default=None, metavar="RATE",
+                   help="deadline misses per drone-hour allowed, e.g. 1/drone-hour (default: none at all)")
     p.add_argument("--tolerance", default="0.02", help="stop when hi/lo <= 1 + tolerance (default: 0.02)")
     p.add_argument("--duration", default=None, metavar="S", help="override the scenario's duration (s)")
     p.add_argument("--out", default=None, help="output folder (default: out/NAME-size)")

@@ -1385,56 +1385,81 @@ def _grid_key_axis(ax, key: str, values: np.ndarray) -> None:
 
 
 def plot_sizing(table, *, ax=None, fig=None) -> Figure:
-    """Minimum bitrate (bit/s) against fleet size, one colour per policy (solid, dots),
-    with that policy's necessary bound dashed (down triangles) and its worst-case bound
-    dotted (up triangles).
+    """The answer of ``fleet-sim size``, one colour per policy (solid, dots), with that
+    policy's necessary bound dashed (down triangles), its worst-case bound dotted (up
+    triangles) and the range of the per-seed answers shaded.
 
-    ``table`` is the sizing table of ``fleet-sim size`` (columns ``drones``, ``policy``,
-    ``min_bitrate``, ``necessary_bps``, ``worst_case_bps``; bit/s). A policy without a
-    found bitrate keeps its bounds. Log-log axes when the fleet sizes or the bitrates
-    span a factor of 4 or more, linear otherwise. ``ax`` / ``fig``: where to draw
-    (default a new figure). Returns the :class:`~matplotlib.figure.Figure`.
+    ``table`` is the sizing table of ``fleet-sim size``: with ``--drones`` the minimum
+    bitrate (bit/s) against fleet size (columns ``drones``, ``policy``, ``min_bitrate``,
+    ``necessary_bps``, ``worst_case_bps``), with ``--bitrate`` the largest fleet (drones)
+    against bitrate (``bitrate``, ``policy``, ``max_drones``, ``necessary_drones``,
+    ``worst_case_drones``); ``seed_band_lo``, ``seed_band_hi`` (optional) give the band.
+    A policy without an answer keeps its bounds. Log-log axes when either axis spans a
+    factor of 4 or more, linear otherwise. ``ax`` / ``fig``: where to draw (default a
+    new figure). Returns the :class:`~matplotlib.figure.Figure`.
     """
     from matplotlib.ticker import EngFormatter, FuncFormatter, NullFormatter
 
+    inverse = "max_drones" in table
+    x_col, y_cols = (("bitrate", ("max_drones", "necessary_drones", "worst_case_drones")) if inverse else
+                     ("drones", ("min_bitrate", "necessary_bps", "worst_case_bps")))
     eng = EngFormatter(unit="bit/s")
     _mantissa = lambda v: round(v / 10 ** np.floor(np.log10(v))) if v > 0 else 0  # noqa: E731
 
-    values = np.concatenate([np.asarray(table[c], float) for c in ("min_bitrate", "necessary_bps",
-                                                                    "worst_case_bps")])
+    values = np.concatenate([np.asarray(table[c], float) for c in y_cols])
     values = values[np.isfinite(values) & (values > 0)]
-    drones = np.unique(np.asarray(table["drones"], float))
+    xs = np.unique(np.asarray(table[x_col], float))
     span = lambda v: v.max() / v.min() if v.size and v.min() > 0 else 1.0  # noqa: E731
-    log = span(drones) >= 4 or span(values) >= 4
+    log = span(xs) >= 4 or span(values) >= 4
+    bits = xs if inverse else values
     with _style():
         fig, (panel,) = _panels(1, ax, fig, width=6.4, height=4.2)
-        panel.set_title("smallest bitrate with no deadline miss and no safety violation")
+        panel.set_title("largest fleet with no deadline miss and no safety violation" if inverse else
+                        "smallest bitrate with no deadline miss and no safety violation")
         if values.size == 0:
-            note(panel, "no bitrate found and no bound: nothing to show")
+            note(panel, "no answer found and no bound: nothing to show")
             return fig
+        what = "largest fleet" if inverse else "minimum bitrate"
         for i, (policy, part) in enumerate(table.groupby("policy", sort=False)):
-            part = part.sort_values("drones")
+            part = part.sort_values(x_col)
             colour = f"C{i}"
-            panel.plot(part["drones"], part["min_bitrate"], "o-", color=colour, lw=1.6,
-                       label=f"{policy}: minimum bitrate")
-            panel.plot(part["drones"], part["necessary_bps"], "v--", color=colour, lw=1.0, ms=5, mfc="none",
+            x = np.asarray(part[x_col], float)
+            answer = np.asarray(part[y_cols[0]], float)
+            if inverse:
+                answer = np.where(np.asarray(part["found"], bool), answer, np.nan)
+            panel.plot(x, answer, "o-", color=colour, lw=1.6, label=f"{policy}: {what}")
+            panel.plot(x, part[y_cols[1]], "v--", color=colour, lw=1.0, ms=5, mfc="none",
                        label=f"{policy}: necessary (average)")
-            panel.plot(part["drones"], part["worst_case_bps"], "^:", color=colour, lw=1.2, ms=5, mfc="none",
+            panel.plot(x, part[y_cols[2]], "^:", color=colour, lw=1.2, ms=5, mfc="none",
                        label=f"{policy}: worst case (design)")
+            if {"seed_band_lo", "seed_band_hi"} <= set(part.columns):
+                lo, hi = np.asarray(part["seed_band_lo"], float), np.asarray(part["seed_band_hi"], float)
+                if np.isfinite(lo).any():
+                    if x.size > 1:
+                        panel.fill_between(x, lo, hi, color=colour, alpha=0.18, lw=0, label=f"{policy}: per-seed range")
+                    else:
+                        panel.errorbar(x, (lo + hi) / 2, yerr=(hi - lo) / 2, fmt="none", color=colour, alpha=0.5,
+                                       capsize=6, lw=6, label=f"{policy}: per-seed range")
         if log:
             panel.set_xscale("log")
             panel.set_yscale("log")
         else:
             panel.set_ylim(bottom=0)
-        panel.set_xticks(drones, [f"{d:g}" for d in drones])
+        if inverse:  # bitrates at the points run, whole drones
+            panel.set_xticks(xs, [eng(b) for b in xs])
+            panel.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            panel.yaxis.set_minor_formatter(FuncFormatter(
+                lambda v, _: f"{v:g}" if log and span(values) < 100 and _mantissa(v) in (2, 5) else ""))
+        else:
+            panel.set_xticks(xs, [f"{d:g}" for d in xs])
+            panel.yaxis.set_major_formatter(eng)
+            panel.yaxis.set_minor_formatter(FuncFormatter(
+                lambda v, _: eng(v) if log and span(bits) < 100 and _mantissa(v) in (2, 5) else ""))
         panel.xaxis.set_minor_formatter(NullFormatter())
-        if drones.size == 1:
-            panel.set_xlim(drones[0] / 1.5, drones[0] * 1.5)
-        panel.yaxis.set_major_formatter(eng)
-        panel.yaxis.set_minor_formatter(FuncFormatter(
-            lambda v, _: eng(v) if log and span(values) < 100 and _mantissa(v) in (2, 5) else ""))
-        panel.set_xlabel("fleet size (drones)")
-        panel.set_ylabel("air bitrate")
+        if xs.size == 1:
+            panel.set_xlim(xs[0] / 1.5, xs[0] * 1.5)
+        panel.set_xlabel("air bitrate" if inverse else "fleet size (drones)")
+        panel.set_ylabel("fleet size (drones)" if inverse else "air bitrate")
         panel.grid(True, which="both", color="#b0b0b0", lw=0.5, alpha=0.5)
         panel.legend(frameon=False, fontsize="small")
     return fig

@@ -30,8 +30,10 @@ from fleet_sim.sizing import (
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "fleet-30-shared.toml"
 TOLERANCE = 0.1
-FAST = ["--drones", "6", "--seeds", "1", "--tolerance", str(TOLERANCE), "--duration", "2", "--quiet"]
-"""6 drones of the example fleet for 2 s, one seed: a sizing of both policies in ~15 s on 2 cores."""
+FAST = ["--drones", "6", "--seeds", "1", "--tolerance", str(TOLERANCE), "--duration", "2", "--holdout", "0",
+        "--quiet"]
+"""6 drones of the example fleet for 2 s, one seed, no held-out validation (tested on its own below): a
+sizing of both policies in ~15 s on 2 cores."""
 CONTRACT = ["drones", "policy", "min_bitrate", "found", "necessary_bps", "worst_case_bps", "duty",
             "bits_per_sample", "evaluations", "seeds", "ratio_to_continuous"]
 
@@ -134,7 +136,8 @@ def test_runs_of_another_scenario_are_recomputed(sized, tmp_path):
     computed again (and counted), and what the folder then holds are runs of the new duration."""
     out = tmp_path / "other"
     shutil.copytree(sized, out)
-    request = parse_request(SCENARIO, "6", policies="continuous", seeds=1, tolerance=TOLERANCE, duration=1.0)
+    request = parse_request(SCENARIO, "6", policies="continuous", seeds=1, tolerance=TOLERANCE, duration=1.0,
+                            holdout=0)
     sizing, runs = run_size(request, out, workers=1, progress=False)
     tally = sizing.attrs["tally"]
     assert tally.reused == 0 and tally.stale >= 1 and tally.computed == len(runs)
@@ -258,5 +261,6 @@ def test_the_folder_records_what_produced_it(sized):
                                                              "name": load_scenario(SCENARIO).name}
     meta = json.loads((sized / "metadata.json").read_text())
     assert meta["size"] == {"drones": [6], "policies": ["intermittent", "continuous"], "seeds": 1,
-                            "tolerance": TOLERANCE, "duration": 2.0}
+                            "tolerance": TOLERANCE, "duration": 2.0, "bitrates": [], "holdout": 0,
+                            "target_misses_per_drone_hour": None}
     assert meta["command"][:3] == ["fleet-sim", "size", str(SCENARIO)]
