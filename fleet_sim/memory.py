@@ -23,7 +23,9 @@ tick and ``T = ceil(steps / m)`` ticks:
 * ``16 R``: the recorded trajectories, ``R = (min(steps, 20000) + 3) x 2 x`` the
   axes of the first three drones;
 * ``CHUNK_BYTES``: the compiled pass that runs independent drones through many ticks
-  at once, its wind (at most 16 MB) and its per-tick records.
+  at once, its wind (at most 16 MB) and its per-tick records;
+* with Gilbert-Elliott loss (``[channel.loss]`` a table) ``D LOSS_DRONE_BYTES +
+  LOSS_BLOCK_BYTES`` more: each drone's random stream and the uniforms drawn ahead.
 
 The constants lie above the peaks measured with ``tracemalloc`` (numpy buffers of the
 engine and the summary; the compiled kernels' scratch is not traced), by 1.3 to 3
@@ -54,6 +56,10 @@ CHUNK_BYTES = 64e6
 WORKER_BYTES = 300e6
 """Bytes of one more worker process before it simulates anything (Python, numpy, numba
 and the compiled kernels: about 260 MB measured)."""
+LOSS_DRONE_BYTES = 1500
+"""Bytes per drone of a Gilbert-Elliott run: its random stream (about 1 kB measured)."""
+LOSS_BLOCK_BYTES = 4e6
+"""Bytes of the uniforms a Gilbert-Elliott run draws ahead, and of drawing them (3 MB measured)."""
 RECORDED_DRONES = 3
 """Drones whose trajectories are recorded."""
 RECORDED_SAMPLES = 20000
@@ -86,6 +92,8 @@ def _parts(scenario) -> tuple[float, float]:
     steps = scenario.steps
     ticks = math.ceil(steps / m)
     fleet = D * (DRONE_BYTES + 24.0 * m) + D * S * (AXIS_BYTES + PHASE_BYTES)
+    if scenario.channel.bursty is not None:
+        fleet += D * LOSS_DRONE_BYTES + LOSS_BLOCK_BYTES
     recorded = (min(steps, RECORDED_SAMPLES) + 3) * 2 * min(D, RECORDED_DRONES) * S
     length = (_phases(scenario) - D * S) * PHASE_BYTES + ticks * TICK_BYTES + 16.0 * recorded + CHUNK_BYTES
     return fleet, length

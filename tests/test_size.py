@@ -264,3 +264,253 @@ def test_the_folder_records_what_produced_it(sized):
                             "tolerance": TOLERANCE, "duration": 2.0, "bitrates": [], "holdout": 0,
                             "target_misses_per_drone_hour": None}
     assert meta["command"][:3] == ["fleet-sim", "size", str(SCENARIO)]
+
+
+# ----------------------------------------------------------------------------
+# Held-out validation, the miss-rate target, the largest fleet (without simulation)
+# ----------------------------------------------------------------------------
+from fleet_sim.sizing import (MAX_ROUNDS, FleetSearch, Study, _lockstep, miss_rate,  # noqa: E402
+                              verdict)
+
+
+def _oracle(need):
+    """``run(keys)`` of a fake fleet: a run passes when its bitrate is at least ``need(seed, drones)``
+    (bit/s); a failing run has one deadline miss. 10 s runs."""
+    def run(keys):
+        return {k: {"drones": k.drones, "policy": k.policy, "bitrate": k.bitrate, "seed": k.seed,
+                    "duration_s": 10.0, "safety_violations": 0,
+                    "deadline_misses": int(k.bitrate < need(k.seed, k.drones))} for k in keys}
+    return run
+
+
+def _forward(need, seeds=(0, 1, 2), holdout=4, tolerance=0.02):
+    search = Search(10, "intermittent", tolerance)
+    search.start(necessary=1e5, worst_case=1.2e5, reference_ok=True)
+    study = Study(search, list(seeds), holdout, first_holdout=len(seeds))
+    history = _lockstep([study], _oracle(need))
+    return study, history
+
+
+def test_a_held_out_block_that_fails_joins_the_search_and_a_fresh_block_confirms():
+    """Search seeds 0-2 need 100 kbit/s; held-out seed 4 needs 150 kbit/s: the first answer fails its
+    block (seeds 3-6), the block joins the search seeds, the new answer covers 150 kbit/s and passes
+    the next fresh block (7-10), which no search ran."""
+    need = lambda seed, n: 150e3 if seed == 4 else 100e3  # noqa: E731
+    study, history = _forward(need)
+    s = study.search
+    assert study.confirmed and study.rounds == 2 and study.seeds == [0, 1, 2, 3, 4, 5, 6]
+    assert 150e3 <= s.min_bitrate <= 150e3 * 1.02 * (1 + 1e-6)
+    assert sorted(r["seed"] for r in study.validation) == [7, 8, 9, 10]
+    assert all(r["bitrate"] == s.min_bitrate for r in study.validation)
+    holdout = [r for r in history if r["role"] == "holdout"]
+    first = [r for r in holdout if r["seed"] in (3, 4, 5, 6)]
+    assert len(first) == 4 and any(r["deadline_misses"] for r in first)
+    searched = {r["seed"] for r in history if r["role"] == "search"}
+    assert searched.isdisjoint({7, 8, 9, 10})  # the confirming block was never searched
+    fig = study.holdout_figures()
+    assert fig["holdout_seeds"] == "7-10" and fig["holdout_passed"] == 4 and fig["confirmed"]
+
+
+def test_an_answer_the_held_out_seeds_never_pass_is_not_confirmed():
+    """Every fresh seed needs more than all before it: after MAX_ROUNDS blocks the answer is
+    reported as not confirmed, with the last block's misses."""
+    study, _ = _forward(lambda seed, n: 100e3 * 1.5 ** seed)
+    assert study.confirmed is False and study.rounds == MAX_ROUNDS
+    fig = study.holdout_figures()
+    assert fig["holdout_passed"] < 4 and fig["holdout_misses"] > 0 and not fig["confirmed"]
+
+
+def test_no_holdout_means_no_validation():
+    study, history = _forward(lambda seed, n: 100e3, holdout=0)
+    assert study.done and study.confirmed is None and not study.validation
+    assert all(r["role"] == "search" for r in history)
+    assert math.isnan(study.holdout_figures()["holdout_miss_rate"])
+
+
+@pytest.mark.parametrize("largest", [0, 1, 2, 7, 40, 333])
+def test_fleet_search_finds_the_largest_fleet_exactly(largest):
+    """Against ``drones <= largest`` from several starts: the answer is exact, the next fleet failed,
+    every proposal is a whole fleet of at least one drone, none twice; 0: even 1 drone fails."""
+    for necessary in (3.0, 50.0, 400.0):
+        s = FleetSearch(250e3, "intermittent")
+        s.start(necessary=necessary, worst_case=0.8 * necessary, reference_ok=True)
+        asked = []
+        while not s.done:
+            n = s.propose()
+            asked.append(n)
+            s.record(n, n <= largest)
+        assert all(isinstance(n, int) and n >= 1 for n in asked) and len(asked) == len(set(asked))
+        assert s.max_drones == largest and s.found == (largest > 0)
+        if largest:
+            assert s.hi_drones == largest + 1
+        else:
+            assert asked == [1] or 1 in asked
+            assert "even 1 drone" in s.note
+
+
+def test_fleet_study_validates_downwards():
+    """Largest fleet: the search seeds carry 12 drones, held-out seed 5 only 9; the answer comes down
+    to 9 and a fresh block confirms it."""
+    need = lambda seed, n: n * (1e4 if seed != 5 else 12 / 9 * 1e4)  # noqa: E731
+    s = FleetSearch(120_000.0, "intermittent")
+    s.start(necessary=11.0, worst_case=9.0, reference_ok=True)
+    study = Study(s, [0, 1, 2], 3, first_holdout=3)
+    _lockstep([study], _oracle(need))
+    assert s.max_drones == 9 and study.confirmed and study.rounds == 2
+    assert sorted(r["seed"] for r in study.validation) == [6, 7, 8]
+
+
+def _rows(misses, drones=10, duration=360.0):
+    return [{"drones": drones, "duration_s": duration, "deadline_misses": m, "safety_violations": 0}
+            for m in misses]
+
+
+def test_miss_rate_interval_is_garwoods():
+    """One drone-hour per run: the published 95 % Garwood limits for 0, 1 and 10 events."""
+    rate, lo, hi = miss_rate(_rows([0]))
+    assert rate == 0 and lo == 0 and hi == pytest.approx(3.689, abs=1e-3)
+    rate, lo, hi = miss_rate(_rows([1]))
+    assert rate == 1 and lo == pytest.approx(0.0253, abs=1e-4) and hi == pytest.approx(5.572, abs=1e-3)
+    rate, lo, hi = miss_rate(_rows([5, 5]))  # as Poisson as can be: dispersion below 1, no widening
+    assert rate == 5 and lo == pytest.approx(4.795 / 2, abs=1e-3) and hi == pytest.approx(18.39 / 2, abs=1e-2)
+    _, lo_c, hi_c = miss_rate(_rows([10, 0]))  # clustered: the same count, a wider interval
+    assert lo_c < lo and hi_c > hi
+
+
+def test_verdict_with_and_without_a_target():
+    rows = _rows([0, 2])  # 2 misses in 2 drone-hours
+    assert not verdict(rows) and verdict(rows, target=1.0) and not verdict(rows, target=0.9)
+    assert not verdict([{**rows[0], "safety_violations": 1}], target=100.0)
+
+
+@pytest.mark.parametrize("args, key", [
+    (["--drones", "5", "--bitrate", "250000"], "--bitrate"),
+    ([], "--drones"),
+    (["--bitrate", "fast"], "--bitrate"),
+    (["--bitrate", "-5"], "--bitrate"),
+    (["--drones", "5", "--holdout", "-1"], "--holdout"),
+    (["--drones", "5", "--target-misses", "lots"], "--target-misses"),
+    (["--drones", "5", "--target-misses", "-1/drone-hour"], "--target-misses"),
+])
+def test_bad_sizing_questions_name_the_flag(args, key, capsys, tmp_path):
+    """--drones and --bitrate: exactly one; bad held-out counts and targets name their flag."""
+    assert main(["size", str(SCENARIO), *args, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and key in err[0]
+    assert not (tmp_path / "x").exists()
+
+
+def test_parse_request_reads_bitrates_and_targets():
+    r = parse_request(SCENARIO, bitrates="1M,250k,300000", target="1/drone-hour", holdout=0)
+    assert r.inverse and r.bitrates == (250e3, 300e3, 1e6) and r.target == 1.0 and r.holdout == 0
+    with pytest.raises(InputError):
+        parse_request(SCENARIO)
+
+
+# ----------------------------------------------------------------------------
+# Held-out validation and the largest fleet, on the example fleet
+# ----------------------------------------------------------------------------
+HELD = ["--drones", "6", "--policies", "intermittent", "--seeds", "1", "--holdout", "2", "--tolerance",
+        str(TOLERANCE), "--duration", "2", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def validated(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("size") / "held"
+    assert main(["size", str(SCENARIO), *HELD, "--workers", "2", "--out", str(out)]) == 0
+    return out
+
+
+def test_held_out_seeds_confirm_the_answer(validated):
+    """The held-out block of the answer: seeds after the search seeds, all run at the answer and
+    passing; the columns say so; the per-seed range holds the answer; every point's runs and passes
+    agree with the runs."""
+    row = pd.read_csv(validated / "sizing.csv").iloc[0]
+    runs = pd.read_csv(validated / "sizing_runs.csv")
+    base = load_scenario(SCENARIO).seed
+    assert row.found and row.confirmed and row.holdout == 2
+    first, last = map(int, row.holdout_seeds.split("-"))
+    held = runs[(runs.role == "holdout") & runs.seed.between(first, last)]
+    assert first >= base + 1 and last - first == 1
+    assert len(held) == 2 and (held.bitrate == row.min_bitrate).all() and held["pass"].all()
+    assert row.holdout_passed == 2 and row.holdout_misses == 0 and row.holdout_miss_rate == 0
+    assert row.holdout_rate_lo == 0 < row.holdout_rate_hi
+    assert row.holdout_drone_hours == pytest.approx(2 * 6 * 2.0 / 3600)
+    assert row.seed_band_lo <= row.min_bitrate and row.seed_band_hi <= row.min_bitrate * (1 + TOLERANCE)
+    for _, point in runs.groupby(["drones", "policy", "bitrate"]):
+        assert (point.runs_at_point == len(point)).all() and (point.passed_at_point == point["pass"].sum()).all()
+    assert "held-out runs passed" in (validated / "report.md").read_text()
+
+
+def test_held_out_sizing_is_the_same_on_one_worker_and_reruns_from_the_store(validated, tmp_path, monkeypatch):
+    out = tmp_path / "one"
+    assert main(["size", str(SCENARIO), *HELD, "--workers", "1", "--out", str(out)]) == 0
+    for name in ("sizing.csv", "sizing_runs.csv"):
+        assert (out / name).read_text() == (validated / name).read_text()
+
+    def no_pool(self, runs):
+        raise AssertionError("a finished run was computed again")
+
+    monkeypatch.setattr(RunStore, "_local", no_pool)
+    assert main(["size", str(SCENARIO), *HELD, "--workers", "2", "--out", str(out)]) == 0
+    assert (out / "sizing.csv").read_text() == (validated / "sizing.csv").read_text()
+
+
+@pytest.fixture(scope="module")
+def fleets(tmp_path_factory) -> Path:
+    """The largest fleets at two bitrates, intermittent feedback, 2 s runs, one search seed, one held out."""
+    out = tmp_path_factory.mktemp("size") / "fleets"
+    assert main(["size", str(SCENARIO), "--bitrate", "300k,2000", "--policies", "intermittent", "--seeds", "1",
+                 "--holdout", "1", "--duration", "2", "--quiet", "--workers", "2", "--out", str(out)]) == 0
+    return out
+
+
+def test_largest_fleet_passes_and_one_more_drone_failed(fleets):
+    table = pd.read_csv(fleets / "sizing.csv").set_index("bitrate")
+    runs = pd.read_csv(fleets / "sizing_runs.csv")
+    row = table.loc[300e3]
+    assert row.found and row.max_drones >= 1 and row.confirmed
+    mine = runs[(runs.bitrate == 300e3) & (runs.role == "search")]
+    assert mine[mine.drones == row.max_drones]["pass"].all()
+    assert row.hi_drones == row.max_drones + 1 and not mine[mine.drones == row.hi_drones]["pass"].all()
+    assert row.worst_case_drones <= row.necessary_drones and row.reference_drones == load_scenario(SCENARIO).fleet.drones
+    assert (fleets / "sizing.png").stat().st_size > 10_000
+    assert "300 kbit/s carries" in (fleets / "report.md").read_text()
+
+
+def test_a_bitrate_that_carries_not_even_one_drone(fleets):
+    """At 2 kbit/s one drone's heartbeats and samples do not fit: no fleet, and the note says so."""
+    row = pd.read_csv(fleets / "sizing.csv").set_index("bitrate").loc[2000.0]
+    assert not row.found and row.max_drones == 0 and "even 1 drone" in row.note
+    runs = pd.read_csv(fleets / "sizing_runs.csv")
+    assert set(runs[runs.bitrate == 2000.0].drones) == {1}
+
+
+def test_sizing_runs_keep_the_scenario_loss_model(tmp_path):
+    """The runs of a sizing simulate the scenario's [channel.loss] as it is: only the fleet, the
+    bitrate, the seed, the policy and the duration are overridden."""
+    from fleet_sim.scenario import parse_scenario
+    from fleet_sim.sizing import RunKey, _Runs
+
+    text = SCENARIO.read_text() + "\n[channel.loss]\np = 0.02\nr = [0.3, 0.5]\n"
+    path = tmp_path / "lossy.toml"
+    path.write_text(text)
+    request = parse_request(path, "4", holdout=0)
+    runs = _Runs(request, load_scenario(path), store=None)
+    data = runs.job(RunKey(4, "continuous", 5e5, 3)).args[0]
+    ch = parse_scenario(data).channel
+    assert ch.bursty == load_scenario(path).channel.bursty and ch.bitrate == 5e5
+
+
+def test_a_lossy_fleet_sizes_for_a_miss_rate_target(tmp_path):
+    """Bursty loss longer than the slack makes deadline misses at any bitrate: without a target no
+    bitrate passes (the reference runs fail), with a generous target one is found."""
+    text = SCENARIO.read_text() + "\n[channel.loss]\np = 0.05\nr = 0.3\n"
+    path = tmp_path / "lossy.toml"
+    path.write_text(text)
+    common = dict(policies="intermittent", seeds=1, tolerance=0.2, duration=1.0, holdout=0)
+    strict, _ = run_size(parse_request(path, "4", **common), tmp_path / "strict", workers=1, progress=False)
+    assert not strict.found.iloc[0] and "reference runs" in strict.note.iloc[0]
+    loose, runs = run_size(parse_request(path, "4", target="1e6/drone-hour", **common), tmp_path / "loose",
+                           workers=1, progress=False)
+    assert loose.found.iloc[0] and (runs.deadline_misses > 0).any()
