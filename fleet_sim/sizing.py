@@ -85,7 +85,7 @@ from .errors import InputError
 from .files import check_out_dir, default_out
 from .memory import check_memory
 from .provenance import Clock, resolved_data, write_metadata, write_toml
-from .store import Job, RunStore, Tally, fingerprint, progress_bar
+from .store import Job, RunStore, fingerprint, progress_bar
 from .scenario import POLICIES, load_scenario, override, parse_scenario, read_toml
 
 __all__ = [
@@ -124,6 +124,8 @@ MAX_SIZES = 1000
 """Most fleet sizes or bitrates of one sizing."""
 MAX_SEEDS = 10_000
 """Most seeds per bitrate, and most held-out seeds."""
+MAX_FLEET = 2 ** 31
+"""Largest fleet a fleet search starts from (the scenario's limit)."""
 FLOOR_BPS = 1000.0
 """bit/s: start of the bracket when the reference runs carry no traffic at all."""
 HOLDOUT_COLUMNS = ["holdout", "holdout_seeds", "holdout_rounds", "holdout_passed",
@@ -136,7 +138,8 @@ FLEET_COLUMNS = ["bitrate", "policy", "max_drones", "found", "necessary_drones",
                  "worst_case_duty", "bits_per_sample", "reference_drones", "hi_drones", "evaluations", "runs",
                  "seeds", *HOLDOUT_COLUMNS, "note"]
 RUN_COLUMNS = ["drones", "policy", "bitrate", "seed", "role", "deadline_misses", "safety_violations",
-               "link_duty", "air_load_bps", "samples", "pass", "runs_at_point", "passed_at_point"]
+               "link_duty", "air_load_bps", "samples", "loss_bursts_beyond_slack", "pass", "runs_at_point",
+               "passed_at_point"]
 
 
 # ----------------------------------------------------------------------------
@@ -642,7 +645,8 @@ class FleetSearch(_Bracket):
             self.note = (f"the reference runs at {REFERENCE_BITRATE:g} bit/s already fail (deadline misses "
                          "or safety violations): no fleet passes at any bitrate")
             return
-        self.lo = max(1, math.floor(min(worst_case, necessary / WIDEN)))
+        start = min(worst_case, necessary / WIDEN, MAX_FLEET)  # inf without traffic
+        self.lo = max(1, math.floor(start))
         self.stage = "lo"
 
     def propose(self) -> int:
@@ -692,7 +696,7 @@ class FleetSearch(_Bracket):
                 self.hi = min(failing)
                 self.stage = "bisect"
             else:
-                self.hi = max(self.lo + 1, math.ceil(WIDEN * self.necessary))
+                self.hi = max(self.lo + 1, math.ceil(min(WIDEN * self.necessary, MAX_FLEET)))
                 self.stage = "hi"
             return
         if self.lo == 1:
@@ -994,8 +998,9 @@ def _write_record(request: SizeRequest, base, out: Path, clock: Clock, command) 
 
 
 def _seed_band(study: Study, runs: pd.DataFrame, inverse: bool) -> tuple[float, float]:
-    """The range over the search seeds of each seed's own answer among the points run: its
-    smallest passing bitrate (bit/s), or its largest passing fleet (drones)."""
+    """The range over the search seeds of each seed's own answer among the points run: the
+    smallest bitrate from which on the seed passed at every bitrate run (bit/s), or the
+    largest fleet up to which it passed at every fleet run (drones); NaN without one."""
     s = study.search
     if inverse:
         mine = runs[(runs.policy == s.policy) & (runs.bitrate == s.bitrate) & (runs.role != "reference")]
@@ -1003,11 +1008,16 @@ def _seed_band(study: Study, runs: pd.DataFrame, inverse: bool) -> tuple[float, 
     else:
         mine = runs[(runs.policy == s.policy) & (runs.drones == s.drones) & (runs.role != "reference")]
         point = "bitrate"
-    mine = mine[mine.seed.isin(study.seeds) & mine["pass"]]
-    if mine.empty or not s.found:
+    answers = []
+    for _, seed in mine[mine.seed.isin(study.seeds)].groupby("seed"):
+        seed = seed.sort_values(point, ascending=inverse)  # from the easiest point on
+        ok = seed["pass"].to_numpy()
+        upto = len(ok) if ok.all() else int(np.argmin(ok))  # the points passed before the first failure
+        if upto:
+            answers.append(float(seed[point].iloc[upto - 1]))
+    if not answers or not s.found:
         return math.nan, math.nan
-    per_seed = mine.groupby("seed")[point].agg("max" if inverse else "min")
-    return float(per_seed.min()), float(per_seed.max())
+    return min(answers), max(answers)
 
 
 def _common_columns(study: Study, runs: pd.DataFrame, inverse: bool, f: dict) -> dict:

@@ -436,7 +436,8 @@ def test_held_out_seeds_confirm_the_answer(validated):
     assert row.holdout_passed == 2 and row.holdout_misses == 0 and row.holdout_miss_rate == 0
     assert row.holdout_rate_lo == 0 < row.holdout_rate_hi
     assert row.holdout_drone_hours == pytest.approx(2 * 6 * 2.0 / 3600)
-    assert row.seed_band_lo <= row.min_bitrate and row.seed_band_hi <= row.min_bitrate * (1 + TOLERANCE)
+    ran = runs[runs.role != "reference"].bitrate
+    assert ran.min() <= row.seed_band_lo <= row.seed_band_hi <= ran.max()
     for _, point in runs.groupby(["drones", "policy", "bitrate"]):
         assert (point.runs_at_point == len(point)).all() and (point.passed_at_point == point["pass"].sum()).all()
     assert "held-out runs passed" in (validated / "report.md").read_text()
