@@ -187,7 +187,9 @@ def write_report(sizing: pd.DataFrame, request: SizeRequest, base, out: Path, ta
     lines = [
         f"# {base.name}: bandwidth sizing", "",
         (f"{question}, scenario `{Path(request.scenario).name}`, under {', '.join(request.policies)} feedback. "
-         f"Every point is run for {duration:g} s with the search seed(s) {seeds}; feedback at "
+         f"Every point is run for {duration:g} s with the search seed(s) {seeds}"
+         f"{' and the held-out blocks that failed and joined them (column `seeds`)' if request.holdout else ''}; "
+         "feedback at "
          f"{ch.sample_rate:g} Hz, latency {ch.latency:g} s, scheduler `{base.scheduler.kind}`, margins for "
          f"{base.policy.lost_frames} lost frame(s), {loss_sentence(ch)}."), "",
         "## Results", "",
