@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
@@ -20,6 +20,9 @@ from .errors import InputError
 from .files import read_toml
 from .tables import Table, as_array
 from .timing import Timing, resolve_timing, tick_steps
+
+if TYPE_CHECKING:
+    from .loss import BurstyLoss
 
 __all__ = [
     "AxisSpec",
@@ -141,7 +144,7 @@ class ChannelSpec:
     max_packet: int = 250
     packing: bool = True
     loss: float = 0.0
-    bursty: Any = None
+    bursty: BurstyLoss | None = None
 
     @property
     def constrained(self) -> bool:
