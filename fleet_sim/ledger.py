@@ -191,9 +191,10 @@ class FrameLog:
     """The frames of a run for the tlog, encoded in time order.
 
     Frames are queued as (time, how to encode) and encoded when written, so each
-    system's sequence numbers advance in the order its frames go on air. Frames
-    stamped at or after the end of the run (commands sent as it stops) are not
-    written: the run's record ends there.
+    system's sequence numbers advance in the order its frames go on air. The plan
+    commands of the last samples may be stamped up to one sample period after the
+    end of the run (with a latency or a bitrate); they are written, and counted,
+    like every other frame (README, "Outputs of fleet-sim run").
 
     Parameters
     ----------
@@ -202,15 +203,12 @@ class FrameLog:
         ``write(t_s, frame)``.
     engine : Engine
         For the plans' axes (drone, NED field, ``umax``), the sample rate and latency.
-    end : float
-        End of the run (s).
     """
 
-    def __init__(self, mav, tlog, engine, end: float = math.inf):
+    def __init__(self, mav, tlog, engine):
         self.e = engine
         self.mav = mav
         self.tlog = tlog
-        self.end = end
         self.pending: list[tuple[float, int, object]] = []
         self._order = 0
 
@@ -279,8 +277,7 @@ class FrameLog:
             self._add(t, lambda d=d, t=t: [self.mav.heartbeat(d, t)])
 
     def flush(self, until: float = math.inf) -> None:
-        """Encode and write, in time order, the frames stamped before ``until`` (s) and
-        before the end of the run.
+        """Encode and write, in time order, the frames stamped before ``until`` (s).
 
         A tick can still add frames up to one sample period in the past (a link
         that switched on between ticks), so the engine flushes up to the previous
@@ -291,9 +288,7 @@ class FrameLog:
         for t, _, encode in self.pending:
             if t >= until:
                 break
-            frames = encode()
-            if t < self.end:
-                for frame in frames:
-                    self.tlog.write(t, frame)
+            for frame in encode():
+                self.tlog.write(t, frame)
             n += 1
         del self.pending[:n]

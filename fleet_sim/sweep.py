@@ -165,10 +165,7 @@ def run_sweep(path, out, workers: int | None = None, cluster: str | None = None,
     table = pd.DataFrame([rows[j.name] for j in jobs]).sort_values("run", kind="stable").reset_index(drop=True)
     table.to_csv(out / "results.csv", index=False)
     table = pd.read_csv(out / "results.csv")  # what is on disk, None read back as NaN
-    try:
-        table.to_parquet(out / "results.parquet", index=False)
-    except ImportError:  # pyarrow is optional: the CSV holds the same rows
-        pass
+    table.to_parquet(out / "results.parquet", index=False)
     write_report(table, sweep, out, store.tally)
     _write_record(sweep, out, clock, command)
     table.attrs["tally"] = store.tally
