@@ -1061,7 +1061,7 @@ def plot_timeline(result, *, max_drones: int = 40, ax=None, fig=None) -> Figure:
 
 
 def plot_gauge(result, *, ax=None, fig=None) -> Figure:
-    """Distribution of ``||x||/alpha`` (the ``W``-gauge) over all axis-steps after
+    """Distribution of ``||x||/alpha`` (the ``W``-gauge) of every axis at every sample tick after
     entering ``S*``; ``1`` is the boundary of ``W``.
 
     Parameters
@@ -1086,14 +1086,14 @@ def plot_gauge(result, *, ax=None, fig=None) -> Figure:
             note(panel, "no axis entered S*: no samples to show")
             return fig
         widths = np.diff(edges)
-        panel.bar(edges[:-1], counts[:-1] / total, width=widths, align="edge",
-                  color=COLORS["S"], alpha=0.8, label="share of axis-steps")
+        panel.stairs(counts[:-1] / total, edges, fill=True, color=COLORS["S"], alpha=0.8,
+                     label="share of axis samples")  # one artist for all bins: quick to draw
         if counts[-1] > 0:
             panel.bar(edges[-1], counts[-1] / total, width=widths[-1], align="edge", color=ON_COLOR,
                       label=f">= {edges[-1]:g}")
         panel.axvline(1.0, color="black", lw=1.2, ls="--", label=r"$\partial W$")
         panel.set_xlabel(r"$\|x\|/\alpha$  (W-gauge: 1 on the boundary of W)")
-        panel.set_ylabel("share of axis-steps")
+        panel.set_ylabel("share of axis samples (one per axis and tick)")
         panel.set_xlim(0, edges[-1] + widths[-1])
         panel.legend(frameon=False)
         _grid(panel)
