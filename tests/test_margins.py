@@ -1,0 +1,127 @@
+"""Measured margins: the longest safe off-time found in the engine, and the terms of the cut."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from fleet_sim.cli import main
+from fleet_sim.margins import CRITERIA, aim_direction, decompose, measure_axis, probe_off_times
+from fleet_sim.scenario import load_scenario
+from policies.sets import Sampling
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = [("fleet-30-shared", "north"), ("fleet-10", "north"), ("fleet-10", "down"),
+            ("paper-example", "paper"), ("quadrotor-dryden", "north"), ("quadrotor-dryden", "down")]
+
+
+def scenario(name):
+    return load_scenario(ROOT / "scenarios" / f"{name}.toml")
+
+
+@pytest.fixture(scope="module")
+def measured():
+    return {(f, a): measure_axis(scenario(f), a) for f, a in EXAMPLES}
+
+
+@pytest.mark.parametrize("case", EXAMPLES, ids=lambda c: f"{c[0]}-{c[1]}")
+def test_design_is_safe_and_the_search_finds_at_least_its_off_time(measured, case):
+    m = measured[case]
+    assert m.design_safe
+    for c in CRITERIA:
+        b = m.brackets[c]
+        assert b.longest is not None and b.longest >= m.t_off_used
+        assert b.first_unsafe is not None and b.first_unsafe <= b.longest * (1 + m.tolerance)
+    # staying in S*_used is the stricter criterion
+    assert m.longest_kept <= m.longest_safe
+    assert 0 < m.ratio("W") <= m.ratio("S*") <= 1
+
+
+@pytest.mark.parametrize("case", [EXAMPLES[0], EXAMPLES[2]], ids=lambda c: f"{c[0]}-{c[1]}")
+def test_the_bracket_is_real(measured, case):
+    """A fresh run at the found off-time is safe, one at 1.3 times it is not, under each criterion."""
+    m = measured[case]
+    sc = scenario(case[0])
+    at_W, above_W, at_S, above_S = probe_off_times(
+        sc, case[1], [m.longest_safe, 1.3 * m.longest_safe, m.longest_kept, 1.3 * m.longest_kept])
+    assert at_W.safe and at_W.max_gauge <= 1 + 1e-9 and at_W.violations == 0
+    assert not above_W.safe and above_W.max_gauge > 1 and above_W.violations > 0
+    assert at_S.kept and at_S.max_t_star <= sc.axes[case[1]].design.t_max_used * (1 + 1e-8)
+    assert not above_S.kept and above_S.max_t_star > sc.axes[case[1]].design.t_max_used
+
+
+def test_measurement_is_deterministic():
+    sc = scenario("fleet-10")
+    a, b = (measure_axis(sc, "down", tolerance=0.02) for _ in range(2))
+    assert a.brackets == b.brackets
+    assert [p for p in a.probes] == [p for p in b.probes]
+
+
+def test_aim_at_the_designs_contact_is_the_designs_adversary():
+    d = scenario("fleet-10").axes["north"].design
+    eta, t_reach = aim_direction(d, d.t_contact, "reach")
+    assert t_reach == pytest.approx(d.t_reach, rel=1e-6)
+    assert abs(float(eta @ d.eta_contact)) == pytest.approx(1.0, abs=1e-6)
+    # aimed at a longer off-phase the farthest point lies beyond S*_used
+    _, longer = aim_direction(d, 2 * d.t_contact, "reach")
+    assert longer > d.t_max_used
+    with pytest.raises(ValueError, match="aim"):
+        aim_direction(d, d.t_contact, "north")
+
+
+@pytest.mark.parametrize("case", [EXAMPLES[0], EXAMPLES[3], EXAMPLES[5]], ids=lambda c: f"{c[0]}-{c[1]}")
+def test_decomposition_adds_up_to_the_cut(case):
+    sc = scenario(case[0])
+    spec = sc.axes[case[1]]
+    parts = decompose(spec.model, sc.timing.sampling)
+    assert parts["t_off_used"] == pytest.approx(spec.design.t_off, rel=1e-9)
+    total = sum(v for term in parts["terms"].values() for v in term.values())
+    assert total == pytest.approx(parts["t_off_ideal"] - parts["t_off_used"], abs=1e-9)
+    for term in parts["terms"].values():
+        assert min(term.values()) >= -1e-9
+    samp = sc.timing.sampling
+    assert parts["terms"]["reaction"]["sample_period"] == pytest.approx(samp.period)
+    assert parts["terms"]["reaction"]["command_delay"] == pytest.approx(2 * samp.latency)
+    assert parts["terms"]["reaction"]["lost_frames"] == pytest.approx(samp.lost_frames * samp.period)
+    if samp.lost_frames == 0:
+        assert all(abs(t["lost_frames"]) < 1e-12 for t in parts["terms"].values())
+    # switching a cause off never shortens the off-time
+    for cause, t_off in parts["alone"].items():
+        assert t_off >= parts["t_off_used"] - 1e-12
+    assert parts["dominant"]["term"] in parts["terms"]
+
+
+def test_decomposition_without_sampling_is_empty():
+    spec = scenario("fleet-10").axes["north"]
+    parts = decompose(spec.model, Sampling())
+    assert parts["t_off_used"] == parts["t_off_ideal"]
+    assert all(v == 0 for term in parts["terms"].values() for v in term.values())
+
+
+def test_bad_search_settings_are_refused():
+    sc = scenario("fleet-10")
+    for kwargs in ({"tolerance": 0}, {"per_round": 1}, {"limit": 1.0}):
+        with pytest.raises(ValueError):
+            measure_axis(sc, "north", **kwargs)
+    with pytest.raises(ValueError, match="> 0"):
+        probe_off_times(sc, "north", [0.0])
+
+
+def test_cli_design_measure_json(capsys):
+    assert main(["design", str(ROOT / "scenarios" / "fleet-10.toml"), "--measure", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for name, axis in out["axes"].items():
+        m = axis["measured"]
+        assert m["design_safe"]
+        assert m["safe_in_W"]["longest"] >= axis["margins"]["t_off_used"]
+        assert m["kept_in_S_star"]["ratio"] == pytest.approx(axis["margins"]["t_off_used"]
+                                                             / m["kept_in_S_star"]["longest"])
+        assert axis["decomposition"]["dominant"]["term"] in ("shrink", "arrival", "reaction")
+
+
+def test_cli_design_measure_table(capsys):
+    assert main(["design", str(ROOT / "scenarios" / "paper-example.toml"), "--measure"]) == 0
+    out = capsys.readouterr().out
+    assert "kept in S*used" in out and "arrival set E" in out and "reaction time" in out
