@@ -32,10 +32,17 @@ def _design(args) -> int:
               "axes": {name: {**spec.design.summary(), "p_beyond_dmax": wind[name][0],
                               "dmax_covering_wind": wind[name][1]}
                        for name, spec in scenario.axes.items()}}
+    measured = _measure(scenario, args.scenario) if args.measure else None
+    if measured is not None:
+        for name, entry in measured.items():
+            result["axes"][name].update(entry)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         print(_design_table(scenario, wind))
+        if measured is not None:
+            print()
+            print(_measure_table(scenario, measured))
     if args.plot:
         from .plots import plot_design, save_figure
 
@@ -45,6 +52,71 @@ def _design(args) -> int:
         save_figure(plot_design([scenario.axes[n] for n in names]), args.plot)
         print(f"plot written to {args.plot}")
     return 0
+
+
+def _measure(scenario, file) -> dict[str, dict]:
+    """Per axis model that needs feedback: the measured longest safe off-times
+    (:func:`fleet_sim.margins.measure_axis`) and the terms of the off-time cut
+    (:func:`fleet_sim.margins.decompose`), as ``design --json`` shows them."""
+    from .margins import decompose, measure
+
+    for name, spec in scenario.axes.items():
+        if spec.model.n != 2 and spec.design.t_off is not None:
+            raise InputError(f"--measure runs the engine, which simulates axes of order n = 2; axis model "
+                             f"{name!r} has n = {spec.model.n}", file=file, key=f"axes.{name}.A")
+    with _compiling():
+        found = measure(scenario)
+    parts: dict[int, dict] = {}
+    out = {}
+    for name, m in found.items():
+        spec = scenario.axes[name]
+        if id(spec.design) not in parts:
+            parts[id(spec.design)] = decompose(spec.model, scenario.timing.sampling)
+        out[name] = {"measured": m.summary(), "decomposition": parts[id(spec.design)]}
+    return out
+
+
+_TERMS = {"shrink": "S* -> S*_used", "arrival": "arrival set E", "reaction": "reaction time"}
+_CAUSES = {"sample_period": "sample period", "command_delay": "command delay", "lost_frames": "lost frames",
+           "arrival_tolerance": "arrival tolerance"}
+
+
+def _measure_table(scenario, measured: dict[str, dict]) -> str:
+    """The ``--measure`` tables: measured longest safe off-times, then the terms of the cut."""
+    fmt = lambda v, spec=".4f": "-" if v is None else format(v, spec)  # noqa: E731
+    rows = [("axis", "t_off* s", "t_off used", "safe in W", "used/W", "kept in S*used", "used/S*", "dominant")]
+    for name, entry in measured.items():
+        m, parts = entry["measured"], entry["decomposition"]
+        w, k = m["safe_in_W"], m["kept_in_S_star"]
+        more = lambda b: ">" if b["first_unsafe"] is None else ""  # noqa: E731
+        rows.append((name, fmt(m["t_off_ideal"]), fmt(m["t_off_used"]), more(w) + fmt(w["longest"]),
+                     fmt(w["ratio"], ".3f"), more(k) + fmt(k["longest"]), fmt(k["ratio"], ".3f"),
+                     f"{_TERMS[parts['dominant']['term']]} ({_CAUSES[parts['dominant']['cause']]})"))
+    lines = _columns(rows)
+    tol = next(iter(measured.values()))["measured"]["tolerance"]
+    lines += ["", f"longest off-times found safe by search in the engine (bracket to {tol:g} relative; worst-case "
+                  "adversary, the scenario's clock, every drone sampled at each tick):",
+              "  safe in W: no excursion out of W; kept in S*used: also inside S*_used at every tick without a plan",
+              "  (what the design's on-phase guarantee starts from); f_d* makes plans exact, so the arrival set "
+              "E is not exercised", ""]
+    head = ("axis", "term", *(_CAUSES[c] for c in _CAUSES), "sum s")
+    rows = [head]
+    for name, entry in measured.items():
+        terms = entry["decomposition"]["terms"]
+        for term, parts in terms.items():
+            rows.append((name, _TERMS[term], *(f"{parts[c]:.4f}" for c in _CAUSES), f"{sum(parts.values()):.4f}"))
+    lines += _columns(rows)
+    lines += ["", "off-time cut t_off*(0) -> t_off used by term (causes added in the order of the columns; "
+                  "the parts add up to the cut)"]
+    return "\n".join(lines)
+
+
+def _columns(rows) -> list[str]:
+    """Rows of cells as aligned text lines (first column left, the others right), a rule under the head."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return lines
 
 
 def _wind_statistics(scenario) -> dict[str, tuple[float | None, float | None]]:
@@ -75,10 +147,7 @@ def _design_table(scenario, wind) -> str:
                      fmt(m["t_max_used"]), fmt(m["t_off_used"]), f"{s['duty']:.3f}",
                      "needed" if s["feedback_needed"] else "never again", f"{spec.model.dmax:.4g}",
                      "-" if share is None else f"{share:.3g}", "-" if covering is None else f"{covering:.4g}"))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
-             for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines = _columns(rows)
     ch = scenario.channel
     lines.append("")
     delay = " (a command acts at the next sample tick)" if scenario.timing.delay_ticks else ""
@@ -210,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario file (TOML)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--plot", metavar="FILE.png", help="draw W, S*, the switching curve and A_D(t_off)")
+    p.add_argument("--measure", action="store_true",
+                   help="also search the engine for the longest safe off-time of every axis, and split the "
+                        "off-time cut into the terms of the margin")
     p.set_defaults(func=_design)
 
     p = sub.add_parser("run", help="simulate a scenario and write its report")
