@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fleet_sim.cli import main
@@ -79,8 +80,8 @@ def test_decomposition_adds_up_to_the_cut(case):
     assert parts["t_off_used"] == pytest.approx(spec.design.t_off, rel=1e-9)
     total = sum(v for term in parts["terms"].values() for v in term.values())
     assert total == pytest.approx(parts["t_off_ideal"] - parts["t_off_used"], abs=1e-9)
-    for term in parts["terms"].values():
-        assert min(term.values()) >= -1e-9
+    for term in parts["terms"].values():  # a part may be slightly negative (a smaller S*_used), a term is not
+        assert sum(term.values()) >= -1e-9
     samp = sc.timing.sampling
     assert parts["terms"]["reaction"]["sample_period"] == pytest.approx(samp.period)
     assert parts["terms"]["reaction"]["command_delay"] == pytest.approx(2 * samp.latency)
@@ -125,3 +126,50 @@ def test_cli_design_measure_table(capsys):
     assert main(["design", str(ROOT / "scenarios" / "paper-example.toml"), "--measure"]) == 0
     out = capsys.readouterr().out
     assert "kept in S*used" in out and "arrival set E" in out and "reaction time" in out
+
+
+def test_on_phases_end_within_the_arrival_horizon_whatever_the_lost_frames():
+    """The engine ends an on-phase only at the arrival of a final plan, which runs at most
+    Ts + 2 latency open loop from its sample: with lost frames (L = 2) and a disturbance that
+    keeps switching between +-dmax, every arrival state lies in 2 A_D(Ts + 2 latency) (plus the
+    drift of the step it is recorded at), well inside 2 A_D((1 + L) Ts + 2 latency)."""
+    from fleet_sim.engine import Engine
+    from fleet_sim.records import Record
+    from fleet_sim.scenario import parse_scenario
+    from policies.sets import max_over_directions, support_AD
+
+    sc = parse_scenario({
+        "name": "arrivals", "duration": 20.0, "dt": 1e-3, "seed": 5,
+        "axes": {"x": {"A": [[0.0, 1.0], [0.0, -0.3]], "B": [0.0, 1.0], "umax": 5.0, "dmax": 1.7,
+                       "scales": [1.5, 2.0], "component": "north"}},
+        "fleet": {"drones": 4, "axes": ["x"], "initial_state": {"x": "random"}},
+        "wind": {"model": "uniform", "bound": 12.0, "hold": 0.004, "beyond_dmax": "clip"},
+        "channel": {"sample_rate": 100, "latency": 0.004, "loss": 0.3},
+        "policy": {"kind": "intermittent", "lost_frames": 2},
+    }, file="arrivals")
+    result = Engine(sc, record=Record(drones=4, every=1)).run()
+    assert sum(result.lost.values()) > 0
+    model, samp = sc.axes["x"].model, sc.timing.sampling
+    assert samp.lost_frames == 2 and samp.latency > 0
+    iv = result.intervals
+    starts = iv[(iv.phase == "off") & (iv.start > 0)]
+    assert len(starts) > 20
+    theta = np.linspace(0.0, 2 * np.pi, 1440, endpoint=False)
+    eta = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    t = result.trajectory_time
+    points = []
+    for row in starts.itertuples():
+        k = int(np.searchsorted(t, row.start - 1e-12))
+        points.append(result.trajectories[int(row.drone)][k])
+    points = np.asarray(points)
+    reach = eta @ points.T  # (directions, arrivals)
+
+    def outside(horizon):  # largest excess of an arrival state over 2 A_D(horizon), relative to its size
+        h = support_AD(model, eta, horizon, bound=2 * model.dmax)
+        return float(np.max(reach - h[:, None]) / np.max(h))
+
+    arrival = samp.period + 2 * samp.latency
+    assert outside(arrival + sc.dt) <= 1e-9
+    assert outside(0.5 * samp.period) > 0  # the arrivals do spread: the bound is not vacuous
+    assert max_over_directions(lambda e: support_AD(model, e, samp.horizon, bound=2 * model.dmax), 2)[0] \
+        > 1.5 * max_over_directions(lambda e: support_AD(model, e, arrival, bound=2 * model.dmax), 2)[0]
