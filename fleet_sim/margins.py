@@ -215,7 +215,7 @@ def _starts(d: Design, Ts: float, drones: int, run_off: float, eta: np.ndarray) 
     return np.stack([boundary_point_R(d.model, eta, float(t)) for t in t_k])
 
 
-def probe_off_times(scenario, axis: str, t_offs, *, drones: int = 8, cycles: int = 3,
+def probe_off_times(scenario, axis: str, t_offs, *, drones: int = 8, cycles: int = 3, span: float = 4.0,
                     aims=AIMS, engine_options: dict | None = None) -> list[Probe]:
     """Run the axis model ``axis`` of ``scenario`` at each candidate off-time, in one run.
 
@@ -229,7 +229,11 @@ def probe_off_times(scenario, axis: str, t_offs, *, drones: int = 8, cycles: int
     drones : int
         Drones per candidate, started at phases spread over one sample tick.
     cycles : int
-        Worst off-phases per drone (each followed by its on-phase).
+        Worst off-phases per drone (each followed by its on-phase) of the longest candidate.
+    span : float
+        The run lasts as long as ``cycles`` cycles of an off-time of at least ``span t_off*(0)``,
+        whatever the candidates, so that a candidate's verdict does not depend on the others
+        it runs with.
     aims : sequence of str
         Aims of the off-phase adversary (:data:`AIMS`), each its own axis copy.
     engine_options : dict, optional
@@ -249,7 +253,8 @@ def probe_off_times(scenario, axis: str, t_offs, *, drones: int = 8, cycles: int
     samp, Ts = scenario.timing.sampling, scenario.timing.Ts
     withheld = samp.lost_frames * Ts
     designs, x0, owner = [], [], []
-    longest = 0.0
+    t_span = span * d.t_off_ideal + samp.reaction
+    longest = t_span + (aim_direction(d, t_span)[1] or d.t_max)
     for j, T in enumerate(t_offs):
         T = float(T)
         if not T > 0:
@@ -412,7 +417,7 @@ def measure_axis(scenario, axis: str, *, tolerance: float = 2e-3, per_round: int
     d = scenario.axes[axis].design
     if d.t_off is None:
         raise ValueError(f"axis model {axis!r} needs no feedback once at the origin: nothing to measure")
-    opts = dict(drones=drones, cycles=cycles, engine_options=engine_options)
+    opts = dict(drones=drones, cycles=cycles, span=limit, engine_options=engine_options)
     probes: dict[float, Probe] = {}
 
     def run(candidates):
