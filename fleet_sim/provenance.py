@@ -23,6 +23,7 @@ from typing import Any, Mapping
 import tomli_w
 
 from . import __version__
+from .tables import plain
 
 __all__ = ["LIBRARIES", "Clock", "git_commit", "resolved_data", "versions", "write_metadata", "write_toml"]
 
@@ -103,15 +104,4 @@ def resolved_data(scenario, seed: int | None = None) -> dict:
 def write_toml(path: Path, data: Mapping[str, Any], header: str = "") -> None:
     """Write ``data`` as TOML (comment lines ``header`` first); reads back equal."""
     comments = "".join(f"# {line}\n" for line in header.splitlines())
-    path.write_text(comments + tomli_w.dumps(_plain(data)))
-
-
-def _plain(value: Any) -> Any:
-    """``value`` with tuples as lists and numpy numbers and arrays as Python ones."""
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    return value
+    path.write_text(comments + tomli_w.dumps(plain(data)))

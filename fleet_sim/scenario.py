@@ -18,7 +18,8 @@ from policies.sets import Design, Sampling
 
 from .errors import InputError
 from .files import read_toml
-from .tables import Table, as_array
+from .geo import DEFAULT_HOME, check_home
+from .tables import Table, as_array, plain
 from .timing import Timing, resolve_timing, tick_steps
 
 __all__ = [
@@ -29,11 +30,14 @@ __all__ = [
     "PolicySpec",
     "EnergySpec",
     "Scenario",
+    "Source",
     "load_scenario",
     "override",
     "parse_scenario",
     "read_toml",
     "set_dotted",
+    "source_of",
+    "dotted_keywords",
     "COMPONENTS",
     "POLICIES",
     "WIND_KINDS",
@@ -87,12 +91,15 @@ class FleetSpec:
 
     ``initial_state`` maps an axis name to an array of shape (drones, n), or to
     the string ``"random"`` (uniform inside that axis's ``S*``, drawn from the
-    scenario seed).
+    scenario seed). ``home`` is ``(lat_deg, lon_deg, alt_m)`` (WGS-84 degrees, m above
+    mean sea level), where a live MAVLink stream puts the fleet on a ground station's
+    map (:class:`fleet_sim.mavlink.LiveStream`); it has no effect on the simulation.
     """
 
     drones: int
     axes: tuple[str, ...]
     initial_state: Mapping[str, Any]
+    home: tuple[float, float, float] = DEFAULT_HOME
 
 
 @dataclass(frozen=True)
@@ -240,15 +247,106 @@ class Scenario:
     def steps(self) -> int:
         return int(round(self.duration / self.dt))
 
+    def replace(self, overrides: Mapping[str, Any] | None = None, /, **keywords: Any) -> "Scenario":
+        """A new scenario: this one's data with ``overrides`` set, validated and designed again.
+
+        Nothing of this scenario is reused: the designs (``t_max``, ``t_off`` and their
+        margins) depend on the channel and the policy, so they are computed for the new
+        data (a design already computed in this process for the same axis model and
+        sampling is taken from the cache).
+
+        Parameters
+        ----------
+        overrides : mapping of str to value, optional
+            Dotted scenario keys and their values, e.g. ``{"channel.bitrate": 1e6}``.
+        **keywords
+            The same, with ``__`` standing for the dot (a keyword cannot hold one):
+            ``channel__bitrate=1e6`` is ``"channel.bitrate"``, ``duration=5.0`` is
+            ``"duration"``. Keys with ``__`` in a name need the mapping.
+
+        Returns
+        -------
+        Scenario
+
+        Raises
+        ------
+        InputError
+            Naming the file (if the scenario came from one) and the key of a bad value.
+
+        Examples
+        --------
+        >>> faster = scenario.replace(channel__sample_rate=100)       # doctest: +SKIP
+        >>> shared = scenario.replace({"channel.bitrate": 2e6, "fleet.drones": 30})  # doctest: +SKIP
+        """
+        return source_of(self).load({**(overrides or {}), **dotted_keywords(keywords)})
+
+
+def dotted_keywords(keywords: Mapping[str, Any]) -> dict:
+    """Keyword overrides with ``__`` for the dot (``channel__bitrate``) as dotted keys."""
+    return {key.replace("__", "."): value for key, value in keywords.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class Source:
+    """A scenario as data, before validation: what loads it again, in this process or in a
+    worker of a study (it pickles; nothing of it refers to a file that must still be there).
+
+    Attributes
+    ----------
+    data : mapping
+        The parsed scenario (what a scenario file holds after its overrides).
+    file : str or None
+        The file it came from, for messages and the default name; ``None`` for data.
+    """
+
+    data: Mapping[str, Any]
+    file: str | None = None
+
+    def load(self, overrides: Mapping[str, Any] | None = None) -> Scenario:
+        """The scenario with ``overrides`` (dotted keys -> values) set, validated."""
+        return parse_scenario(override(self.data, overrides, file=self.file), file=self.file)
+
+    @property
+    def label(self) -> str:
+        """A short name for reports: the file's name, else the scenario's name."""
+        if self.file is not None:
+            return Path(self.file).name
+        name = self.data.get("name")
+        return name if isinstance(name, str) else "scenario"
+
+
+def source_of(scenario) -> Source:
+    """The :class:`Source` of a scenario file (a path), a :class:`Scenario`, parsed data
+    (a mapping) or a :class:`Source`.
+
+    A Scenario's source is its data after its overrides (``Scenario.source``), so a
+    scenario loaded with overrides and the same file with those overrides written in give
+    equal data, and the run store (:mod:`fleet_sim.store`) the same fingerprints.
+    """
+    if isinstance(scenario, Source):
+        return scenario
+    if isinstance(scenario, Scenario):
+        return Source(scenario.source, scenario.file)
+    if isinstance(scenario, Mapping):
+        return Source(override(scenario, None))
+    if isinstance(scenario, (str, Path)):
+        return Source(read_toml(scenario), str(scenario))
+    raise TypeError(f"a scenario is a file path, a Scenario, a mapping of its data or a Source; "
+                    f"got {type(scenario).__name__}")
+
 
 # ----------------------------------------------------------------------------
-def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
-    """Read, override (dotted keys -> values) and validate a scenario file."""
-    return parse_scenario(override(read_toml(path), overrides, file=str(path)), file=str(path))
+def load_scenario(path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read, override (dotted keys -> values) and validate a scenario.
+
+    ``path`` is a scenario file, or anything :func:`source_of` takes (a
+    :class:`Scenario`, parsed data, a :class:`Source`)."""
+    return source_of(path).load(overrides)
 
 
 def override(data: Mapping[str, Any], overrides: Mapping[str, Any] | None, *, file: str | None = None) -> dict:
-    """A deep copy of the parsed scenario ``data`` with ``overrides`` (dotted keys -> values) set."""
+    """A deep copy of the parsed scenario ``data`` with ``overrides`` (dotted keys -> values) set
+    (numpy values as plain lists and numbers, as a TOML file holds them)."""
     data = copy.deepcopy(dict(data))
     for key, value in (overrides or {}).items():
         set_dotted(data, key, value, file=file)
@@ -264,7 +362,7 @@ def set_dotted(data: dict, key: str, value: Any, *, file: str | None = None) -> 
             raise InputError(f"cannot set {key}: {'.'.join(parts[:i])} is not a table", file=file, key=key)
         if i < len(parts) - 1:
             node = node.setdefault(part, {})
-    node[parts[-1]] = copy.deepcopy(value)
+    node[parts[-1]] = plain(value)
 
 
 def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scenario:
@@ -523,8 +621,15 @@ def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
         arr.setflags(write=False)
         initial[a] = arr
     init_t.finish()
+    home = DEFAULT_HOME
+    if "home" in t:
+        home = t.vector("home", 3, unit="degrees, degrees, m", labels="[lat_deg, lon_deg, alt_m]")
+        try:
+            home = check_home(home)
+        except ValueError as exc:
+            raise t.error("home", str(exc)) from None
     t.finish()
-    return FleetSpec(drones, tuple(names), initial)
+    return FleetSpec(drones, tuple(names), initial, home)
 
 
 def _wind(t: Table, dt: float, file: str | None) -> dict:

@@ -7,6 +7,7 @@ so a typo is an error, never a silently ignored setting.
 
 from __future__ import annotations
 
+import copy
 import difflib
 import math
 from collections.abc import Mapping
@@ -17,7 +18,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Table", "MISSING"]
+__all__ = ["Table", "MISSING", "as_array", "plain"]
 
 MISSING = object()
 """Default meaning "this key is required"."""
@@ -225,3 +226,15 @@ def as_array(value: Any, shape, fail, unit: str = "") -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise bad("got a non-finite value")
     return arr
+
+
+def plain(value: Any) -> Any:
+    """A copy of ``value`` as TOML data holds it: tables as dicts with string keys, tuples
+    as lists, numpy arrays and numbers as Python lists and numbers."""
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return copy.deepcopy(value)
