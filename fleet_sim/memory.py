@@ -20,8 +20,10 @@ tick and ``T = ceil(steps / m)`` ticks:
   (continuous feedback, or no axis needs feedback again: ``P = N``); each phase is
   recorded as it ends and then sorted into the interval table;
 * ``T TICK_BYTES``: the channel's utilisation record and per-tick chunks;
-* ``16 R``: the recorded trajectories, ``R = (min(steps, 20000) + 3) x 2 x`` the
-  axes of the first three drones;
+* ``16 R``: the recorded time series, ``R = (steps / every + 3) x (n + 2) x`` the
+  recorded axes (by default those of the first three drones with a row every
+  ``max(1, steps // 20000)`` steps: :class:`fleet_sim.records.Record`), ``n`` the
+  largest axis order (state components, control, disturbance);
 * ``CHUNK_BYTES``: the compiled pass that runs independent drones through many ticks
   at once, its wind (at most 16 MB) and its per-tick records.
 
@@ -54,10 +56,6 @@ CHUNK_BYTES = 64e6
 WORKER_BYTES = 300e6
 """Bytes of one more worker process before it simulates anything (Python, numpy, numba
 and the compiled kernels: about 260 MB measured)."""
-RECORDED_DRONES = 3
-"""Drones whose trajectories are recorded."""
-RECORDED_SAMPLES = 20000
-"""Most recorded trajectory samples per axis."""
 
 
 def _phases(scenario) -> float:
@@ -77,24 +75,39 @@ def _phases(scenario) -> float:
     return axes * (1.0 + 2.0 * scenario.duration / cycle)
 
 
-def _parts(scenario) -> tuple[float, float]:
+def _recorded(scenario, record=None) -> float:
+    """Numbers (8 bytes, each also counted once more for its assembly into tables) the
+    recorded time series of ``record`` (a :class:`fleet_sim.records.Record`; default
+    ``Record()``, the first three drones) hold."""
+    from .records import Record
+
+    record = Record() if record is None else record
+    steps = scenario.steps
+    n = max(scenario.axes[a].model.n for a in scenario.fleet.axes)
+    rows = steps // record.every_for(steps) + 3
+    drones = record.rows_of(scenario.fleet.drones).size
+    return float(rows) * (n + 2) * drones * len(scenario.fleet.axes)
+
+
+def _parts(scenario, record=None) -> tuple[float, float]:
     """The estimate of one run split into what grows with the fleet and what grows with
-    the duration (bytes)."""
+    the duration (bytes); ``record``: the recorded time series (see :func:`_recorded`)."""
     D = scenario.fleet.drones
     S = len(scenario.fleet.axes)
     m = scenario.timing.tick_steps
     steps = scenario.steps
     ticks = math.ceil(steps / m)
     fleet = D * (DRONE_BYTES + 24.0 * m) + D * S * (AXIS_BYTES + PHASE_BYTES)
-    recorded = (min(steps, RECORDED_SAMPLES) + 3) * 2 * min(D, RECORDED_DRONES) * S
+    recorded = _recorded(scenario, record)
     length = (_phases(scenario) - D * S) * PHASE_BYTES + ticks * TICK_BYTES + 16.0 * recorded + CHUNK_BYTES
     return fleet, length
 
 
-def engine_bytes(scenario) -> float:
-    """Estimated peak memory of one run of ``scenario`` (bytes); the formula is in the
-    module docstring."""
-    return sum(_parts(scenario))
+def engine_bytes(scenario, record=None) -> float:
+    """Estimated peak memory of one run of ``scenario`` (bytes), recording ``record`` (a
+    :class:`fleet_sim.records.Record`; default the first three drones); the formula is in
+    the module docstring."""
+    return sum(_parts(scenario, record))
 
 
 def available_bytes() -> float | None:
@@ -121,7 +134,7 @@ def format_bytes(n: float) -> str:
     return f"{n:.0f} B"
 
 
-def check_memory(scenario, parallel: int = 1, available: float | None = None) -> float:
+def check_memory(scenario, parallel: int = 1, available: float | None = None, record=None) -> float:
     """Refuse ``scenario`` when ``parallel`` runs of it at once need more memory than
     is available; returns the estimate of one run (bytes).
 
@@ -132,6 +145,8 @@ def check_memory(scenario, parallel: int = 1, available: float | None = None) ->
         Runs at the same time on this machine (worker processes).
     available : float, optional
         Available memory (bytes); default :func:`available_bytes`.
+    record : Record, optional
+        The time series the run records (default: the first three drones).
 
     Raises
     ------
@@ -139,7 +154,7 @@ def check_memory(scenario, parallel: int = 1, available: float | None = None) ->
         Naming ``fleet.drones`` when the fleet alone does not fit, else ``duration``,
         and saying how much memory the runs would need.
     """
-    fleet, length = _parts(scenario)
+    fleet, length = _parts(scenario, record)
     if parallel > 1:  # each run in a worker process of its own
         fleet += WORKER_BYTES
     need = fleet + length

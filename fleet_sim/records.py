@@ -165,6 +165,10 @@ class Record:
             raise ValueError(f"recorded drones must be in 0 .. {drones - 1}, got {list(self.drones)}")
         return chosen
 
+    def every_for(self, steps: int) -> int:
+        """Steps between recorded rows in a run of ``steps`` steps."""
+        return self.every or max(1, steps // self.samples)
+
 
 class Recorder:
     """Time series of the axes of the recorded drones, filled by the dynamics kernel.
@@ -181,7 +185,7 @@ class Recorder:
         self.rows = np.flatnonzero(np.isin(drone_of, drones))
         slot = np.full(drone_of.size, -1, dtype=np.int64)
         slot[self.rows] = np.arange(self.rows.size)
-        self.every = record.every or max(1, steps // record.samples)
+        self.every = record.every_for(steps)
         self.steps, self.dt = steps, dt
         capacity = (steps // self.every + 3) if self.rows.size else 0
         cols = self.rows.size
