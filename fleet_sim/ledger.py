@@ -27,7 +27,7 @@ import numpy as np
 
 from . import mavlink
 
-__all__ = ["Ledger", "FrameLog", "TYPES", "heartbeats_in", "heartbeat_times"]
+__all__ = ["Ledger", "FrameLog", "FrameBuffer", "FrameSinks", "TYPES", "heartbeats_in", "heartbeat_times"]
 
 TELEMETRY, COMMAND, LONG, ACK, HEARTBEAT = range(5)
 TYPES = ("LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_ACK", "HEARTBEAT")
@@ -297,3 +297,37 @@ class FrameLog:
                     self.tlog.write(t, frame)
             n += 1
         del self.pending[:n]
+
+
+class FrameBuffer:
+    """A frame sink that keeps the frames written to it until they are taken: how a live
+    stream gets each tick's channel frames (an engine observer takes them after the tick).
+
+    It receives exactly what a tlog would (:class:`FrameLog` writes to it), and adds
+    nothing to the run's counts: frames are counted by the :class:`Ledger` whether or not
+    anything is written.
+    """
+
+    def __init__(self):
+        self._frames: list[tuple[float, bytes]] = []
+
+    def write(self, t_s: float, frame: bytes) -> None:
+        """Keep ``frame`` (bytes), stamped ``t_s`` (s of simulation time)."""
+        self._frames.append((t_s, frame))
+
+    def take(self) -> list[tuple[float, bytes]]:
+        """The frames written since the last call, in time order, as ``(t_s, bytes)``."""
+        frames, self._frames = self._frames, []
+        return frames
+
+
+class FrameSinks:
+    """Several frame sinks as one (a tlog and a live stream's :class:`FrameBuffer`): each
+    frame is written to every sink, in the order given."""
+
+    def __init__(self, sinks):
+        self.sinks = tuple(sinks)
+
+    def write(self, t_s: float, frame: bytes) -> None:
+        for sink in self.sinks:
+            sink.write(t_s, frame)
