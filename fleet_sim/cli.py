@@ -108,7 +108,7 @@ def _run(args) -> int:
     with _compiling():
         return run_scenario(args.scenario, out=args.out, seed=args.seed, tlog=args.tlog,
                             progress=not args.quiet, intervals=args.intervals,
-                            command=args.command_line)
+                            command=args.command_line, mavlink=args.mavlink, speed=args.speed)
 
 
 def _sweep(args) -> int:
@@ -201,6 +201,17 @@ def _workers(text: str) -> int:
     return _whole(text, 1)
 
 
+def _speed(text: str) -> float:
+    """``--speed``: times real time, a number > 0 or ``inf`` (as fast as possible)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0 (times real time) or inf, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="fleet-sim", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"fleet-sim {__version__}")
@@ -220,6 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--intervals", choices=("auto", "csv", "parquet"), default="auto",
                    help="the interval table as CSV, Parquet, or auto (default: CSV up to 200,000 phases)")
+    p.add_argument("--mavlink", default=None, metavar="ADDRESS",
+                   help="stream the fleet live to a ground station, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--speed", type=_speed, default=None, metavar="X",
+                   help="with --mavlink: X times real time (default 1; inf: as fast as possible)")
     p.set_defaults(func=_run)
 
     p = sub.add_parser("sweep", help="a grid of scenario variants with replicates (resumable)")

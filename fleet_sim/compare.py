@@ -20,7 +20,7 @@ from .files import check_out_dir, default_out
 from .memory import check_memory
 from .metrics import summary
 from .provenance import Clock
-from .scenario import POLICIES, load_scenario
+from .scenario import POLICIES, Source, load_scenario, source_of
 from .store import Job, RunStore, fingerprint
 
 __all__ = ["compare", "compare_jobs", "policy_overrides", "run_compare"]
@@ -55,39 +55,78 @@ def policy_overrides(base, kind: str) -> dict:
     return {"policy": table}
 
 
-def _execute(path: str, kind: str, overrides: dict, seed: int | None) -> dict:
-    """Run the scenario at ``path`` under the policy ``kind``; its row of ``compare.csv``."""
+def _execute(source: Source, kind: str, overrides: dict, seed: int | None) -> dict:
+    """Run the scenario ``source`` under the policy ``kind``; its row of ``compare.csv``."""
     from .runner import simulate
 
-    scenario = load_scenario(path, overrides)
+    scenario = load_scenario(source, overrides)
     started = time.perf_counter()
     s = summary(simulate(scenario, seed=seed))
     return {"policy": kind, **{k: s[k] for k in COLUMNS[1:]}, "wall_time_s": time.perf_counter() - started}
 
 
-def compare_jobs(path, policies=POLICIES, seed=None) -> list[Job]:
-    """One run per policy of the scenario at ``path``, every variant checked (also for
-    memory) before the first run."""
-    base = load_scenario(path)
+def compare_jobs(scenario, policies=POLICIES, seed=None) -> list[Job]:
+    """One run per policy of ``scenario`` (a file, a Scenario, data or a Source), every
+    variant checked (also for memory) before the first run."""
+    source = source_of(scenario)
+    base = source.load()
     jobs = []
     for kind in policies:
         if kind not in POLICIES:
             raise InputError(f"unknown policy {kind!r}; choose from {', '.join(POLICIES)}", key="--policies")
         overrides = policy_overrides(base, kind)
-        variant = load_scenario(path, overrides)
+        variant = source.load(overrides)
         check_memory(variant)
         run_seed = variant.seed if seed is None else seed
         jobs.append(Job(kind, {"policy": kind, "seed": run_seed}, fingerprint(variant.source, run_seed),
-                        (str(Path(path).resolve()), kind, overrides, seed)))
+                        (source, kind, overrides, seed)))
     return jobs
 
 
-def compare(path, policies=POLICIES, seed=None, store: RunStore | None = None) -> pd.DataFrame:
-    """Run the scenario at ``path`` under each policy; one row per policy.
+def compare(scenario, policies=POLICIES, seed: int | None = None, out=None, *, store: RunStore | None = None,
+            command=None) -> pd.DataFrame:
+    """Run a scenario under each link policy (same wind, same seed); one row per policy.
 
-    With a ``store``, finished runs are kept in it and reused.
+    Parameters
+    ----------
+    scenario : Scenario, str, Path or mapping
+        The scenario (:func:`fleet_sim.load`), a scenario file or its data.
+    policies : sequence of str, optional
+        Link policies (default all of :data:`~fleet_sim.scenario.POLICIES`); the
+        baselines take their parameters from the scenario's design
+        (:func:`policy_overrides`).
+    seed : int, optional
+        Overrides the scenario's seed.
+    out : str or Path, optional
+        Keep each policy's run in ``out/runs/`` (the run store: a run whose scenario,
+        seed and fleet-sim version are unchanged is reused) and write ``compare.csv``,
+        ``compare.png``, ``compare.md``, ``scenario.toml`` and ``metadata.json`` there,
+        as ``fleet-sim compare`` does.
+    store : RunStore, optional
+        Without ``out``: keep and reuse the runs in this store.
+    command : sequence of str, optional
+        The command line, for ``metadata.json``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per policy: ``policy``, the summary figures (``safety_violations``,
+        ``deadline_misses``, ``comm_time_s`` (s), ``link_duty``, ``messages``,
+        ``offered_load_bps`` and ``air_load_bps`` (bit/s), ``energy_j`` (J), ...) and
+        the run's ``wall_time_s``. With ``out``, ``attrs["tally"]`` says how many runs
+        were reused and computed.
     """
-    return _table(compare_jobs(path, policies, seed), store)
+    clock = Clock()
+    source = source_of(scenario)
+    jobs = compare_jobs(source, policies, seed)  # every variant valid and in memory before the folder is made
+    if out is None:
+        return _table(jobs, store)
+    out = check_out_dir(out)
+    with RunStore(out / "runs", _execute, workers=0) as kept:
+        table = _table(jobs, kept)
+    table.attrs["tally"] = kept.tally
+    _write_folder(table, source, out, clock, command, seed)
+    return table
 
 
 def _table(jobs: list[Job], store: RunStore | None) -> pd.DataFrame:
@@ -96,28 +135,25 @@ def _table(jobs: list[Job], store: RunStore | None) -> pd.DataFrame:
     return pd.DataFrame([rows[job.name] for job in jobs])
 
 
-def run_compare(path, out=None, seed=None, command=None) -> int:
-    """The ``compare`` command; ``command`` is the command line, for ``metadata.json``."""
+SHOWN = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
+         "offered_load_bps", "air_load_bps", "energy_j", "control_effort", "max_gauge"]
+"""The columns of the comparison's report table."""
+
+
+def _write_folder(table: pd.DataFrame, source: Source, out: Path, clock: Clock, command, seed) -> None:
+    """``compare.csv``, ``compare.png``, ``compare.md``, ``scenario.toml`` and ``metadata.json``."""
     from .plots import plot_compare, save_figure
     from .report import markdown_table
     from .runner import write_record
 
-    clock = Clock()
-    scenario = load_scenario(path)
-    name = scenario.name
-    jobs = compare_jobs(path, seed=seed)  # every variant valid and in memory before the folder is made
-    out = check_out_dir(out if out is not None else default_out(name, "-compare"))
-    with RunStore(out / "runs", _execute, workers=0) as store:
-        table = _table(jobs, store)
+    scenario = source.load()
     table.to_csv(out / "compare.csv", index=False)
     save_figure(plot_compare(table), out / "compare.png")
-    shown = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
-             "offered_load_bps", "air_load_bps", "energy_j", "control_effort", "max_gauge"]
-    rows = table[shown].values.tolist()
+    rows = table[SHOWN].values.tolist()
     ref = table.set_index("policy")
-    lines = [f"# {name}: link policies compared", "",
-             f"The scenario `{Path(path).name}` run once per policy (same wind, same seed).", "",
-             markdown_table(shown, rows), ""]
+    lines = [f"# {scenario.name}: link policies compared", "",
+             f"The scenario `{source.label}` run once per policy (same wind, same seed).", "",
+             markdown_table(SHOWN, rows), ""]
     if "intermittent" in ref.index and "continuous" in ref.index:
         ratio = ref.loc["intermittent", "comm_time_s"] / ref.loc["continuous", "comm_time_s"]
         load = "air_load_bps" if ref["air_load_bps"].notna().all() else "offered_load_bps"
@@ -128,12 +164,23 @@ def run_compare(path, out=None, seed=None, command=None) -> int:
                   f"{int(ref.loc['intermittent', 'deadline_misses'])} deadline miss(es) against "
                   f"{int(ref.loc['continuous', 'safety_violations'])} and "
                   f"{int(ref.loc['continuous', 'deadline_misses'])}.", ""]
-    lines += ["![comparison](compare.png)", "", f"Runs: {store.tally.sentence()}.", ""]
+    lines += ["![comparison](compare.png)", "", f"Runs: {table.attrs['tally'].sentence()}.", ""]
     (out / "compare.md").write_text("\n".join(lines))
     write_record(out, scenario, clock, command, scenario.seed if seed is None else seed)
-    print(markdown_table(shown, rows))
-    print(f"\n{store.tally.sentence()}")
-    for warning in store.tally.warnings:
+
+
+def run_compare(path, out=None, seed=None, command=None) -> int:
+    """The ``compare`` command (:func:`compare` into a folder, then the table on the
+    terminal); ``command`` is the command line, for ``metadata.json``."""
+    from .report import markdown_table
+
+    name = load_scenario(path).name
+    out = out if out is not None else default_out(name, "-compare")
+    table = compare(path, seed=seed, out=out, command=command)
+    tally = table.attrs["tally"]
+    print(markdown_table(SHOWN, table[SHOWN].values.tolist()))
+    print(f"\n{tally.sentence()}")
+    for warning in tally.warnings:
         print(f"fleet-sim: warning: {warning}", file=sys.stderr)
     print(f"outputs: {out}/ (compare.csv, compare.md, compare.png, scenario.toml, metadata.json, runs/)")
     return 0

@@ -10,7 +10,7 @@ import pandas as pd
 
 from .wind import beyond_dmax
 
-__all__ = ["intervals_frame", "axes_frame", "drones_frame", "summary"]
+__all__ = ["intervals_frame", "axes_frame", "drones_frame", "recorded_drones", "summary", "timeseries_frame"]
 
 
 def intervals_frame(result) -> pd.DataFrame:
@@ -90,6 +90,90 @@ def drones_frame(result, axes: pd.DataFrame | None = None) -> pd.DataFrame:
         "lost_frames": pd_["lost_frames"],
     })
     return df.join(per, on="drone")
+
+
+def recorded_drones(result) -> list[int]:
+    """The drones whose time series ``result`` holds, ascending."""
+    rows = np.asarray(result.inputs.get("rows", []), dtype=np.int64)
+    return sorted(set(result.drone_of[rows].tolist()))
+
+
+def timeseries_frame(result, drones=None) -> pd.DataFrame:
+    """The recorded time series as one table: a row per recorded time, drone and axis.
+
+    Columns: ``t`` (s); ``drone``; ``axis`` (categorical, the scenario's axis names);
+    ``x0, x1, ...`` the state components in the axis's own units (for a translational
+    axis position m, velocity m/s), as many as the largest axis order of the fleet and
+    NaN beyond an axis's own order; ``u`` and ``d``, the control and the disturbance
+    (input units, m/s^2 for a translational axis) applied over the step that ends at
+    ``t`` (NaN at ``t = 0``, where no step ends); ``phase`` (categorical ``"on"`` /
+    ``"off"``), the axis's feedback phase over that step as the interval table has it
+    (at the step's middle; at ``t = 0`` the phase the axis starts in). Rows are ordered
+    by drone, axis (in the fleet's order) and time.
+
+    Parameters
+    ----------
+    result : RunResult
+    drones : int or sequence of int, optional
+        Recorded drones to include (default: every recorded drone).
+
+    Raises
+    ------
+    ValueError
+        For a drone whose time series was not recorded (which are recorded is chosen
+        by the run's ``record``).
+    """
+    recorded = recorded_drones(result)
+    if drones is None:
+        chosen = recorded
+    else:
+        chosen = [int(d) for d in np.atleast_1d(drones)]
+        missing = sorted(set(chosen) - set(recorded))
+        if missing:
+            raise ValueError(f"drone(s) {missing} were not recorded (recorded: {recorded}); choose the recorded "
+                             "drones with run(..., record=...)")
+    rows = np.asarray(result.inputs["rows"], dtype=np.int64)  # axis rows, drone by drone, in slot order
+    columns = np.flatnonzero(np.isin(result.drone_of[rows], chosen))
+    t = np.asarray(result.trajectory_time, dtype=float)
+    names = list(result.axis_names)
+    width = max((result.trajectories[int(rows[c])].shape[1] for c in columns), default=2)
+    width = max(width, max(result.scenario.axes[a].model.n for a in names))
+    R, C = t.size, columns.size
+    x = np.full((C, R, width), np.nan)
+    for i, c in enumerate(columns.tolist()):
+        r = int(rows[c])
+        n = result.scenario.axes[names[result.slot_of[r]]].model.n
+        x[i, :, :n] = result.trajectories[r][:R, :n]
+    table = {
+        "t": np.tile(t, C),
+        "drone": np.repeat(result.drone_of[rows[columns]], R),
+        "axis": pd.Categorical.from_codes(np.repeat(result.slot_of[rows[columns]], R), names),
+    }
+    for k in range(width):
+        table[f"x{k}"] = x[:, :, k].ravel()
+    for key in ("u", "d"):
+        table[key] = np.asarray(result.inputs[key], dtype=float)[:R, columns].T.ravel()
+    on = np.concatenate([_phase_at(result.intervals, int(result.drone_of[rows[c]]),
+                                   names[result.slot_of[rows[c]]], _step_middles(t, result.scenario.dt))
+                         for c in columns.tolist()]) if C else np.zeros(0, dtype=bool)
+    table["phase"] = pd.Categorical.from_codes(on.astype(np.int8), ["off", "on"])
+    return pd.DataFrame(table)
+
+
+def _step_middles(t: np.ndarray, dt: float) -> np.ndarray:
+    """The middle of the step that ends at each time of ``t`` (s); ``0`` for ``t = 0``."""
+    return np.maximum(t - dt / 2, 0.0)
+
+
+def _phase_at(intervals: pd.DataFrame, drone: int, axis: str, times: np.ndarray) -> np.ndarray:
+    """Whether the feedback phase of ``(drone, axis)`` was on at each of ``times`` (s), from
+    the interval table (its phases of the axis follow each other from 0 to the end)."""
+    mine = ((intervals["drone"] == drone) & (intervals["axis"] == axis)).to_numpy()
+    start = intervals["start"].to_numpy()[mine]
+    on = (intervals["phase"] == "on").to_numpy()[mine]
+    if not start.size:
+        return np.zeros(times.shape, dtype=bool)
+    return on[np.clip(np.searchsorted(start, times, side="right") - 1, 0, start.size - 1)]
 
 
 def summary(result) -> dict:

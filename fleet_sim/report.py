@@ -2,7 +2,25 @@
 
 from __future__ import annotations
 
-__all__ = ["run_report", "markdown_table", "beyond_dmax_notes", "percent"]
+__all__ = ["run_report", "markdown_table", "beyond_dmax_notes", "percent", "timeseries_view", "TIMESERIES_PHASES"]
+
+TIMESERIES_PHASES = 12
+"""On/off phases of its first axis that ``timeseries.png`` shows of the first recorded drone."""
+
+
+def timeseries_view(result) -> tuple[int, float] | None:
+    """What ``timeseries.png`` shows: the first recorded drone and the end (s) of the
+    window from ``t = 0`` that holds the first :data:`TIMESERIES_PHASES` on/off phases of
+    its first axis (the whole run if it has fewer); ``None`` when nothing was recorded."""
+    from .metrics import recorded_drones
+
+    drones = recorded_drones(result)
+    if not drones:
+        return None
+    iv = result.intervals
+    ends = iv["end"].to_numpy()[((iv["drone"] == drones[0]) & (iv["axis"] == result.axis_names[0])).to_numpy()]
+    end = float(ends[TIMESERIES_PHASES - 1]) if ends.size >= TIMESERIES_PHASES else float(result.totals["duration"])
+    return drones[0], end
 
 
 def markdown_table(header: list[str], rows: list[list]) -> str:
@@ -72,6 +90,7 @@ def run_report(result, s: dict) -> str:
         "",
         "![trajectory](trajectory.png)",
         "",
+        *_timeseries_lines(result),
         "Feedback link on/off per drone:",
         "",
         "![timeline](timeline.png)",
@@ -89,6 +108,21 @@ def run_report(result, s: dict) -> str:
         at = parts.index("## Axis designs and measured phases")
         parts[at:at] = _channel_section(result, s)
     return _finish(parts, s)
+
+
+def _timeseries_lines(result) -> list[str]:
+    """The report's lines on ``timeseries.png`` (none when no drone was recorded)."""
+    view = timeseries_view(result)
+    if view is None:
+        return []
+    drone, end = view
+    whole = end >= result.totals["duration"]
+    window = "over the whole run" if whole else f"over its first {end:.3g} s ({TIMESERIES_PHASES} phases of its " \
+                                                 f"axis {result.axis_names[0]})"
+    return [f"State and input of drone {drone} against time {window}, feedback phases shaded, each off-phase "
+            "bracketed by the t_off used and each on-phase after one by the t_max used (the paper's figures of "
+            "the state over time; the whole run of the recorded drones: `fleet_sim.run(...).timeseries()`):",
+            "", "![timeseries](timeseries.png)", ""]
 
 
 def _tables_note(result, s: dict) -> str:

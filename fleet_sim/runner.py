@@ -8,6 +8,8 @@ Writes into the output folder:
 ``axes.csv``       one row per drone and axis: phases, violations, effort
 ``drones.csv``     one row per drone: link time, frames, bytes, energy
 ``trajectory.png`` the paper's Fig. 2 for the first drone: state path with ``W`` and ``S*``
+``timeseries.png`` state and input of the first recorded drone against time, phases shaded, ``t_off`` and
+                   ``t_max`` marked (its first ``report.TIMESERIES_PHASES`` phases)
 ``timeline.png``   on/off timeline per drone
 ``gauge.png``      distribution of ``||x||/alpha`` (the ``W``-gauge)
 ``channel.png``    shared channel only: utilisation over time, queueing delays, deadline misses
@@ -25,15 +27,30 @@ from pathlib import Path
 from .errors import InputError
 from .files import check_out_dir, check_out_file, default_out
 from .memory import check_memory
-from .metrics import axes_frame, drones_frame, intervals_frame, summary
+from .metrics import axes_frame, drones_frame, intervals_frame, summary, timeseries_frame
 from .outputs import write_table
 from .provenance import Clock, resolved_data, write_metadata, write_toml
 
-__all__ = ["run_scenario", "simulate", "write_outputs", "write_record"]
+__all__ = ["run_scenario", "run_summary", "simulate", "write_outputs", "write_record"]
 
 
-def simulate(scenario, seed=None, tlog_path=None, progress: bool = False):
-    """Run the engine; returns the :class:`RunResult`.
+def simulate(scenario, seed=None, tlog_path=None, progress: bool = False, *, record=None, live=None):
+    """Run the engine; returns the :class:`~fleet_sim.engine.RunResult`.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    seed : int, optional
+        Overrides the scenario's seed.
+    tlog_path : path, optional
+        Write every frame of the channel to this tlog.
+    progress : bool, optional
+        A progress bar on stderr.
+    record : Record, optional
+        Which drones' time series are kept, and how densely (default: the first 3).
+    live : LiveStream-like, optional
+        Stream the run to a ground station (:mod:`fleet_sim.live`): the run goes tick
+        by tick, paced by the stream.
 
     Raises
     ------
@@ -41,9 +58,14 @@ def simulate(scenario, seed=None, tlog_path=None, progress: bool = False):
         When the run would need more memory than is available (before anything is
         allocated; see :mod:`fleet_sim.memory`).
     """
-    from .engine import Engine
+    from contextlib import ExitStack
 
-    check_memory(scenario)
+    from .engine import Engine
+    from .ledger import FrameSinks
+
+    check_memory(scenario, record=record)
+    if tlog_path is not None:
+        check_tlog(scenario, tlog_path)
 
     bar = None
     callback = None
@@ -55,39 +77,61 @@ def simulate(scenario, seed=None, tlog_path=None, progress: bool = False):
         def callback(k, total):
             bar.update(k - bar.n)
 
-    try:
+    with ExitStack() as stack:
+        if bar is not None:
+            stack.callback(bar.close)
+        sinks, observers = [], []
         if tlog_path is not None:
             from .mavlink import TlogWriter
 
-            check_tlog(scenario, tlog_path)
-            with TlogWriter(tlog_path) as tlog:
-                result = Engine(scenario, seed=seed, tlog=tlog).run(callback)
-        else:
-            result = Engine(scenario, seed=seed).run(callback)
-    finally:
-        if bar is not None:
-            bar.close()
+            sinks.append(stack.enter_context(TlogWriter(tlog_path)))
+        view = None
+        if live is not None:
+            from .live import LiveView
+
+            view = LiveView(live)
+            sinks.append(view.frames)
+            observers.append(view)
+        sink = sinks[0] if len(sinks) == 1 else FrameSinks(sinks) if sinks else None
+        result = Engine(scenario, seed=seed, tlog=sink, record=record, observers=observers).run(callback)
+        if view is not None:
+            view.finish()
     return result
 
 
-def write_outputs(result, out: Path, elapsed: float | None = None, intervals: str = "auto") -> dict:
-    """Write every output file of a run into ``out``; returns the summary.
-
-    ``intervals``: the interval table's form, ``"csv"``, ``"parquet"`` or ``"auto"``
-    (CSV for small runs, Parquet for large ones: :mod:`fleet_sim.outputs`)."""
-    from . import plots
-    from .report import run_report
-
-    out.mkdir(parents=True, exist_ok=True)
+def run_summary(result, elapsed: float | None = None) -> dict:
+    """The summary of ``summary.json``: :func:`fleet_sim.metrics.summary` and, given the
+    simulation's wall time ``elapsed`` (s), ``wall_time_s`` and ``axis_steps_per_s``."""
     summ = summary(result)
     if elapsed is not None:
         summ["wall_time_s"] = elapsed
         summ["axis_steps_per_s"] = result.scenario.steps * len(result.drone_of) / max(elapsed, 1e-9)
+    return summ
+
+
+def write_outputs(result, out: Path, elapsed: float | None = None, intervals: str = "auto",
+                  summ: dict | None = None) -> dict:
+    """Write every output file of a run into ``out``; returns the summary.
+
+    ``intervals``: the interval table's form, ``"csv"``, ``"parquet"`` or ``"auto"``
+    (CSV for small runs, Parquet for large ones: :mod:`fleet_sim.outputs`); ``summ``:
+    the run's :func:`run_summary` when the caller has it (a copy gets ``intervals_file``).
+    """
+    from . import plots
+    from .report import run_report, timeseries_view
+
+    out.mkdir(parents=True, exist_ok=True)
+    summ = run_summary(result, elapsed) if summ is None else dict(summ)
     summ["intervals_file"] = write_table(intervals_frame(result), out, "intervals", intervals).name
     axes = axes_frame(result)
     axes.to_csv(out / "axes.csv", index=False)
     drones_frame(result, axes).to_csv(out / "drones.csv", index=False)
     plots.save_figure(plots.plot_trajectory(result), out / "trajectory.png")
+    view = timeseries_view(result)
+    if view is not None:
+        drone, end = view
+        plots.save_figure(plots.plot_timeseries(timeseries_frame(result, drone), result.scenario, drones=drone,
+                                                t_range=(0.0, end)), out / "timeseries.png")
     plots.save_figure(plots.plot_timeline(result), out / "timeline.png")
     plots.save_figure(plots.plot_gauge(result), out / "gauge.png")
     if result.channel["constrained"]:
@@ -98,25 +142,40 @@ def write_outputs(result, out: Path, elapsed: float | None = None, intervals: st
 
 
 def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True, intervals: str = "auto",
-                 command=None) -> int:
-    """The ``run`` command: check everything, simulate, write the outputs and print a summary.
+                 command=None, mavlink: str | None = None, speed: float | None = None) -> int:
+    """The ``run`` command: check everything, simulate (through :func:`fleet_sim.run`), write
+    the outputs (:meth:`fleet_sim.api.Result.save`) and print a summary.
 
     ``intervals``: the interval table's form (:data:`fleet_sim.outputs.FORMATS`);
-    ``command``: the command line, for ``metadata.json``.
+    ``command``: the command line, for ``metadata.json``; ``mavlink``: stream the run to
+    this address at ``speed`` times real time (default 1; :mod:`fleet_sim.live`).
     """
+    from contextlib import ExitStack
+
+    from .api import run
     from .scenario import load_scenario
 
     clock = Clock()
+    if speed is not None and mavlink is None:
+        raise InputError("only paces a live stream: give --mavlink ADDRESS too", key="--speed")
     scenario = load_scenario(path)
     check_memory(scenario)
     if tlog is not None:
         check_tlog(scenario, tlog)
     out = check_out_dir(out if out is not None else default_out(scenario.name))
-    started = time.perf_counter()
-    result = simulate(scenario, seed=seed, tlog_path=tlog, progress=progress)
-    summ = write_outputs(result, out, time.perf_counter() - started, intervals=intervals)
-    write_record(out, scenario, clock, command, result.seed)
+    with ExitStack() as stack:
+        stream = None
+        if mavlink is not None:  # opened before the run: a bad address stops it here
+            from .live import open_stream
+
+            stream = stack.enter_context(open_stream(mavlink, scenario, 1.0 if speed is None else speed))
+        result = run(scenario, seed=seed, progress=progress, tlog=tlog, live=stream, clock=clock)
+    summ = result.save(out, intervals=intervals, command=command)
     print(terminal_summary(summ, out))
+    if stream is not None:
+        print(f"live stream: {stream.frames} MAVLink frames ({stream.display_frames} display frames) to {mavlink}"
+              + (f"; it ended {stream.lag_s:.2f} s behind its pace (the simulation ran slower than --speed)"
+                 if stream.lag_s > 0.05 else ""))
     return 0
 
 

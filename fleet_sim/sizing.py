@@ -60,7 +60,7 @@ from .files import check_out_dir, default_out
 from .memory import check_memory
 from .provenance import Clock, resolved_data, write_metadata, write_toml
 from .store import Job, RunStore, Tally, fingerprint, progress_bar
-from .scenario import POLICIES, load_scenario, override, read_toml
+from .scenario import POLICIES, Source, load_scenario, override, source_of
 
 __all__ = [
     "RunKey",
@@ -105,8 +105,8 @@ class SizeRequest:
 
     Attributes
     ----------
-    scenario : str
-        Scenario file (TOML).
+    scenario : str or Source
+        Scenario file (TOML), or the scenario as data (:class:`fleet_sim.scenario.Source`).
     drones : tuple of int
         Fleet sizes, ascending.
     policies : tuple of str
@@ -119,7 +119,7 @@ class SizeRequest:
         Overrides the scenario's duration (s).
     """
 
-    scenario: str
+    scenario: str | Source
     drones: tuple[int, ...]
     policies: tuple[str, ...] = DEFAULT_POLICIES
     seeds: int = 3
@@ -165,9 +165,10 @@ def _parse_number(text, key: str, kind, what: str, maximum: float = math.inf):
 
 
 def parse_request(scenario, drones, policies=None, seeds=3, tolerance=0.02, duration=None) -> SizeRequest:
-    """Check the command-line values (strings or numbers); an :class:`InputError` names the flag."""
+    """Check the command-line values (strings or numbers); an :class:`InputError` names the flag.
+    ``scenario``: a scenario file, or a :class:`~fleet_sim.scenario.Source`."""
     return SizeRequest(
-        scenario=str(scenario),
+        scenario=scenario if isinstance(scenario, Source) else str(scenario),
         drones=_parse_drones(drones) if isinstance(drones, str) else _parse_drones(",".join(map(str, drones))),
         policies=DEFAULT_POLICIES if policies is None else
         _parse_policies(policies if isinstance(policies, str) else ",".join(policies)),
@@ -211,12 +212,12 @@ def _overrides(request: SizeRequest, base, key: RunKey) -> dict:
     return out
 
 
-def _execute(path: str, key: RunKey, overrides: dict) -> dict:
+def _execute(source: Source, key: RunKey, overrides: dict) -> dict:
     """Simulate one run; the few summary figures the sizing needs."""
     from .metrics import summary
     from .runner import simulate
 
-    scenario = load_scenario(path, overrides)
+    scenario = source.load(overrides)
     s = summary(simulate(scenario, seed=key.seed))
     return {
         "drones": key.drones, "policy": key.policy, "bitrate": key.bitrate,
@@ -236,14 +237,13 @@ class _Runs:
         self.request = request
         self.base = base
         self.store = store
-        self.path = str(Path(request.scenario).resolve())  # workers of a cluster may run elsewhere
-        self.data = read_toml(request.scenario)
+        self.source = source_of(request.scenario)  # the data: workers of a cluster may run elsewhere
 
     def job(self, key: RunKey) -> Job:
         overrides = _overrides(self.request, self.base, key)
-        resolved = override(self.data, overrides, file=self.request.scenario)
+        resolved = override(self.source.data, overrides, file=self.source.file)
         return Job(key.stem, {"drones": key.drones, "policy": key.policy, "bitrate": key.bitrate, "seed": key.seed},
-                   fingerprint(resolved, key.seed), (self.path, key, overrides))
+                   fingerprint(resolved, key.seed), (self.source, key, overrides))
 
     def run(self, keys: list[RunKey]) -> dict[RunKey, dict]:
         rows = self.store.run([self.job(k) for k in keys])
@@ -647,7 +647,7 @@ def write_report(sizing: pd.DataFrame, request: SizeRequest, base, out: Path, ta
     seeds = ", ".join(str(base.seed + i) for i in range(request.seeds))
     lines = [
         f"# {base.name}: bandwidth sizing", "",
-        (f"The smallest air bitrate at which the scenario `{Path(request.scenario).name}` shows **no deadline "
+        (f"The smallest air bitrate at which the scenario `{source_of(request.scenario).label}` shows **no deadline "
          f"miss and no safety violation** in every run, for {', '.join(map(str, request.drones))} drones "
          f"under {', '.join(request.policies)} feedback. Every bitrate is run for {duration:g} s with seed(s) "
          f"{seeds}; feedback at {ch.sample_rate:g} Hz, latency {ch.latency:g} s, scheduler "
@@ -675,7 +675,9 @@ def terminal_summary(sizing: pd.DataFrame, out: Path) -> str:
 
 
 def size_command(args) -> int:
-    """The ``size`` command."""
+    """The ``size`` command: :func:`fleet_sim.size` into ``--out``, then what it found."""
+    from .api import size
+
     request = parse_request(args.scenario, args.drones, args.policies, args.seeds, args.tolerance, args.duration)
     if args.workers is not None:
         workers = _parse_number(args.workers, "--workers", int, "an integer >= 1")
@@ -683,8 +685,9 @@ def size_command(args) -> int:
         workers = None
     base = load_scenario(request.scenario)
     out = args.out if args.out is not None else default_out(base.name, "-size")
-    sizing, _ = run_size(request, out, workers=workers, cluster=args.cluster, progress=not args.quiet,
-                         base=base, command=getattr(args, "command_line", None))
+    sizing = size(base, request.drones, request.policies, request.seeds, request.tolerance, request.duration,
+                  out=out, workers=workers, cluster=args.cluster, progress=not args.quiet,
+                  command=getattr(args, "command_line", None))
     tally = sizing.attrs["tally"]
     for warning in tally.warnings:
         print(f"fleet-sim: warning: {warning}", file=sys.stderr)

@@ -32,11 +32,11 @@ from .errors import InputError
 from .files import check_out_dir
 from .memory import check_memory
 from .provenance import Clock, resolved_data, write_metadata, write_toml
-from .scenario import load_scenario, read_toml
+from .scenario import Source, read_toml, source_of
 from .store import Job, RunStore, Tally, fingerprint, progress_bar
-from .tables import Table
+from .tables import Table, plain
 
-__all__ = ["Sweep", "Run", "load_sweep", "run_sweep"]
+__all__ = ["Sweep", "Run", "load_sweep", "make_sweep", "run_sweep"]
 
 
 @dataclass(frozen=True)
@@ -61,15 +61,24 @@ class Run:
 
 @dataclass(frozen=True)
 class Sweep:
-    """A validated sweep file."""
+    """A validated sweep: its base scenario, grid, replicates and runs."""
 
-    file: str
-    base: Path
+    file: str | None
+    """The sweep file; ``None`` for a sweep made in Python (:func:`make_sweep`)."""
+    base: Path | None
+    """The base scenario's file (``None``: a scenario given as data)."""
     replicates: int
     grid: dict
     runs: tuple[Run, ...]
     base_scenario: object = None
     """The base scenario, loaded."""
+    source: Source | None = None
+    """The base scenario as data: what the workers load."""
+
+    @property
+    def label(self) -> str:
+        """The sweep file's name, or a description of a sweep made in Python."""
+        return Path(self.file).name if self.file is not None else f"of {self.source.label}"
 
 
 MAX_RUNS = 100_000
@@ -87,36 +96,49 @@ def load_sweep(path, parallel: int = 1) -> Sweep:
     base = (path.parent / t.string("base")).resolve()
     if not base.is_file():
         raise t.error("base", f"no scenario file {base}")
+    return _sweep(t, source_of(base), parallel)
+
+
+def make_sweep(base, grid: dict, replicates: int = 1, parallel: int = 1) -> Sweep:
+    """A sweep of the scenario ``base`` (anything :func:`fleet_sim.scenario.source_of`
+    takes) over ``grid`` (dotted keys -> lists of values) with ``replicates``, checked as
+    :func:`load_sweep` checks a sweep file (bad values are errors on ``grid.KEY``)."""
+    return _sweep(Table(plain({"grid": dict(grid), "replicates": replicates})), source_of(base), parallel)
+
+
+def _sweep(t: Table, base: Source, parallel: int) -> Sweep:
+    """The sweep of table ``t`` (``grid``, ``replicates``) on ``base``, every variant checked."""
     replicates = t.integer("replicates", 1, minimum=1)
     grid_t = t.sub("grid", {})
     grid = {}
     for key in grid_t.names():
         values = grid_t.raw(key)
-        if not isinstance(values, list) or not values:
+        if not isinstance(values, (list, tuple)) or not values:
             raise grid_t.error(key, "must be a non-empty list of values")
-        grid[key] = values
-    t.finish()
+        grid[key] = list(values)
+    t.finish(known=("base",))
     points = math.prod(len(v) for v in grid.values())
     if points * replicates > MAX_RUNS:
         raise t.error("grid" if points > MAX_RUNS else "replicates",
                       f"{points} grid point(s) x {replicates} replicate(s) are {points * replicates} runs, more than "
                       f"a sweep may hold ({MAX_RUNS})")
-    base_scenario = load_scenario(base)
+    base_scenario = base.load()
     runs, index = [], 0
     for combo in itertools.product(*grid.values()) if grid else [()]:
         values = dict(zip(grid, combo))
         try:  # every variant must be a valid scenario that fits in memory before anything runs
-            variant = load_scenario(base, values)
+            variant = base.load(values)
             check_memory(variant, min(parallel, points * replicates))
         except InputError as exc:
-            raise _at_grid_point(exc, values, str(path)) from None
+            raise _at_grid_point(exc, values, t.file) from None
         for r in range(replicates):  # seeds: the variant's (a grid over seed sets it) plus the replicate
             runs.append(Run(index, values, variant.seed + r, fingerprint(variant.source, variant.seed + r)))
             index += 1
-    return Sweep(str(path), base, replicates, grid, tuple(runs), base_scenario)
+    return Sweep(t.file, None if base.file is None else Path(base.file), replicates, grid, tuple(runs),
+                 base_scenario, base)
 
 
-def _at_grid_point(exc: InputError, values: dict, file: str) -> InputError:
+def _at_grid_point(exc: InputError, values: dict, file: str | None) -> InputError:
     """The error ``exc`` of the grid point ``values``: on the grid key that set the bad
     value (``grid.KEY`` in the sweep file), else where the base scenario holds it."""
     for key in values:
@@ -125,12 +147,12 @@ def _at_grid_point(exc: InputError, values: dict, file: str) -> InputError:
     return InputError(f"at grid point {values}: {exc.message}", file=exc.file, key=exc.key)
 
 
-def _execute(base: str, run: Run) -> dict:
+def _execute(base: Source, run: Run) -> dict:
     """Run one variant; the row of ``results.csv`` (grid keys, seed, summary scalars)."""
     from .metrics import summary
     from .runner import simulate
 
-    scenario = load_scenario(base, run.overrides)
+    scenario = base.load(run.overrides)
     s = summary(simulate(scenario, seed=run.seed))
     row = {"run": run.index, **run.values, "seed": run.seed}
     if "seed" in run.values:  # a grid over seed: the grid point's seed apart from the run's
@@ -143,7 +165,8 @@ def _execute(base: str, run: Run) -> dict:
 
 def run_sweep(path, out, workers: int | None = None, cluster: str | None = None,
               progress: bool = True, command=None) -> pd.DataFrame:
-    """Run every missing run of the sweep at ``path`` into ``out``; returns the results.
+    """Run every missing run of the sweep at ``path`` (a sweep file, or a :class:`Sweep`)
+    into ``out``; returns the results.
 
     ``out`` gets ``runs/`` (one record per run, :mod:`fleet_sim.store`), the tables, the
     report, ``scenario.toml`` and ``sweep.toml`` (the study as run: ``fleet-sim sweep
@@ -152,9 +175,9 @@ def run_sweep(path, out, workers: int | None = None, cluster: str | None = None,
     """
     clock = Clock()
     local = workers or os.cpu_count() or 1
-    sweep = load_sweep(path, parallel=1 if cluster is not None else local)
+    sweep = path if isinstance(path, Sweep) else load_sweep(path, parallel=1 if cluster is not None else local)
     out = check_out_dir(out)
-    jobs = [Job(f"{r.index:05d}", r.key, r.fingerprint, (str(sweep.base), r)) for r in sweep.runs]
+    jobs = [Job(f"{r.index:05d}", r.key, r.fingerprint, (sweep.source, r)) for r in sweep.runs]
     with RunStore(out / "runs", _execute, workers=local, cluster=cluster) as store:
         other = store.other_run(jobs)
         if other is not None:  # finished runs must be runs of this sweep
@@ -181,7 +204,7 @@ def _write_record(sweep: Sweep, out: Path, clock: Clock, command) -> None:
     base = sweep.base_scenario
     write_toml(out / "scenario.toml", resolved_data(base), header=f"The base scenario {base.name!r} of the sweep.")
     study = {"base": "scenario.toml", "replicates": sweep.replicates, "grid": sweep.grid}
-    write_toml(out / "sweep.toml", study, header=f"The sweep {Path(sweep.file).name} as run.")
+    write_toml(out / "sweep.toml", study, header=f"The sweep {sweep.label} as run.")
     write_metadata(out, clock, command, base.seed, runs=len(sweep.runs))
 
 
@@ -211,8 +234,8 @@ def write_report(table: pd.DataFrame, sweep: Sweep, out: Path, tally: Tally | No
 
     summary = grid_summary(table, sweep)
     summary.to_csv(out / "grid_summary.csv", index=False)
-    lines = [f"# Sweep {Path(sweep.file).name}", "",
-             f"Base scenario `{sweep.base.name}`, {len(table)} runs: {len(summary)} grid point(s) x "
+    lines = [f"# Sweep {sweep.label}", "",
+             f"Base scenario `{sweep.source.label}`, {len(table)} runs: {len(summary)} grid point(s) x "
              f"{sweep.replicates} replicate(s). Violations and deadline misses are summed over the "
              "replicates; the other figures are means.", "",
              markdown_table(list(summary.columns), summary.values.tolist()), ""]
@@ -226,8 +249,11 @@ def write_report(table: pd.DataFrame, sweep: Sweep, out: Path, tally: Tally | No
 
 
 def sweep_command(args) -> int:
-    table = run_sweep(args.sweep, args.out, workers=args.workers, cluster=args.cluster,
-                      progress=not args.quiet, command=getattr(args, "command_line", None))
+    """The ``sweep`` command: :func:`fleet_sim.sweep` into ``--out``, then what it did."""
+    from .api import sweep
+
+    table = sweep(args.sweep, out=args.out, workers=args.workers, cluster=args.cluster,
+                  progress=not args.quiet, command=getattr(args, "command_line", None))
     tally = table.attrs["tally"]
     for warning in tally.warnings:
         print(f"fleet-sim: warning: {warning}", file=sys.stderr)
