@@ -225,7 +225,11 @@ class EnergySpec:
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """A validated scenario. ``source`` keeps the parsed TOML for records."""
+    """A validated scenario. ``source`` keeps the parsed TOML for records.
+
+    Change one with :meth:`replace`, which validates the new data and designs its axes
+    again (``dataclasses.replace`` would keep the designs of the old channel and policy).
+    """
 
     name: str
     duration: float
@@ -328,7 +332,7 @@ def source_of(scenario) -> Source:
     if isinstance(scenario, Scenario):
         return Source(scenario.source, scenario.file)
     if isinstance(scenario, Mapping):
-        return Source(override(scenario, None))
+        return Source(plain(scenario))
     if isinstance(scenario, (str, Path)):
         return Source(read_toml(scenario), str(scenario))
     raise TypeError(f"a scenario is a file path, a Scenario, a mapping of its data or a Source; "
