@@ -21,7 +21,6 @@ Writes into the output folder:
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 from .errors import InputError
