@@ -27,7 +27,7 @@ import numpy as np
 
 from . import mavlink
 
-__all__ = ["Ledger", "FrameLog", "FrameBuffer", "FrameSinks", "TYPES", "heartbeats_in", "heartbeat_times"]
+__all__ = ["Ledger", "FrameLog", "TYPES", "heartbeats_in", "heartbeat_times"]
 
 TELEMETRY, COMMAND, LONG, ACK, HEARTBEAT = range(5)
 TYPES = ("LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_ACK", "HEARTBEAT")
