@@ -207,9 +207,10 @@ class FrameLog:
     """The frames of a run for the tlog, encoded in time order.
 
     Frames are queued as (time, how to encode) and encoded when written, so each
-    system's sequence numbers advance in the order its frames go on air. Frames
-    stamped at or after the end of the run (commands sent as it stops) are not
-    written: the run's record ends there.
+    system's sequence numbers advance in the order its frames go on air. The plan
+    commands of the last samples may be stamped up to one sample period after the
+    end of the run (with a latency or a bitrate); they are written, and counted,
+    like every other frame (README, "Outputs of fleet-sim run").
 
     Parameters
     ----------
@@ -218,15 +219,12 @@ class FrameLog:
         ``write(t_s, frame)``.
     engine : Engine
         For the plans' axes (drone, NED field, ``umax``), the sample rate and latency.
-    end : float
-        End of the run (s).
     """
 
-    def __init__(self, mav, tlog, engine, end: float = math.inf):
+    def __init__(self, mav, tlog, engine):
         self.e = engine
         self.mav = mav
         self.tlog = tlog
-        self.end = end
         self.pending: list[tuple[float, int, object]] = []
         self._order = 0
 
@@ -295,8 +293,7 @@ class FrameLog:
             self._add(t, lambda d=d, t=t: [self.mav.heartbeat(d, t)])
 
     def flush(self, until: float = math.inf) -> None:
-        """Encode and write, in time order, the frames stamped before ``until`` (s) and
-        before the end of the run.
+        """Encode and write, in time order, the frames stamped before ``until`` (s).
 
         A tick can still add frames up to one sample period in the past (a link
         that switched on between ticks), so the engine flushes up to the previous
@@ -307,9 +304,41 @@ class FrameLog:
         for t, _, encode in self.pending:
             if t >= until:
                 break
-            frames = encode()
-            if t < self.end:
-                for frame in frames:
-                    self.tlog.write(t, frame)
+            for frame in encode():
+                self.tlog.write(t, frame)
             n += 1
         del self.pending[:n]
+
+
+class FrameBuffer:
+    """A frame sink that keeps the frames written to it until they are taken: how a live
+    stream gets each tick's channel frames (an engine observer takes them after the tick).
+
+    It receives exactly what a tlog would (:class:`FrameLog` writes to it), and adds
+    nothing to the run's counts: frames are counted by the :class:`Ledger` whether or not
+    anything is written.
+    """
+
+    def __init__(self):
+        self._frames: list[tuple[float, bytes]] = []
+
+    def write(self, t_s: float, frame: bytes) -> None:
+        """Keep ``frame`` (bytes), stamped ``t_s`` (s of simulation time)."""
+        self._frames.append((t_s, frame))
+
+    def take(self) -> list[tuple[float, bytes]]:
+        """The frames written since the last call, in time order, as ``(t_s, bytes)``."""
+        frames, self._frames = self._frames, []
+        return frames
+
+
+class FrameSinks:
+    """Several frame sinks as one (a tlog and a live stream's :class:`FrameBuffer`): each
+    frame is written to every sink, in the order given."""
+
+    def __init__(self, sinks):
+        self.sinks = tuple(sinks)
+
+    def write(self, t_s: float, frame: bytes) -> None:
+        for sink in self.sinks:
+            sink.write(t_s, frame)

@@ -86,7 +86,7 @@ from .files import check_out_dir, default_out
 from .memory import check_memory
 from .provenance import Clock, resolved_data, write_metadata, write_toml
 from .store import Job, RunStore, fingerprint, progress_bar
-from .scenario import POLICIES, load_scenario, override, parse_scenario, read_toml
+from .scenario import POLICIES, Source, load_scenario, override, source_of
 
 __all__ = [
     "DEFAULT_HOLDOUT",
@@ -151,8 +151,8 @@ class SizeRequest:
 
     Attributes
     ----------
-    scenario : str
-        Scenario file (TOML).
+    scenario : str or Source
+        Scenario file (TOML), or the scenario as data (:class:`fleet_sim.scenario.Source`).
     drones : tuple of int
         Fleet sizes, ascending: find the smallest bitrate of each (empty with ``bitrates``).
     policies : tuple of str
@@ -171,7 +171,7 @@ class SizeRequest:
         Deadline misses per drone-hour that a set of runs may have; ``None``: none at all.
     """
 
-    scenario: str
+    scenario: str | Source
     drones: tuple[int, ...] = ()
     policies: tuple[str, ...] = DEFAULT_POLICIES
     seeds: int = 3
@@ -254,7 +254,8 @@ def parse_request(scenario, drones=None, policies=None, seeds=3, tolerance=0.02,
                   bitrates=None, holdout=DEFAULT_HOLDOUT, target=None) -> SizeRequest:
     """Check the command-line values (strings or numbers); an :class:`InputError` names the flag.
 
-    Exactly one of ``drones`` (fleet sizes) and ``bitrates`` (bit/s) is given.
+    ``scenario``: a scenario file, or a :class:`~fleet_sim.scenario.Source`. Exactly one of
+    ``drones`` (fleet sizes) and ``bitrates`` (bit/s) is given.
     """
     if drones is not None and bitrates is not None:
         raise InputError("give fleet sizes (--drones) or bitrates (--bitrate), not both", key="--bitrate")
@@ -262,7 +263,7 @@ def parse_request(scenario, drones=None, policies=None, seeds=3, tolerance=0.02,
         raise InputError("is required, or --bitrate: the fleet sizes to find a bitrate for, or the bitrates "
                          "to find a fleet for", key="--drones")
     return SizeRequest(
-        scenario=str(scenario),
+        scenario=scenario if isinstance(scenario, Source) else str(scenario),
         drones=() if drones is None else _parse_drones(drones),
         policies=DEFAULT_POLICIES if policies is None else
         _parse_policies(policies if isinstance(policies, str) else ",".join(policies)),
@@ -360,13 +361,13 @@ def _overrides(request: SizeRequest, base, key: RunKey) -> dict:
     return out
 
 
-def _execute(data: dict, file: str, key: RunKey) -> dict:
-    """Simulate one run (``data``: the scenario with the run's overrides); the few summary
-    figures the sizing needs."""
+def _execute(source: Source, key: RunKey, overrides: dict) -> dict:
+    """Simulate one run (``source`` with the run's ``overrides``); the few summary figures
+    the sizing needs."""
     from .metrics import summary
     from .runner import simulate
 
-    scenario = parse_scenario(data, file=file)
+    scenario = source.load(overrides)
     s = summary(simulate(scenario, seed=key.seed))
     row = {
         "drones": key.drones, "policy": key.policy, "bitrate": key.bitrate,
@@ -390,8 +391,7 @@ class _Runs:
         self.base = base
         self.store = store
         self.parallel = parallel
-        self.file = str(Path(request.scenario).resolve())
-        self.data = read_toml(request.scenario)
+        self.source = source_of(request.scenario)  # the data: workers of a cluster may run elsewhere
         self._variants: dict = {}
         self._rows: dict = {}  # the rows had so far, by RunKey
 
@@ -403,7 +403,7 @@ class _Runs:
             key = RunKey(drones, policy, REFERENCE_BITRATE, self.base.seed)
             request = self.request
             try:
-                found = load_scenario(request.scenario, _overrides(request, self.base, key))
+                found = self.source.load(_overrides(request, self.base, key))
                 check_memory(found, self.parallel)
             except InputError as exc:
                 flag = _FLAGS.get(exc.key) if exc.key != "duration" or request.duration is not None else None
@@ -413,9 +413,10 @@ class _Runs:
         return found
 
     def job(self, key: RunKey) -> Job:
-        resolved = override(self.data, _overrides(self.request, self.base, key), file=self.request.scenario)
+        overrides = _overrides(self.request, self.base, key)
+        resolved = override(self.source.data, overrides, file=self.source.file)
         return Job(key.stem, {"drones": key.drones, "policy": key.policy, "bitrate": key.bitrate, "seed": key.seed},
-                   fingerprint(resolved, key.seed), (resolved, self.file, key))
+                   fingerprint(resolved, key.seed), (self.source, key, overrides))
 
     def run(self, keys: list[RunKey]) -> dict[RunKey, dict]:
         """The rows of ``keys``: those had in this sizing already, then the store's."""
@@ -1114,7 +1115,9 @@ def format_bitrate(bps: float) -> str:
 
 
 def size_command(args) -> int:
-    """The ``size`` command."""
+    """The ``size`` command: :func:`fleet_sim.size` into ``--out``, then what it found."""
+    from .api import size
+
     request = parse_request(args.scenario, args.drones, args.policies, args.seeds, args.tolerance, args.duration,
                             bitrates=args.bitrate, holdout=args.holdout, target=args.target_misses)
     if args.workers is not None:
@@ -1123,8 +1126,10 @@ def size_command(args) -> int:
         workers = None
     base = load_scenario(request.scenario)
     out = args.out if args.out is not None else default_out(base.name, "-size")
-    sizing, _ = run_size(request, out, workers=workers, cluster=args.cluster, progress=not args.quiet,
-                         base=base, command=getattr(args, "command_line", None))
+    sizing = size(base, request.drones or None, request.policies, request.seeds, request.tolerance,
+                  request.duration, out=out, bitrates=request.bitrates or None, holdout=request.holdout,
+                  target_misses=request.target, workers=workers, cluster=args.cluster, progress=not args.quiet,
+                  command=getattr(args, "command_line", None))
     tally = sizing.attrs["tally"]
     for warning in tally.warnings:
         print(f"fleet-sim: warning: {warning}", file=sys.stderr)

@@ -9,6 +9,7 @@ import pandas as pd
 
 from .sizing import (CONFIDENCE, MAX_ROUNDS, MAX_STEPS, REFERENCE_BITRATE, WIDEN, SizeRequest,
                      format_bitrate)
+from .scenario import source_of
 from .store import Tally
 
 __all__ = ["fleet_sentence", "bitrate_sentence", "terminal_summary", "write_report"]
@@ -186,7 +187,7 @@ def write_report(sizing: pd.DataFrame, request: SizeRequest, base, out: Path, ta
         picture = "minimum bitrate against fleet size (solid), with the necessary (dashed) and worst-case (dotted) bounds"
     lines = [
         f"# {base.name}: bandwidth sizing", "",
-        (f"{question}, scenario `{Path(request.scenario).name}`, under {', '.join(request.policies)} feedback. "
+        (f"{question}, scenario `{source_of(request.scenario).label}`, under {', '.join(request.policies)} feedback. "
          f"Every point is run for {duration:g} s with the search seed(s) {seeds}"
          f"{' and the held-out blocks that failed and joined them (column `seeds`)' if request.holdout else ''}; "
          "feedback at "

@@ -490,7 +490,6 @@ def test_a_bitrate_that_carries_not_even_one_drone(fleets):
 def test_sizing_runs_keep_the_scenario_loss_model(tmp_path):
     """The runs of a sizing simulate the scenario's [channel.loss] as it is: only the fleet, the
     bitrate, the seed, the policy and the duration are overridden."""
-    from fleet_sim.scenario import parse_scenario
     from fleet_sim.sizing import RunKey, _Runs
 
     text = SCENARIO.read_text() + "\n[channel.loss]\np = 0.02\nr = [0.3, 0.5]\n"
@@ -498,8 +497,8 @@ def test_sizing_runs_keep_the_scenario_loss_model(tmp_path):
     path.write_text(text)
     request = parse_request(path, "4", holdout=0)
     runs = _Runs(request, load_scenario(path), store=None)
-    data = runs.job(RunKey(4, "continuous", 5e5, 3)).args[0]
-    ch = parse_scenario(data).channel
+    source, _, overrides = runs.job(RunKey(4, "continuous", 5e5, 3)).args
+    ch = source.load(overrides).channel
     assert ch.bursty == load_scenario(path).channel.bursty and ch.bitrate == 5e5
 
 
