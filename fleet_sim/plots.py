@@ -858,9 +858,12 @@ def _draw_phase_strip(ax, phases, design: Design, marks: bool, labels: bool) -> 
 
 
 def _shade_on(ax, phases) -> None:
-    for on, a, b in phases:
-        if on and b > a:
-            ax.axvspan(a, b, color=ON_COLOR, alpha=0.12, lw=0, zorder=0)
+    """Shade the on-phases over the panel's full height, as one collection (one artist
+    for hundreds of phases: quick to draw)."""
+    spans = [(a, b - a) for on, a, b in phases if on and b > a]
+    if spans:
+        ax.broken_barh(spans, (0, 1), transform=ax.get_xaxis_transform(), facecolors=ON_COLOR, alpha=0.12,
+                       lw=0, zorder=0)
 
 
 def plot_timeseries(timeseries, designs, *, drones=None, axes=None, t_range=None, marks: bool | None = None,
