@@ -575,6 +575,16 @@ def test_paper_series_is_the_papers_run(specs, paper_series):
     assert np.max(np.abs(paper_series[["x0", "x1"]].to_numpy()[-1])) < 0.1  # inside W
 
 
+def shaded_spans(panel) -> list[tuple[float, float]]:
+    """The time spans (s) shaded over a panel's full height (one collection of rectangles)."""
+    spans = []
+    for coll in panel.collections:
+        if coll.get_transform() == panel.get_xaxis_transform():  # x in data, y in the panel's height
+            for path in coll.get_paths():
+                spans.append((float(path.vertices[:, 0].min()), float(path.vertices[:, 0].max())))
+    return spans
+
+
 def test_timeseries_figure_of_the_paper_example(specs, paper_series, tmp_path):
     fig = plot_timeseries(paper_series, {"paper": specs["paper"]})
     strip, x1, x2, inputs = fig.axes
@@ -587,8 +597,7 @@ def test_timeseries_figure_of_the_paper_example(specs, paper_series, tmp_path):
     on = [(a, b) for p, a, b in runs if p == "on"]
     # on-phases shaded on every panel, exactly where the table says
     for panel in (x1, x2, inputs):
-        spans = [(p.get_x(), p.get_x() + p.get_width()) for p in panel.patches]
-        np.testing.assert_allclose(spans, on, atol=1e-12)
+        np.testing.assert_allclose(shaded_spans(panel), on, atol=1e-12)
     # every off-phase bracketed by t_off, every on-phase after one by t_max
     assert texts(strip).count("$t_{off}$") == sum(p == "off" for p, _, _ in runs)
     assert texts(strip).count("$t_{max}$") == 1  # the second on-phase; the third is cut by the end
