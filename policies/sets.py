@@ -289,6 +289,14 @@ class Sampling:
         return (1 + self.lost_frames) * self.period + 2.0 * self.latency
 
     @property
+    def arrival_horizon(self) -> float:
+        """Longest open-loop stretch of the final plan of an on-phase (s): from the sample it
+        was made from until its planned arrival, ``period + 2 latency``. A plan is final only
+        when it arrives within one period of acting, and it is made from a fresh sample, so
+        lost frames do not lengthen it (``docs/theory.md`` Step 5)."""
+        return self.period + 2.0 * self.latency
+
+    @property
     def reaction(self) -> float:
         """Longest time from the link switching on to the first command acting (s): the
         first good sample may come ``(1 + lost_frames)`` periods after the switch-on
@@ -322,7 +330,7 @@ class Design:
         floating point). Equal to ``t_max`` for ideal feedback otherwise.
     t_off : float or None
         The off-time actually used (s): from anywhere in the arrival set
-        ``E = 2 A_D(horizon) ⊕ ball(arrival_tolerance)`` the state stays inside
+        ``E = 2 A_D(arrival_horizon) ⊕ ball(arrival_tolerance)`` the state stays inside
         ``S*_used`` for ``t_off + reaction``. ``None`` if never needed.
     t_contact, eta_contact :
         Length ``t_off + reaction`` (s) of the worst off-phase, from the link
@@ -521,10 +529,13 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
 
     eps = sampling.arrival_tolerance
 
+    arrival = sampling.arrival_horizon
+
     def arrival_lift(eta, s):
-        # Support of e^{A s} E at eta, E = 2 A_D(horizon) ⊕ ball(eps): h_E(e^{A's} eta).
+        # Support of e^{A s} E at eta, E = 2 A_D(arrival_horizon) ⊕ ball(eps): h_E(e^{A's} eta). The final
+        # plan of an on-phase runs at most period + 2 latency open loop, whatever the lost frames.
         turned = _expAT(model, s, eta)
-        return support_AD(model, turned, horizon, bound=2 * model.dmax) + eps * np.linalg.norm(turned, axis=-1)
+        return support_AD(model, turned, arrival, bound=2 * model.dmax) + eps * np.linalg.norm(turned, axis=-1)
 
     def robust_margin(s: float, refine: bool = True) -> float:
         return off_margin(t_max_used, s, arrival_lift, refine)[0]
@@ -586,10 +597,10 @@ def _expAT(model: AxisModel, s: float, eta: np.ndarray) -> np.ndarray:
 
 
 def _arrival_radius(model: AxisModel, sampling: Sampling) -> float:
-    if sampling.horizon == 0:
+    if sampling.arrival_horizon == 0:
         return sampling.arrival_tolerance
     r, _ = max_over_directions(
-        lambda e: support_AD(model, e, sampling.horizon, bound=2 * model.dmax) / np.linalg.norm(e, axis=-1),
+        lambda e: support_AD(model, e, sampling.arrival_horizon, bound=2 * model.dmax) / np.linalg.norm(e, axis=-1),
         model.n,
     )
     return r + sampling.arrival_tolerance

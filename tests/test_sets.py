@@ -8,6 +8,8 @@ paper's Section VI.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
@@ -422,7 +424,7 @@ def _robust_excess(model, d, sampling, num: int = 17) -> float:
     """max over s in [0, t_off + (1 + lost_frames) period + 2 latency] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta),
     relative to the size of S*used.
 
-    E = 2 A_D(horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: the off-phase test of
+    E = 2 A_D(arrival_horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: the off-phase test of
     docs/theory.md section 5.7, with the ball's support eps |e^{A's} eta| replaced by the support of E,
     h_E(e^{A's} eta).
     """
@@ -436,7 +438,7 @@ def _robust_excess(model, d, sampling, num: int = 17) -> float:
 
         def excess(eta):
             turned = eta @ Es  # rows e^{A' s} eta
-            h_E = support_AD(model, turned, sampling.horizon, bound=2 * model.dmax)
+            h_E = support_AD(model, turned, sampling.arrival_horizon, bound=2 * model.dmax)
             h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
             return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
 
@@ -488,6 +490,22 @@ def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
     margins = d.summary()["margins"]
     assert margins["t_max_used"] == d.t_max_used and margins["t_off_used"] == d.t_off
     assert 0 < d.duty < 1
+
+
+def test_arrival_set_does_not_grow_with_lost_frames(paper):
+    """The final plan of an on-phase runs at most period + 2 latency open loop (docs/theory.md Step 5):
+    E and the arrival radius are those of lost_frames = 0, the reaction and S*_used still grow with L."""
+    model, _ = paper
+    base = Sampling(period=1e-3, latency=2e-4)
+    lossy = Sampling(period=1e-3, latency=2e-4, lost_frames=2)
+    assert lossy.arrival_horizon == base.arrival_horizon == base.horizon
+    d0, d2 = design(model, base), design(model, lossy)
+    assert d2.arrival_radius == pytest.approx(d0.arrival_radius, rel=1e-12)
+    assert d2.t_max_used < d0.t_max_used
+    assert d2.t_off < d0.t_off
+    # the off-time still ends where the robust margin from E into S*_used crosses zero
+    assert _robust_excess(model, d2, lossy, num=33) <= 1e-9
+    assert _robust_excess(model, replace(d2, t_off=d2.t_off * 1.02), lossy, num=33) > 0
 
 
 def test_sampled_design_refuses_hopeless_sampling(paper):
