@@ -2,7 +2,28 @@
 
 from __future__ import annotations
 
-__all__ = ["run_report", "markdown_table", "beyond_dmax_notes", "percent"]
+__all__ = ["run_report", "markdown_table", "beyond_dmax_notes", "loss_paragraph", "percent", "timeseries_view",
+           "TIMESERIES_PHASES"]
+
+from .loss import loss_sentence
+
+TIMESERIES_PHASES = 12
+"""On/off phases of its first axis that ``timeseries.png`` shows of the first recorded drone."""
+
+
+def timeseries_view(result) -> tuple[int, float] | None:
+    """What ``timeseries.png`` shows: the first recorded drone and the end (s) of the
+    window from ``t = 0`` that holds the first :data:`TIMESERIES_PHASES` on/off phases of
+    its first axis (the whole run if it has fewer); ``None`` when nothing was recorded."""
+    from .metrics import recorded_drones
+
+    drones = recorded_drones(result)
+    if not drones:
+        return None
+    iv = result.intervals
+    ends = iv["end"].to_numpy()[((iv["drone"] == drones[0]) & (iv["axis"] == result.axis_names[0])).to_numpy()]
+    end = float(ends[TIMESERIES_PHASES - 1]) if ends.size >= TIMESERIES_PHASES else float(result.totals["duration"])
+    return drones[0], end
 
 
 def markdown_table(header: list[str], rows: list[list]) -> str:
@@ -35,6 +56,7 @@ def run_report(result, s: dict) -> str:
         verdict,
         "",
         *_beyond_dmax_paragraph(s),
+        *loss_paragraph(sc, s),
         "## Summary",
         "",
         markdown_table(["quantity", "value"], [
@@ -72,6 +94,7 @@ def run_report(result, s: dict) -> str:
         "",
         "![trajectory](trajectory.png)",
         "",
+        *_timeseries_lines(result),
         "Feedback link on/off per drone:",
         "",
         "![timeline](timeline.png)",
@@ -89,6 +112,21 @@ def run_report(result, s: dict) -> str:
         at = parts.index("## Axis designs and measured phases")
         parts[at:at] = _channel_section(result, s)
     return _finish(parts, s)
+
+
+def _timeseries_lines(result) -> list[str]:
+    """The report's lines on ``timeseries.png`` (none when no drone was recorded)."""
+    view = timeseries_view(result)
+    if view is None:
+        return []
+    drone, end = view
+    whole = end >= result.totals["duration"]
+    window = "over the whole run" if whole else f"over its first {end:.3g} s ({TIMESERIES_PHASES} phases of its " \
+                                                 f"axis {result.axis_names[0]})"
+    return [f"State and input of drone {drone} against time {window}, feedback phases shaded, each off-phase "
+            "bracketed by the t_off used and each on-phase after one by the t_max used (the paper's figures of "
+            "the state over time; the whole run of the recorded drones: `fleet_sim.run(...).timeseries()`):",
+            "", "![timeseries](timeseries.png)", ""]
 
 
 def _tables_note(result, s: dict) -> str:
@@ -149,6 +187,25 @@ def _beyond_dmax_paragraph(s: dict) -> list[str]:
     return [f"{lead} " + "; ".join(notes) + ".", ""]
 
 
+def loss_paragraph(sc, s: dict) -> list[str]:
+    """Frame loss of a lossy run: the model, and the bursts of lost samples against the
+    ``lost_frames`` slack of the design (empty without loss)."""
+    if not sc.channel.lossy:
+        return []
+    b = s["loss_bursts"]
+    L = b["slack"]
+    if b["count"]:
+        hist = ", ".join(f"{n}: {c}" for n, c in b["histogram"].items())
+        bursts = (f"{b['count']} burst(s) of consecutive lost samples, mean {b['mean']:.3g} and longest "
+                  f"{b['longest']} sample(s); **{b['longer_than_slack']} ({percent(b['share_longer_than_slack'])}) "
+                  f"longer than the {L} lost frame(s) the margins allow for**, each a deadline miss for a drone "
+                  f"sampled at every tick (bursts by length: {hist}).")
+    else:
+        bursts = "no sample was lost."
+    return [f"**Frame loss**: {loss_sentence(sc.channel)}; {s['lost_frames']} frame(s) lost, {bursts} "
+            "Per drone: `loss_bursts`, `longest_loss_burst`, `loss_bursts_beyond_slack` in `drones.csv`.", ""]
+
+
 def _energy_note(sc, s: dict) -> str:
     if s["scheduler"] is None:
         return ("Energy: radio power while the link is on (tx power "
@@ -181,7 +238,7 @@ def _channel_section(result, s: dict) -> list[str]:
         f"{sc.channel.bitrate:g} bit/s half-duplex, `{s['scheduler']}` scheduler, "
         f"{sc.channel.packet_overhead} bytes of overhead per radio packet"
         + (f" (frames packed into packets of up to {sc.channel.max_packet} bytes)" if sc.channel.packing else "")
-        + f", frame loss {sc.channel.loss:g}.",
+        + f"; {loss_sentence(sc.channel)}.",
         "",
         verdict,
         "",
