@@ -411,13 +411,14 @@ def test_single_states_and_the_origin(paper):
     np.testing.assert_array_equal(fb.min_time(batch)[0], [fb.min_time(v) for v in batch[0]])
 
 
-def test_feedback_refuses_axes_that_are_not_second_order():
-    """MinMaxFeedback is for n = 2: a 3-state axis is refused naming A."""
-    m = AxisModel.build(np.diag([-1.0, -2.0, -3.0]), [1.0, 1.0, 1.0], 1.0, 0.2, alpha=1.0)
+def test_feedback_refuses_axes_of_order_5():
+    """MinMaxFeedback is for n = 2, 3 and 4: a 5-state axis is refused naming A (a 3-state one is
+    accepted since order 3 and 4 plans exist)."""
+    m = AxisModel.build(np.diag([-1.0, -2.0, -3.0, -4.0, -5.0]), np.ones(5), 1.0, 0.2, alpha=1.0)
     with pytest.raises(ModelError) as info:
         MinMaxFeedback(m)
     assert info.value.key == "A"
-    assert "n = 2" in info.value.message
+    assert "n = 2, 3 or 4" in info.value.message
 
 
 # ----------------------------------------------------------------------------
