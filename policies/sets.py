@@ -23,13 +23,15 @@ bounded scalar optimiser (``n = 2``) or a local optimiser on the sphere.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 from scipy.optimize import brentq, minimize
 from scipy.special import exprel
 
+from . import _expsum
 from .model import AxisModel, ModelError
 
 __all__ = [
@@ -57,44 +59,19 @@ def _exp_integral(r: np.ndarray, a: np.ndarray, b) -> np.ndarray:
 
 
 def _zeros(c: np.ndarray, r: np.ndarray, t: float) -> np.ndarray:
-    """Zeros in ``(0, t)`` of ``g(tau) = sum_i c_i exp(-r_i tau)``.
+    """Zeros in ``(0, t)`` of ``g(tau) = sum_i c_i exp(-r_i tau)`` for n <= 2, in closed form.
 
-    Shape (..., n) -> (..., n - 1), unused slots are ``nan``. Closed form for
-    ``n = 2``; for larger ``n`` a dense bracket search refined by bisection to
-    machine precision (a sum of ``n`` exponentials has at most ``n - 1`` zeros).
+    Shape (..., n) -> (..., n - 1), unused slots are ``nan``. (For larger ``n`` see
+    :func:`_abs_exp_slopes`.)
     """
     n = c.shape[-1]
     if n == 1:
         return np.empty(c.shape[:-1] + (0,))
-    if n == 2:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = -c[..., 1] / c[..., 0]
-            tz = np.log(ratio) / (r[1] - r[0])
-        ok = (ratio > 0) & (tz > 0) & (tz < t)
-        return np.where(ok, tz, np.nan)[..., None]
-    t_end = t if np.isfinite(t) else 60.0 / np.min(r)
-    grid = np.linspace(0.0, t_end, 1025)
-    flat = c.reshape(-1, n)  # (M, n)
-
-    def g(tau, rows):  # g at times tau (k,) for coefficient rows (k,)
-        return np.einsum("ki,ki->k", np.exp(-np.outer(tau, r)), flat[rows])
-
-    values = np.exp(-np.outer(grid, r)) @ flat.T  # (G, M)
-    out = np.full((flat.shape[0], n - 1), np.nan)
-    count = np.zeros(flat.shape[0], dtype=int)
-    k_cell, rows = np.nonzero(np.signbit(values[:-1]) != np.signbit(values[1:]))
-    lo, hi = grid[k_cell], grid[k_cell + 1]
-    g_lo = values[k_cell, rows]
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        g_mid = g(mid, rows)
-        same = np.signbit(g_mid) == np.signbit(g_lo)
-        lo, g_lo, hi = np.where(same, mid, lo), np.where(same, g_mid, g_lo), np.where(same, hi, mid)
-    for row, root in zip(rows, 0.5 * (lo + hi)):  # cells come in time order per row
-        if count[row] < n - 1 and root < t:
-            out[row, count[row]] = root
-            count[row] += 1
-    return out.reshape(c.shape[:-1] + (n - 1,))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = -c[..., 1] / c[..., 0]
+        tz = np.log(ratio) / (r[1] - r[0])
+    ok = (ratio > 0) & (tz > 0) & (tz < t)
+    return np.where(ok, tz, np.nan)[..., None]
 
 
 def abs_exp_integral(c: np.ndarray, r: np.ndarray, t: float) -> np.ndarray:
@@ -115,12 +92,33 @@ def abs_exp_integral(c: np.ndarray, r: np.ndarray, t: float) -> np.ndarray:
     -------
     ndarray, shape (..., n)
     """
+    return _abs_exp_parts(c, r, t)[0]
+
+
+def _abs_exp_parts(c, r, t) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`abs_exp_integral` and the zeros of ``g`` it used, shape (..., n - 1) (``nan``
+    in unused slots)."""
+    return _abs_exp_slopes(c, r, t)[:2]
+
+
+def _abs_exp_slopes(c, r, t) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`_abs_exp_parts` and ``g'`` at the zeros (n >= 3; ``None`` for n <= 2, whose
+    callers compute it). For n >= 3 compiled, with the zeros isolated exactly
+    (:func:`policies._expsum.abs_exp_rows`: a sum of ``n`` exponentials has at most
+    ``n - 1`` zeros, separated by those of a sum of ``n - 1``); numpy for n <= 2."""
     c = np.asarray(c, dtype=float)
     r = np.asarray(r, dtype=float)
+    n = c.shape[-1]
     if t == 0:
-        return np.zeros_like(c)
-    z = _zeros(c, r, t)
-    z = np.sort(np.where(np.isnan(z), t, z), axis=-1)  # unused zeros become empty pieces at t
+        return np.zeros_like(c), np.full(c.shape[:-1] + (n - 1,), np.nan), None
+    if n >= 3:
+        flat = np.ascontiguousarray(c.reshape(-1, n))
+        J, Z, slope = np.empty_like(flat), np.empty((flat.shape[0], n - 1)), np.empty((flat.shape[0], n - 1))
+        _expsum.abs_exp_rows(flat, np.ascontiguousarray(r), float(t), J, Z, slope)
+        shape = c.shape[:-1]
+        return J.reshape(c.shape), Z.reshape(shape + (n - 1,)), slope.reshape(shape + (n - 1,))
+    zeros = _zeros(c, r, t)
+    z = np.sort(np.where(np.isnan(zeros), t, zeros), axis=-1)  # unused zeros become empty pieces at t
     starts = np.concatenate([np.zeros(c.shape[:-1] + (1,)), z], axis=-1)  # (..., n)
     ends = np.concatenate([z, np.full(c.shape[:-1] + (1,), t)], axis=-1)
     # Sign of g on each piece, at a point inside it (the last piece may be infinite).
@@ -137,7 +135,7 @@ def abs_exp_integral(c: np.ndarray, r: np.ndarray, t: float) -> np.ndarray:
             to_inf = np.exp(-r * finite_a) / r  # only used where b = inf (then r > 0)
         piece = np.where(np.isinf(b), np.where(np.isinf(a), 0.0, to_inf), bounded)
         J += sign[..., p, None] * piece
-    return J
+    return J, zeros, None
 
 
 def _coefficients(model: AxisModel, eta: np.ndarray) -> np.ndarray:
@@ -175,26 +173,284 @@ def boundary_point_AD(model: AxisModel, eta: np.ndarray, t: float) -> np.ndarray
 
 
 # ----------------------------------------------------------------------------
+# Objectives over directions, with exact derivatives
+# ----------------------------------------------------------------------------
+class _Node:
+    """A function ``F(eta)`` of directions ``eta`` (k, n) -> (k,), even in ``eta``.
+
+    Calling it gives the value (the arithmetic of the design's comparisons);
+    ``derivs(eta, hess)`` gives the value, the gradient (k, n) and, if ``hess``, the
+    Hessian (k, n, n), all in closed form: the gradient of a support function is its
+    boundary point, its Hessian ``2 bound sum_z v_z v_z' / |g'(tau_z)|`` over the zeros
+    ``tau_z`` of the switching function ``g`` (``v_z`` the input direction there).
+    """
+
+    def __call__(self, eta):
+        raise NotImplementedError
+
+    def derivs(self, eta, hess: bool):
+        raise NotImplementedError
+
+
+class _Support(_Node):
+    """``h_R(t)`` (``forward=False``) or ``h_A_D(t)`` with bound ``bound`` (default dmax)."""
+
+    def __init__(self, model: AxisModel, t: float, forward: bool, bound: float | None = None):
+        self.model, self.t, self.forward, self.bound = model, t, forward, bound
+
+    def __call__(self, eta):
+        if self.forward:
+            return support_AD(self.model, eta, self.t, bound=self.bound)
+        return support_R(self.model, eta, self.t)
+
+    def derivs(self, eta, hess):
+        m = self.model
+        c = _coefficients(m, eta)
+        r = -m.lam if self.forward else m.lam
+        scale = (m.dmax if self.bound is None else self.bound) if self.forward else m.v_max
+        J, z, rate = _abs_exp_slopes(c, r, self.t)
+        value = scale * np.sum(c * J, axis=-1)
+        grad = scale * (J @ m.P.T)
+        if not hess:
+            return value, grad, None
+        ok = np.isfinite(z)
+        E = np.exp(-np.where(ok, z, 0.0)[..., None] * r)  # (k, n-1, n): e^{-r tau_z}
+        if rate is None:
+            rate = -np.einsum("...i,...zi->...z", c * r, E)  # g'(tau_z)
+        weight = np.where(ok, 2.0 * scale / np.maximum(np.abs(rate), 1e-300), 0.0)
+        V = E @ m.P.T  # the input direction at each zero, in state coordinates
+        return value, grad, np.einsum("...z,...zi,...zj->...ij", weight, V, V)
+
+
+class _Turned(_Node):
+    """``F(e^{A's} eta)``: a node seen through the off-phase's flow (``s`` in s)."""
+
+    def __init__(self, node: _Node, model: AxisModel, s: float):
+        self.node, self.model, self.s = node, model, s
+        self.K = (model.P * np.exp(model.lam * s)) @ model.P_inv  # e^{A's} eta = eta @ K
+
+    def __call__(self, eta):
+        return self.node(_expAT(self.model, self.s, eta))
+
+    def derivs(self, eta, hess):
+        value, g, H = self.node.derivs(_expAT(self.model, self.s, eta), hess)
+        K = self.K
+        return value, g @ K.T, None if H is None else np.einsum("ab,...bc,dc->...ad", K, H, K)
+
+
+class _Norm(_Node):
+    """``|eta * scales|`` (``scales`` (n,) or 1): an ellipsoid's support, or ``|eta|``."""
+
+    def __init__(self, scales=None, region=None):
+        self.scales, self.region = (1.0 if scales is None else np.asarray(scales)), region
+
+    def __call__(self, eta):
+        if self.region is not None:
+            return self.region.support(eta)
+        return np.linalg.norm(eta, axis=-1)
+
+    def derivs(self, eta, hess):
+        u = np.asarray(eta) * self.scales
+        value = np.linalg.norm(u, axis=-1)
+        unit_u = u / value[..., None]
+        grad = unit_u * self.scales
+        if not hess:
+            return value, grad, None
+        n = u.shape[-1]
+        S = np.eye(n) * self.scales
+        inner = (np.eye(n) - unit_u[..., :, None] * unit_u[..., None, :]) / value[..., None, None]
+        return value, grad, S @ inner @ S
+
+
+class _Combine(_Node):
+    """``a + b``, ``a - b``, ``k a`` (``b`` None), ``a / b`` or ``a - k`` (``op``)."""
+
+    def __init__(self, op: str, a: _Node, b: _Node | None = None, k: float = 0.0):
+        self.op, self.a, self.b, self.k = op, a, b, k
+
+    def __call__(self, eta):
+        a = self.a(eta)
+        if self.op == "+":
+            return a + self.b(eta)
+        if self.op == "-":
+            return a - self.b(eta)
+        if self.op == "/":
+            return a / self.b(eta)
+        if self.op == "*":
+            return self.k * a
+        return a - self.k  # "shift"
+
+    def derivs(self, eta, hess):
+        va, ga, Ha = self.a.derivs(eta, hess)
+        if self.op in ("*", "shift"):
+            if self.op == "shift":
+                return va - self.k, ga, Ha
+            return self.k * va, self.k * ga, None if Ha is None else self.k * Ha
+        vb, gb, Hb = self.b.derivs(eta, hess)
+        if self.op == "+":
+            return va + vb, ga + gb, None if Ha is None else Ha + Hb
+        if self.op == "-":
+            return va - vb, ga - gb, None if Ha is None else Ha - Hb
+        value = va / vb
+        grad = (ga - value[..., None] * gb) / vb[..., None]
+        if Ha is None:
+            return value, grad, None
+        outer = grad[..., :, None] * gb[..., None, :]
+        H = (Ha - value[..., None, None] * Hb - outer - np.swapaxes(outer, -1, -2)) / vb[..., None, None]
+        return value, grad, H
+
+
+def _ratio(num: _Node, region) -> _Node:
+    """``num / h_W - 1``: positive where the set of support ``num`` leaves ``W``."""
+    den = _Norm(getattr(region, "scales", None), region)
+    return _Combine("shift", _Combine("/", num, den), k=1.0)
+
+
+# ----------------------------------------------------------------------------
 # Search over directions
 # ----------------------------------------------------------------------------
-def _unit_directions(n: int, count: int) -> np.ndarray:
-    """Directions covering half the unit sphere (the sets are symmetric)."""
-    if n == 1:
-        return np.ones((1, 1))
-    if n == 2:
-        theta = np.linspace(0.0, np.pi, count, endpoint=False)
-        return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-    # Fibonacci points on the sphere's upper half (n = 3); random-free and even.
-    k = np.arange(count) + 0.5
-    z = k / count
-    phi = np.pi * (1 + 5**0.5) * k
-    rho = np.sqrt(1 - z**2)
-    pts = np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=-1)
-    if n == 3:
-        return pts
-    gen = np.random.default_rng(0)  # fixed: a deterministic cover for n > 3
-    pts = gen.standard_normal((count * 4, n))
-    return pts / np.linalg.norm(pts, axis=-1, keepdims=True)
+@dataclass(frozen=True)
+class _Cover:
+    """Unit directions covering half the sphere S^{n-1} (the objectives are even).
+
+    The cubed sphere with equal angles: on each face ``x_i = 1`` of the cube, the
+    centres of ``q^(n-1)`` cells of equal angular width ``pi / (2 q)``. A unit vector
+    lies within half a cell of a centre in every face angle, and a face angle moves
+    the direction by at most as much, so the covering radius is at most
+    ``radius = (n - 1) pi / (4 q)`` rad (measured: 0.0307 rad for n = 3, q = 36,
+    against the bound 0.0436).
+    """
+
+    points: np.ndarray  # (N, n)
+    neighbours: np.ndarray  # (N, k): indices of the nearest points (up to sign)
+    radius: float
+
+
+@functools.lru_cache(maxsize=None)
+def _cover(n: int, q: int) -> _Cover:
+    from scipy.spatial import cKDTree
+
+    angles = (np.arange(q) + 0.5) * (np.pi / (2 * q)) - np.pi / 4
+    grid = np.stack(np.meshgrid(*([np.tan(angles)] * (n - 1)), indexing="ij"), axis=-1).reshape(-1, n - 1)
+    pts = np.concatenate([np.insert(grid, i, 1.0, axis=1) for i in range(n)])
+    pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+    k = 3 ** (n - 1)  # itself and the cells around it
+    _, idx = cKDTree(np.concatenate([pts, -pts])).query(pts, k=k + 1)
+    neighbours = idx[:, 1:] % pts.shape[0]
+    for arr in (pts, neighbours):
+        arr.setflags(write=False)
+    return _Cover(pts, neighbours, (n - 1) * np.pi / (4 * q))
+
+
+_COVER_SIZE = {3: (12, 36), 4: (6, 16)}  # q of the coarse and of the fine cover, per order
+
+
+def _sphere_max(F: _Node, n: int, refine: bool = True, starts: np.ndarray | None = None):
+    """Maximise the even objective ``F`` over the unit sphere (n >= 3).
+
+    The fine cover is evaluated with gradients. Its discrete peaks (no neighbour
+    higher) within ``L radius`` of its best value are refined, ``L`` being the largest
+    gradient seen on the cover: by the first-order bound, a cap of the cover around a
+    higher maximum would hold a cover value above that. Each is refined by Newton's
+    method on the sphere with the exact Hessian. Without ``refine`` (a quick scan):
+    the coarse cover, and only its two best peaks refined; or, given ``starts``
+    (maxima of a nearby objective, tracked along a scan), the starts and only the
+    cover's peaks above them.
+
+    Returns
+    -------
+    value : float
+    eta : ndarray (n,)
+    info : dict
+        ``cover_points``, ``covering_radius`` (rad, a bound), ``cover_best``,
+        ``first_order_bound`` (``L radius``: how far above ``cover_best`` a maximum could
+        be by the cover alone, with ``L`` estimated on the cover), ``peaks_refined``,
+        ``value_error`` (estimated error of the refined maximum: Newton's predicted
+        gain from the last iterate, and the spread of refinements that met at it).
+    """
+    cover = _cover(n, _COVER_SIZE[n][1 if refine else 0])
+    values, grads, _ = F.derivs(cover.points, hess=False)
+    best = int(np.argmax(values))
+    L = float(np.max(np.linalg.norm(grads, axis=-1)))  # 0-homogeneous F: the gradient is tangential
+    bound = L * cover.radius
+    info = {"cover_points": cover.points.shape[0], "covering_radius": cover.radius,
+            "cover_best": float(values[best]), "first_order_bound": bound}
+    scale = max(float(np.max(np.abs(values))), 1e-300)
+    top = float(values[best])
+    refined = []  # (eta, value, error) of every refinement
+    if starts is not None:  # earlier maxima of a nearby objective: refined first, they may rule out peaks
+        refined.append(_refine(F, np.asarray(starts, dtype=float).reshape(-1, n), scale))
+        top = max(top, float(np.max(refined[0][1])))
+    peak = values >= np.max(values[cover.neighbours], axis=1)
+    # A quick search that tracks a maximum only climbs the cover's peaks that stand above it.
+    cand = np.flatnonzero(peak & (values >= top - (bound if refine or starts is None else 0.0)))
+    if starts is not None:  # a peak of the cover next to a refined start climbs to the same maximum
+        near = np.max(np.abs(cover.points[cand] @ refined[0][0].T), axis=1) >= np.cos(2 * cover.radius)
+        cand = cand[~near]
+    cand = cand[np.argsort(values[cand])[::-1][: 8 if refine else 2]]
+    if cand.size:
+        refined.append(_refine(F, cover.points[cand], scale))
+    eta, val, err = (np.concatenate(parts) for parts in zip(*refined))
+    k = int(np.argmax(val))
+    if val[k] < values[best]:  # cannot happen (refinement only ascends), but never report less
+        eta, val, err, k = cover.points[[best]], values[[best]], np.array([bound]), 0
+    met = np.abs(np.abs(eta @ eta[k]) - 1.0) < 1e-10  # refinements that met at the same point
+    spread = float(np.max(val[k] - val[met]))
+    rounding = 4 * np.finfo(float).eps * max(abs(float(val[k])), scale)
+    info.update(peaks_refined=int(eta.shape[0]), value_error=max(float(err[k]), spread, rounding))
+    return float(val[k]), eta[k], info
+
+
+def _refine(F: _Node, eta: np.ndarray, scale: float, iters: int = 40):
+    """Newton's method on the sphere for local maxima of ``F`` from each row of ``eta``.
+
+    The tangent Hessian's eigenvalues are made negative (a saddle-free Newton step
+    climbs everywhere), steps are retracted onto the sphere and halved until ``F``
+    does not drop. A point is done when the gain Newton's model predicts is below
+    rounding (``scale`` is the size of ``F``'s values). Returns the points, their
+    values and the estimated error of each value (that predicted gain).
+    """
+    eta = eta / np.linalg.norm(eta, axis=-1, keepdims=True)
+    val, g, H = F.derivs(eta, hess=True)
+    n = eta.shape[-1]
+    tiny = 4 * np.finfo(float).eps * scale
+    err = np.full(eta.shape[0], np.inf)
+    active = np.ones(eta.shape[0], dtype=bool)
+    radius = np.full(eta.shape[0], 0.5)  # trust radius (rad)
+    for _ in range(iters):
+        a = np.flatnonzero(active)
+        if a.size == 0:
+            break
+        e = eta[a]
+        proj = np.eye(n) - e[:, :, None] * e[:, None, :]
+        gt = np.einsum("kij,kj->ki", proj, g[a])
+        w, V = np.linalg.eigh(proj @ H[a] @ proj)
+        scale_w = np.maximum(np.max(np.abs(w), axis=-1, keepdims=True), 1e-300)
+        curv = np.maximum(np.abs(w), 1e-9 * scale_w)  # |eigenvalue|: a climbing step in every direction
+        radial = np.abs(np.einsum("kij,ki->kj", V, e)) > 0.5  # the eigenvector along eta itself
+        coef = np.where(radial, 0.0, np.einsum("kij,ki->kj", V, gt) / curv)
+        step = np.einsum("kij,kj->ki", V, coef)
+        gain = 0.5 * np.einsum("ki,ki->k", gt, step)  # Newton's predicted increase of F
+        err[a] = np.abs(gain)
+        length = np.linalg.norm(step, axis=-1)
+        shrink = np.minimum(1.0, radius[a] / np.maximum(length, 1e-300))
+        todo = np.abs(gain) > tiny
+        moved = np.zeros(a.size, dtype=bool)
+        for _ in range(12):
+            rows = np.flatnonzero(todo & ~moved)
+            if rows.size == 0:
+                break
+            trial = e[rows] + shrink[rows, None] * step[rows]
+            trial /= np.linalg.norm(trial, axis=-1, keepdims=True)
+            tv, tg, tH = F.derivs(trial, hess=True)
+            ok = tv >= val[a[rows]]
+            take = a[rows[ok]]
+            eta[take], val[take], g[take], H[take] = trial[ok], tv[ok], tg[ok], tH[ok]
+            moved[rows[ok]] = True
+            shrink[rows[~ok]] *= 0.25
+        radius[a] = np.where(moved & (shrink >= 1.0), 2 * radius[a], np.where(moved, radius[a], 0.25 * radius[a]))
+        active[a[~moved | (shrink * length <= 1e-15)]] = False
+    return eta, val, err
 
 
 def max_over_directions(
@@ -205,7 +461,10 @@ def max_over_directions(
 
     With ``directions`` given (e.g. a box's faces) only those are tried: exact.
     Otherwise a dense search is refined from its best candidates (``refine``;
-    without, the dense search alone, for a quick scan).
+    without, the dense search alone, for a quick scan): for n = 2 a grid of 720
+    angles zoomed into around its peaks; for n >= 3 a cover of the sphere with Newton
+    refinement, which needs ``F.derivs`` (the objectives of :func:`design` have it;
+    see :func:`_sphere_max`). A plain callable is refined by Nelder-Mead instead.
 
     Returns
     -------
@@ -241,12 +500,14 @@ def max_over_directions(
             if v[k, j[k]] > best[0]:
                 best = (float(v[k, j[k]]), float(centre[k]))
         return best[0], np.array([np.cos(best[1]), np.sin(best[1])])
-    cand = _unit_directions(n, 4000)
-    vals = F(cand)
-    best_v, best_eta = float(np.max(vals)), cand[int(np.argmax(vals))]
-    for k in np.argsort(vals)[::-1][:4]:
+    if hasattr(F, "derivs"):
+        return _sphere_max(F, n, refine)[:2]
+    cover = _cover(n, _COVER_SIZE[n][1])
+    vals = F(cover.points)
+    best_v, best_eta = float(np.max(vals)), cover.points[int(np.argmax(vals))]
+    for k in np.argsort(vals)[::-1][:4] if refine else []:
         res = minimize(
-            lambda e: -float(F(e / np.linalg.norm(e))), cand[k], method="Nelder-Mead",
+            lambda e: -float(F(e / np.linalg.norm(e))), cover.points[k], method="Nelder-Mead",
             options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 4000},
         )
         if -res.fun > best_v:
@@ -331,6 +592,18 @@ class Design:
         Min-max time (s) of the state the worst off-phase reaches: the longest
         on-phase that follows it. ``t_max`` for ideal feedback; below
         ``t_max_used`` with margins.
+    accuracy : dict
+        How well the maximisations over directions behind ``t_max``, ``t_off`` (and,
+        with margins, ``t_max_used``, ``t_off_used``) were resolved. For n >= 3, per
+        quantity: ``max`` (the maximum at the computed time: 0 when the sets touch),
+        the cover's ``cover_points``, ``covering_radius`` (rad, a bound) and
+        ``cover_best``, ``first_order_bound`` (how much higher than ``cover_best`` a
+        maximum could be by the cover alone, gradient bound estimated on the cover),
+        ``peaks_refined``, ``value_error`` (estimated error of the refined maximum:
+        Newton's predicted gain and the spread of refinements that met) and
+        ``t_error`` (s: ``value_error`` over the maximum's rate of change in time).
+        A box ``W`` is tested on its faces' normals, exactly (``exact_directions``).
+        For n = 2 only the method.
     """
 
     model: AxisModel
@@ -344,6 +617,7 @@ class Design:
     eta_contact: np.ndarray | None
     arrival_radius: float
     t_reach: float | None
+    accuracy: dict = field(default_factory=dict)
 
     @property
     def feedback_needed(self) -> bool:
@@ -361,7 +635,7 @@ class Design:
         return support_R(self.model, eta, self.t_max_used)
 
     def in_S_star(self, x: np.ndarray, feedback=None) -> np.ndarray:
-        """Membership of states ``x`` (shape (..., 2)) in ``S*_used``: ``t*(x) <= t_max_used``."""
+        """Membership of states ``x`` (shape (..., n)) in ``S*_used``: ``t*(x) <= t_max_used``."""
         from .time_optimal import MinMaxFeedback
 
         fb = feedback or MinMaxFeedback(self.model)
@@ -403,6 +677,7 @@ class Design:
                 "worst_on_after_off": self.t_reach,
                 "t_off_ratio": (self.t_off / self.t_off_ideal) if self.t_off is not None else None,
             },
+            "accuracy": self.accuracy,
         }
 
 
@@ -435,6 +710,10 @@ def _t_limit(model: AxisModel) -> float:
 def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     """Offline design: ``t_max``, ``S*``, ``t_off*(0)``, and the margins of ``sampling``.
 
+    Every containment test is a maximisation over unit directions (see
+    :func:`max_over_directions`); for n >= 3 the accuracy achieved is in
+    ``Design.accuracy``.
+
     Raises
     ------
     ModelError
@@ -445,27 +724,57 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     n = model.n
     dirs = region.directions()
 
-    def worst_ratio(support: Callable[[np.ndarray], np.ndarray], extra=None) -> float:
-        """``max_eta (h(eta) [+ extra(eta)]) / h_W(eta) - 1``: > 0 iff the set leaves W."""
+    def search(F: _Node, refine=True, directions=None, starts=None):
+        """``(max_eta F, eta, info)``; ``info`` (accuracy of the maximum) for n >= 3 only,
+        which also refines from ``starts`` (earlier maxima of a nearby ``F``)."""
+        if n == 2 or directions is not None:
+            return (*max_over_directions(F, n, directions, refine), None)
+        return _sphere_max(F, n, refine, starts)
 
-        def F(eta):
-            h = support(eta) + (extra(eta) if extra is not None else 0.0)
-            return h / region.support(eta) - 1.0
+    def R(t):
+        return _Support(model, t, forward=False)
 
-        return max_over_directions(F, n, dirs)[0]
+    def AD(t, bound=None):
+        return _Support(model, t, forward=True, bound=bound)
+
+    def ratio(support: _Node, extra: _Node | None = None) -> _Node:
+        """``(h + extra) / h_W - 1`` over directions: its maximum is > 0 iff the set leaves W."""
+        return _ratio(support if extra is None else _Combine("+", support, extra), region)
+
+    def worst_ratio(support: _Node, extra: _Node | None = None) -> float:
+        return search(ratio(support, extra), directions=dirs)[0]
 
     scale = _time_scale(model)
     limit = _t_limit(model)
+    accuracy = {} if n > 2 else {"directions": "720 angles, each peak zoomed to 1e-12 rad"}
+
+    def note(name: str, F_of_t: Callable[[float], _Node], t: float, directions=None):
+        """Record how accurately ``t`` (a root of ``max_eta F_of_t(t)``) is known (n >= 3)."""
+        if n == 2:
+            return
+        value, eta, info = search(F_of_t(t), directions=directions)
+        entry = {"max": value}
+        if info is not None:
+            # d/dt of the maximum = d/dt of F at the maximiser (envelope theorem), by a difference.
+            h = 1e-6 * max(t, 1e-9)
+            rate = float(F_of_t(t + h)(eta[None])[0] - F_of_t(t - h)(eta[None])[0]) / (2 * h)
+            entry.update(info)
+            entry["t_error"] = info["value_error"] / abs(rate) if rate != 0 else float("inf")
+        else:
+            entry.update(exact_directions=int(len(directions)), t_error=0.0)
+        accuracy[name] = entry
+
     # ---- t_max, eq. (12)
-    if np.all(model.lam > 0) and worst_ratio(lambda e: support_R(model, e, np.inf)) <= 0:
+    if np.all(model.lam > 0) and worst_ratio(R(np.inf)) <= 0:
         raise ModelError(
             "W holds the whole null-controllable region X_0, so S* = X_0 and t_max is "
             "unbounded; this degenerate design is not supported: shrink W",
             "alpha",
         )
-    t_max = _first_crossing(lambda t: worst_ratio(lambda e: support_R(model, e, t)), 0.0, scale, limit)
+    t_max = _first_crossing(lambda t: worst_ratio(R(t)), 0.0, scale, limit)
     if t_max is None:
         raise ModelError(f"no finite t_max below {limit:g} s: W is too large for this model", "alpha")
+    note("t_max", lambda t: ratio(R(t)), t_max, dirs)
     # An unstable mode bounds X_0; S* = R(t) approaches its edge like e^{-lam_u t}. Beyond
     # lam_u t = 25 a state on ∂S* can hardly be told from one outside X_0 in floating
     # point, so the S* actually used stops there. The shrink is below 1e-10 only in the
@@ -475,32 +784,32 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_cap = 25.0 / lam_u if lam_u > 0 else np.inf
 
     # ---- feedback needed at all? (Section II-C)
-    if model.hurwitz and worst_ratio(lambda e: support_AD(model, e, np.inf)) <= 0:
+    if model.hurwitz and worst_ratio(AD(np.inf)) <= 0:
         arrival = _arrival_radius(model, sampling)
-        return Design(model, sampling, t_max, None, None, t_max, None, None, None, arrival, None)
+        return Design(model, sampling, t_max, None, None, t_max, None, None, None, arrival, None, accuracy)
 
     # ---- t_off*(0), eq. (14)
-    def off_margin(t_star: float, t: float, lift=None, refine=True) -> tuple[float, np.ndarray]:
-        def F(eta):
-            h = support_AD(model, eta, t) - support_R(model, eta, t_star)
-            if lift is not None:
-                h = h + lift(eta, t)
-            return h / np.linalg.norm(eta, axis=-1)
+    def off_objective(t_star: float, t: float, lift: _Node | None = None) -> _Node:
+        """``(h_A_D(t) - h_R(t_star) [+ lift]) / |eta|``: > 0 where A_D(t) leaves R(t_star)."""
+        h = _Combine("-", AD(t), R(t_star))
+        if lift is not None:
+            h = _Combine("+", h, lift)
+        return _Combine("/", h, _Norm())
 
-        return max_over_directions(F, n, refine=refine)
+    def off_margin(t_star: float, t: float, lift=None, refine=True, starts=None) -> tuple[float, np.ndarray]:
+        return search(off_objective(t_star, t, None if lift is None else lift(t)), refine, starts=starts)[:2]
 
     t_off_ideal = _first_crossing(lambda t: off_margin(t_max, t)[0], 0.0, 0.5 * t_max, limit)
     eta_star = off_margin(t_max, t_off_ideal)[1]
+    note("t_off", lambda t: off_objective(t_max, t), t_off_ideal)
 
     if sampling.ideal and t_max <= t_cap:
         return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max, t_off_ideal,
-                      t_off_ideal, eta_star, 0.0, t_max)
+                      t_off_ideal, eta_star, 0.0, t_max, accuracy)
 
     # ---- margins for a sampled implementation
     horizon = sampling.horizon
-
-    def deviation(eta):  # support of 2 A_D(horizon): how far a plan can drift between samples
-        return support_AD(model, eta, horizon, bound=2 * model.dmax)
+    deviation = AD(horizon, bound=2 * model.dmax)  # 2 A_D(horizon): how far a plan can drift between samples
 
     if worst_ratio(deviation) >= 0:
         raise ModelError(
@@ -508,20 +817,28 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
             "farther than W allows; raise the sample rate or cut the latency",
             "sample_rate",
         )
-    t_max_used = _first_crossing(
-        lambda t: worst_ratio(lambda e: support_R(model, e, t), deviation), 0.0, t_max, limit
-    )
+    t_max_used = _first_crossing(lambda t: worst_ratio(R(t), deviation), 0.0, t_max, limit)
+    if t_max_used <= t_cap:
+        note("t_max_used", lambda t: ratio(R(t), deviation), t_max_used, dirs)
     t_max_used = min(t_max_used, t_cap)
 
     eps = sampling.arrival_tolerance
 
-    def arrival_lift(eta, s):
+    def arrival_lift(s: float) -> _Node:
         # Support of e^{A s} E at eta, E = 2 A_D(horizon) ⊕ ball(eps): h_E(e^{A's} eta).
-        turned = _expAT(model, s, eta)
-        return support_AD(model, turned, horizon, bound=2 * model.dmax) + eps * np.linalg.norm(turned, axis=-1)
+        return _Turned(_Combine("+", deviation, _Combine("*", _Norm(), k=eps)), model, s)
 
-    def robust_margin(s: float, refine: bool = True) -> float:
-        return off_margin(t_max_used, s, arrival_lift, refine)[0]
+    def robust_margin(s: float, refine: bool = True, starts=None) -> float:
+        return off_margin(t_max_used, s, arrival_lift, refine, starts)[0]
+
+    tracked = []  # the scan's latest maximiser
+
+    def scan(s: float) -> float:
+        """The robust margin at ``s`` from a quick search, which for n >= 3 tracks the
+        maximiser from one instant of the scan to the next."""
+        value, eta = off_margin(t_max_used, s, arrival_lift, False, tracked[-1] if tracked else None)
+        tracked.append(eta)
+        return value
 
     if robust_margin(0.0) >= 0:
         raise ModelError(
@@ -533,7 +850,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     # monotonically: scan every s for the first crossing, then refine it.
     t_hi = t_off_ideal * 1.5
     grid = np.linspace(0.0, t_hi, 121)
-    vals = np.array([robust_margin(s, refine=False) for s in grid[1:]])  # dense scan, then refine
+    vals = np.array([scan(s) for s in grid[1:]])  # dense scan, then refine
     above = np.flatnonzero(vals >= 0)
     if above.size == 0:
         t_robust = t_hi
@@ -542,6 +859,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         while k > 1 and robust_margin(grid[k - 1]) >= 0:  # the scan may see a crossing late
             k -= 1
         t_robust = brentq(robust_margin, grid[k - 1], grid[k], xtol=1e-13)
+        note("t_off_used", lambda s: off_objective(t_max_used, s, arrival_lift(s)), t_robust)
     t_off = t_robust - sampling.reaction
     if t_off <= 0:
         raise ModelError(
@@ -555,7 +873,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_reach = _reach(lambda t: off_margin(t, t_contact)[0], t_max_used)
     eta_contact = off_margin(t_reach, t_contact)[1]
     return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max_used, t_off,
-                  t_contact, eta_contact, _arrival_radius(model, sampling), t_reach)
+                  t_contact, eta_contact, _arrival_radius(model, sampling), t_reach, accuracy)
 
 
 def _reach(gap: Callable[[float], float], t_max_used: float) -> float:
@@ -583,7 +901,5 @@ def _arrival_radius(model: AxisModel, sampling: Sampling) -> float:
     if sampling.horizon == 0:
         return sampling.arrival_tolerance
     r, _ = max_over_directions(
-        lambda e: support_AD(model, e, sampling.horizon, bound=2 * model.dmax) / np.linalg.norm(e, axis=-1),
-        model.n,
-    )
+        _Combine("/", _Support(model, sampling.horizon, forward=True, bound=2 * model.dmax), _Norm()), model.n)
     return r + sampling.arrival_tolerance
