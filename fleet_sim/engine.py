@@ -37,7 +37,11 @@ Then every observer sees the tick (:class:`TickView`). Every frame passes throug
 the :class:`~fleet_sim.ledger.Ledger` once. On an unconstrained channel without
 frame loss or a frame log, the drones are independent: :mod:`fleet_sim.fused` runs
 the same phases tick by tick for blocks of ticks in one compiled pass, with the
-same results.
+same results (for fleets of 2-state axes: its planner is the compiled order-2 one).
+
+Axes of order 2, 3 and 4 share the arrays (:mod:`fleet_sim.state`): an axis's plan is
+``n`` bang-bang arcs, and the worst-case adversary of an off-phase flips at most
+``n - 1`` times.
 
 The ground station knows which plan each drone runs, also after a lost command
 (autopilots report their active target; that report is not simulated).
@@ -58,7 +62,8 @@ from policies.event_triggered import EventTriggered
 from policies.intermittent import Intermittent
 from policies.link import LinkPolicy
 from policies.periodic import Periodic
-from policies.time_optimal import MinMaxFeedback, PlanTable
+from policies.sets import _abs_exp_parts
+from policies.time_optimal import ORDERS, MinMaxFeedback, PlanTable
 
 from . import mavlink, phases
 from .channel import Channel
@@ -163,9 +168,9 @@ class Engine:
         self.names = list(fleet.axes)
         specs = [scenario.axes[a] for a in self.names]
         for spec in specs:
-            if spec.model.n != 2:
+            if spec.model.n not in ORDERS:
                 raise InputError(
-                    f"the engine simulates axes of order n = 2; axis model {spec.name!r} has n = "
+                    f"the engine simulates axes of order n = 2, 3 or 4; axis model {spec.name!r} has n = "
                     f"{spec.model.n}", file=scenario.file, key=f"axes.{spec.name}.A")
         D, S = fleet.drones, len(specs)
         self.D, self.S, self.N = D, S, D * S
@@ -213,7 +218,9 @@ class Engine:
         self.loss = scenario.channel.loss
         self.lossy = scenario.channel.lossy  # independent or Gilbert-Elliott loss: frames can be lost
         self.slack = (1 + scenario.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
-        self.fused = (fused and not scenario.channel.constrained and not self.lossy and tlog is None)
+        # the compiled pass plans through the order-2 kernel: fleets with an axis of higher order run tick by tick
+        self.fused = (fused and not scenario.channel.constrained and not self.lossy and tlog is None
+                      and self.M == 2)
 
     # ------------------------------------------------------------------ setup
     def _initial_states(self) -> np.ndarray:
@@ -425,17 +432,23 @@ class Engine:
 
 def _worst_case(spec) -> tuple[float, tuple[float, ...]]:
     """Off-phase adversary ``d(s) = dmax sign(eta' e^{A (t_c - s)} B)`` of an axis model:
-    its sign at ``s = 0`` and the instants (s) where it flips (at most once for n = 2;
-    ``inf``: never)."""
+    its sign at ``s = 0`` and the instants (s, ascending) where it flips, at most
+    ``n - 1`` (``inf``: never). With ``c = eta' P`` (``P^-1 B = 1``) the switching function
+    is ``g(tau) = sum_i c_i e^{lam_i tau}`` at ``tau = t_c - s``; it flips at its zeros in
+    ``(0, t_c)`` (closed form for n = 2, isolated exactly for n >= 3)."""
     d = spec.design
     if d.t_contact is None:
         return 0.0, (np.inf,)
     c = d.eta_contact @ spec.model.P
     lam = spec.model.lam
     sign0 = 1.0 if float(np.exp(lam * d.t_contact) @ c) >= 0 else -1.0  # g(t_c) at s = 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tau0 = math.log(-c[1] / c[0]) / (lam[0] - lam[1]) if c[0] * c[1] < 0 else -1.0
-    return sign0, (d.t_contact - tau0 if 0 < tau0 < d.t_contact else np.inf,)
+    if spec.model.n == 2:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tau0 = math.log(-c[1] / c[0]) / (lam[0] - lam[1]) if c[0] * c[1] < 0 else -1.0
+        return sign0, (d.t_contact - tau0 if 0 < tau0 < d.t_contact else np.inf,)
+    zeros = _abs_exp_parts(c, -lam, d.t_contact)[1]  # g's zeros (rates -lam), nan in unused slots
+    flips = sorted(d.t_contact - float(z) for z in zeros if 0 < z < d.t_contact)  # nan fails the test
+    return sign0, tuple(flips) or (np.inf,)
 
 
 def _frame_slots(component) -> list[int]:

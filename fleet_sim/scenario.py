@@ -15,6 +15,7 @@ import numpy as np
 
 from policies.model import AxisModel, ModelError
 from policies.sets import Design, Sampling
+from policies.time_optimal import ORDERS
 
 from .errors import InputError
 from .files import read_toml
@@ -505,9 +506,9 @@ def _policy(t: Table) -> PolicySpec:
 def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     A = t.array("A", shape=(None, None))
     n = A.shape[0]
-    if A.shape == (n, n) and n != 2:
-        raise t.error("A", f"axes of order n = 2 are supported (state [position, velocity] or the paper's "
-                           f"2-state form); this one has n = {n}: order 3 and more is not available yet")
+    if A.shape == (n, n) and n not in ORDERS:
+        raise t.error("A", f"axes of order n = 2, 3 or 4 are supported (state [position, velocity], with "
+                           f"actuator states after them, or the paper's 2-state form); this one has n = {n}")
     B = t.array("B", shape=(n,)) if A.shape[0] == A.shape[1] else t.array("B")
     region = _region(t, n)
     try:
@@ -515,7 +516,7 @@ def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     except ModelError as exc:
         raise t.error(_region_key(exc.key, region), exc.message) from None
     component = t.choice("component", COMPONENTS, "none")
-    default_drag = max(-float(A[-1, -1]), 0.0)
+    default_drag = max(-float(A[1, 1]), 0.0)  # the velocity's own decay (state [position, velocity, ...])
     drag = t.number("drag", default_drag, unit="1/s", minimum=0)
     t.finish(known=REGION_KEYS)
     return AxisSpec(name, model, component, drag, _axis_design(t, model, sampling, region))
