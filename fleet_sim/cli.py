@@ -32,7 +32,7 @@ def _design(args) -> int:
               "axes": {name: {**spec.design.summary(), "p_beyond_dmax": wind[name][0],
                               "dmax_covering_wind": wind[name][1]}
                        for name, spec in scenario.axes.items()}}
-    measured = _measure(scenario, args.scenario) if args.measure else None
+    measured = _measure(scenario) if args.measure else None
     if measured is not None:
         for name, entry in measured.items():
             result["axes"][name].update(entry)
@@ -46,24 +46,17 @@ def _design(args) -> int:
     if args.plot:
         from .plots import plot_design, save_figure
 
-        names = [n for n, s in scenario.axes.items() if s.model.n == 2]
-        if not names:
-            raise InputError("--plot draws 2-state axes; this scenario has none", file=args.scenario)
-        save_figure(plot_design([scenario.axes[n] for n in names]), args.plot)
+        save_figure(plot_design(list(scenario.axes.values())), args.plot)
         print(f"plot written to {args.plot}")
     return 0
 
 
-def _measure(scenario, file) -> dict[str, dict]:
+def _measure(scenario) -> dict[str, dict]:
     """Per axis model that needs feedback: the measured longest safe off-times
     (:func:`fleet_sim.margins.measure_axis`) and the terms of the off-time cut
     (:func:`fleet_sim.margins.decompose`), as ``design --json`` shows them."""
     from .margins import decompose, measure
 
-    for name, spec in scenario.axes.items():
-        if spec.model.n != 2 and spec.design.t_off is not None:
-            raise InputError(f"--measure runs the engine, which simulates axes of order n = 2; axis model "
-                             f"{name!r} has n = {spec.model.n}", file=file, key=f"axes.{name}.A")
     with _compiling():
         found = measure(scenario)
     parts: dict[int, dict] = {}

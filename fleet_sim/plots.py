@@ -116,8 +116,9 @@ class Window:
         return cls(np.where(half > 0, half, 1.0))
 
     def contains(self, x: np.ndarray) -> np.ndarray:
-        """Membership of states ``x`` (shape (..., 2)); bool (...)."""
-        return np.all(np.abs(x) <= self.half, axis=-1)
+        """Membership of states ``x`` (shape (..., n), n >= 2: of their first two
+        components); bool (...)."""
+        return np.all(np.abs(x[..., :2]) <= self.half, axis=-1)
 
 
 def _projected_region(region: SafeRegion) -> SafeRegion:
@@ -552,9 +553,12 @@ class _DesignPicture:
 
     @classmethod
     def of(cls, design: Design) -> "_DesignPicture":
+        """The picture of ``design``; for more than 2 states every curve and point is
+        projected on the first two (the sets as projections, :func:`reachable_boundary`)."""
         model = design.model
         sets = SafeSets.of(design)
         plus, minus = switching_branches(MinMaxFeedback(model), sets.window)
+        plus, minus = plus[:, :2], minus[:, :2]
         if design.t_off is None:
             A_D = None
             if model.hurwitz:
@@ -566,7 +570,7 @@ class _DesignPicture:
             A_contact = attainable_boundary(model, design.t_contact)
         _, traj = worst_off_trajectory(design)
         contact = boundary_point_AD(model, design.eta_contact, design.t_contact)
-        return cls(sets, plus, minus, A_D, A_contact, traj, contact)
+        return cls(sets, plus, minus, A_D, A_contact, traj[:, :2], contact[:2])
 
 
 def _draw_picture(ax, design: Design, pic: _DesignPicture, *, frame: bool, component: str = "none") -> None:
@@ -668,7 +672,8 @@ def _draw_design_panel(ax, spec, pic: _DesignPicture, ncol: int) -> None:
 
 
 def plot_design(axes: Sequence, *, ax=None, fig=None) -> Figure:
-    """The offline design of each 2-state axis, one panel per axis.
+    """The offline design of each axis, one panel per axis (for more than 2 states, its
+    projection on the first two: position and velocity).
 
     Each panel shows why the policy is safe (paper Sections III-V): the safe
     region ``W``; ``S* = R(t_max)`` inside it, touching ``∂W`` (and the shrunk
@@ -682,7 +687,7 @@ def plot_design(axes: Sequence, *, ax=None, fig=None) -> Figure:
     Parameters
     ----------
     axes : sequence of AxisSpec
-        Axes with ``name``, ``design`` (``model.n == 2``) and ``component``
+        Axes with ``name``, ``design`` and ``component``
         (labels with units for a translational axis).
     ax : Axes or sequence of Axes, optional
         Where to draw, one Axes per axis model; default a new figure.
@@ -697,14 +702,11 @@ def plot_design(axes: Sequence, *, ax=None, fig=None) -> Figure:
     Raises
     ------
     ValueError
-        If ``axes`` is empty or holds an axis that does not have 2 states.
+        If ``axes`` is empty.
     """
     axes = list(axes)
     if not axes:
         raise ValueError("plot_design needs at least one axis")
-    bad = [a.name for a in axes if a.design.model.n != 2]
-    if bad:
-        raise ValueError(f"plot_design draws 2-state axes only; not: {', '.join(bad)}")
     with _style():
         pictures = [_DesignPicture.of(spec.design) for spec in axes]
         widths = [_panel_width(pic.sets.window) for pic in pictures]

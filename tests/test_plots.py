@@ -154,9 +154,25 @@ def test_title_has_the_design_times(specs):
 def test_refuses_what_it_cannot_draw():
     with pytest.raises(ValueError, match="at least one axis"):
         plot_design([])
-    three = SimpleNamespace(name="z3", design=SimpleNamespace(model=SimpleNamespace(n=3)))
-    with pytest.raises(ValueError, match="z3"):
-        plot_design([three])
+
+
+def test_design_of_a_three_state_axis_is_drawn_projected():
+    """For n > 2 every curve of the design panel lies in the (x1, x2) plane: W and S* as
+    projections, M_1, A_D, the worst-case off phase and its contact point projected."""
+    lag = dict(THREE_STATE, component="north")
+    sc = parse_scenario({"duration": 1.0, "dt": 1e-3, "axes": {"lag": lag}, "fleet": {"drones": 1},
+                         "channel": {"sample_rate": 500.0}})
+    spec = sc.axes["lag"]
+    fig = plot_design([spec])
+    ax = fig.axes[0]
+    lines = {ln.get_label(): np.asarray(ln.get_xydata()) for ln in ax.get_lines()}
+    assert lines["$M_1^+$"].shape[1] == 2 and lines[r"worst-case off phase, $u = 0$"].shape[1] == 2
+    off = worst_off_trajectory(spec.design)[1]
+    np.testing.assert_allclose(lines[r"worst-case off phase, $u = 0$"], off[:, :2])
+    contact = boundary_point_AD(spec.model, spec.design.eta_contact, spec.design.t_contact)
+    star = [ln for ln in ax.get_lines() if ln.get_marker() == "*"][0]
+    np.testing.assert_allclose(star.get_xydata()[0], contact[:2])
+    assert ax.get_xlabel() == "position $x_1$ (m)" and ax.get_ylabel() == "velocity $x_2$ (m/s)"
 
 
 def test_no_pyplot_and_core_stays_matplotlib_free(tmp_path):
@@ -640,8 +656,8 @@ THREE_STATE = {"A": [[0.0, 1.0, 0.0], [0.0, -0.4, 1.0], [0.0, 0.0, -8.0]], "B": 
 
 def three_state_series(duration: float = 2.0, period: float = 0.02) -> tuple[pd.DataFrame, SimpleNamespace]:
     """A run of the third-order axis, integrated exactly (matrix exponential per sample period):
-    sampled bang-bang feedback on the position and velocity while on (the order-3 policy is not
-    written yet), alternating with off-phases of ``u = 0``, against a constant ``d = dmax``.
+    sampled bang-bang feedback on the position and velocity while on (a simple law, not the
+    min-max one), alternating with off-phases of ``u = 0``, against a constant ``d = dmax``.
     Returns the table (columns x0..x2) and a stand-in design with the times that
     ``policies.sets.design`` computes for this axis (t_max 0.1054 s, t_off*(0) 0.0438 s)."""
     model = AxisModel.build(THREE_STATE["A"], THREE_STATE["B"], THREE_STATE["umax"], THREE_STATE["dmax"],

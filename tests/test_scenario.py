@@ -37,7 +37,9 @@ def with_change(path: str, value, remove: bool = False) -> dict:
 # (dotted key to change, new value, expected key in the error, fragment of the message)
 BAD = [
     ("axes.paper.A", [[1.0, 0.0, 0.0], [0.0, 10.0, 0.0]], "axes.paper.A", "square matrix"),
-    ("axes.paper.A", [[1.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, -1.0]], "axes.paper.A", "order 3 and more"),
+    ("axes.paper.A", [[-1.0 * (i == j) * (i + 1) for j in range(5)] for i in range(5)], "axes.paper.A",
+     "n = 2, 3 or 4 are supported"),
+    ("axes.paper.A", [[1.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, -1.0]], "axes.paper.B", "shape"),
     ("axes.paper.A", [[1.0, "a"], [0.0, 10.0]], "axes.paper.A", "got 'a'"),
     ("axes.paper.B", [1.0, 1.0, 1.0], "axes.paper.B", "shape"),
     ("axes.paper.dmax", 1.0, "axes.paper.dmax", "must be < umax"),
