@@ -254,9 +254,7 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
         run.timing["plan"] += time.perf_counter() - started
         # the plans as segments with absolute times (s)
         K = st.plan_t.shape[1]
-        switches = getattr(p, "switches", None)
-        switches = p.t_switch[:, None] if switches is None else switches
-        U, T, gone, final, cmd = settle_plans(plan_rows, p.sign, np.ascontiguousarray(switches, dtype=float),
+        U, T, gone, final, cmd = settle_plans(plan_rows, p.sign, np.ascontiguousarray(p.switches, dtype=float),
                                               p.t_go, tab.order, tab.umax, run.Ts, tab.t_max_used, st.entered,
                                               t_apply, K)
         st.gone[plan_rows[gone]] = True
