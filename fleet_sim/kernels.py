@@ -68,7 +68,7 @@ def segments(plan_u, plan_t, r):
     return u, c
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def write_plan(plan_u, plan_t, r, u, c):
     """Store the plan ``u``, ``c`` (4-tuples, :func:`segments`) in row ``r`` of the
     segment plans ``plan_u``, ``plan_t`` ((N, K)): ``K`` segments, the last ending at the
@@ -126,7 +126,7 @@ def _next_cut(c, t0, lo, span, n):
     return _closer(best, lo, min(max(c[3] - t0, 0.0), span))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def state_of(P, r, xi, q, n):
     """The first two state components ``x0, x1`` (position and velocity of a translational
     axis) of ``x = P[r] xi[q]`` of an axis of order ``n`` (the rounding of
