@@ -333,7 +333,8 @@ def save_figure(fig, path, **kwargs):
     """Write a figure to ``path`` (a file name, ``Path`` or binary file object).
 
     The format follows the suffix (PNG for ``.png``); the report style, :data:`DPI`
-    and a tight bounding box are applied unless ``kwargs`` (passed on to
+    and, for a figure without a constrained layout (one made by the caller), a tight
+    bounding box are applied unless ``kwargs`` (passed on to
     :meth:`~matplotlib.figure.Figure.savefig`) say otherwise.
 
     Returns
@@ -345,7 +346,12 @@ def save_figure(fig, path, **kwargs):
 
     if isinstance(path, str):
         path = Path(path)
-    options = {"dpi": DPI, "bbox_inches": "tight", "pad_inches": 0.1, **kwargs}
+    from matplotlib.layout_engine import ConstrainedLayoutEngine
+
+    # A constrained layout already keeps every label inside the figure; a tight
+    # bounding box would draw the figure a second time to find the same edges.
+    laid_out = isinstance(fig.get_layout_engine(), ConstrainedLayoutEngine)
+    options = {"dpi": DPI, "bbox_inches": None if laid_out else "tight", "pad_inches": 0.1, **kwargs}
     with rc_context(STYLE):
         fig.savefig(path, **options)
     return path
