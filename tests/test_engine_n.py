@@ -174,3 +174,42 @@ def test_frames_and_tables_of_a_three_state_axis():
     north, down = ts[ts.axis == "north"], ts[ts.axis == "down"]
     np.testing.assert_array_equal(north.x2.to_numpy(), x[:, 2])
     assert down.x2.isna().all() and down.x1.notna().all()
+
+
+@pytest.mark.parametrize("ends", [(0.004, 0.012, 0.018), (0.0, 0.005, 0.05), (-0.01, -0.005, 0.003),
+                                  (0.002, 0.002, 0.002)], ids=["inside", "first-empty", "ends-inside", "empty"])
+def test_ground_station_prediction_of_a_three_arc_plan_is_exact(ends):
+    """The prediction one period ahead along a 3-arc plan (segment ends inside the period,
+    before it, or none left) under a constant d equals exact integration."""
+    from conftest import propagate_piecewise
+    from fleet_sim.dynamics import psi
+    from fleet_sim.kernels import predict
+    from policies.model import AxisModel
+
+    model = AxisModel.build(LAG["A"], LAG["B"], LAG["umax"], LAG["dmax"], scales=LAG["scales"])
+    t0, t1, d, sign = 1.0, 1.02, -0.7, -1.0
+    x0 = np.array([0.05, -0.3, 1.2])
+    c = t0 + np.array(ends)
+    u = LAG["umax"] * sign * np.array([1.0, -1.0, 1.0])
+    lam = model.lam[None, :]
+    xi = predict(np.array([0]), (model.P_inv @ x0)[None, :], np.array([3]), lam, u[None, :], c[None, :],
+                 np.array([d]), t0, t1, np.exp(lam * (t1 - t0)), psi(lam, t1 - t0))
+    cuts = sorted({t0, t1, *(t for t in c if t0 < t < t1)})
+    values = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        mid = 0.5 * (a + b)
+        k = int(np.searchsorted(c, mid, side="right"))  # the segment running at mid
+        values.append((u[k] if k < 3 else 0.0) + d)
+    expected = propagate_piecewise(model.A, model.B, x0, np.array(cuts) - t0, values)
+    np.testing.assert_allclose(model.P @ xi[0], expected, rtol=1e-10, atol=1e-12)
+
+
+def test_latency_with_a_three_state_axis():
+    """With a one-way latency the ground station plans a 3-state axis from its prediction
+    (over all three modes); the margins cover it: no violation."""
+    wind = {"model": "dryden", "intensity": "light", "mean": [1.0, 0.0, 0.0]}
+    sc = scenario({"north": LAG, "down": DOWN}, 4, 1.5, wind=wind, channel={"latency": 0.001})
+    assert sc.timing.delay_ticks == 1
+    s = summary(Engine(sc).run())
+    assert s["safety_violations"] == 0 and s["axes_never_in_S_star"] == 0
+    assert s["comm_time_s"] < sc.duration * sc.fleet.drones
