@@ -63,7 +63,7 @@ from policies.intermittent import Intermittent
 from policies.link import LinkPolicy
 from policies.periodic import Periodic
 from policies.sets import _abs_exp_parts
-from policies.time_optimal import ORDERS, MinMaxFeedback, PlanTable
+from policies.time_optimal import ORDERS, MinMaxFeedback, Plan, PlanTable
 
 from . import mavlink, phases
 from .channel import Channel
@@ -266,6 +266,9 @@ class Engine:
     def plan_axes(self, rows: np.ndarray, x: np.ndarray):
         """Min-max plans (a :class:`policies.time_optimal.Plan` of (k,) arrays, relative s)
         of the axes ``rows`` from their states ``x`` (k, M)."""
+        if rows.size == 0:  # every sample of the tick was lost
+            none = np.empty(0)
+            return Plan(none, none, none, np.empty((0, self.M - 1)))
         return self.planner.plan(self.tab.model_of[rows], x)
 
     def frame_fields(self, x_rows: np.ndarray, drones: int):
