@@ -275,12 +275,18 @@ class Sampling:
         an on-phase may end, on top of what sampling causes.
     lost_frames : int
         Consecutive lost samples during which the last plan keeps running.
+    deferred : bool
+        A plan's switch and arrival take effect at the next sample tick instead of at
+        their own instants (commands only at the ticks): the control differs from the
+        plan's for less than one ``period`` after each, which the margins add as
+        :meth:`control_deviation` (docs/theory.md section 5.11).
     """
 
     period: float = 0.0
     latency: float = 0.0
     arrival_tolerance: float = 0.0
     lost_frames: int = 0
+    deferred: bool = False
 
     @property
     def horizon(self) -> float:
@@ -295,6 +301,19 @@ class Sampling:
         (a drone's deadline), and its command acts ``2 latency`` later; so it equals
         the :attr:`horizon`."""
         return self.horizon
+
+    def control_deviation(self, model: AxisModel, eta: np.ndarray, arrival: bool = False) -> np.ndarray:
+        """Support (state units, shape (...,)) of the set ``C(span)`` holding the deviation
+        from the planned path that :attr:`deferred` switches and arrivals cause: the
+        control is off the plan's by at most ``2 umax``, and only while the plan runs, so
+        ``C(span) = (2 umax / dmax) A_D(span)``. During an on-phase a plan runs up to
+        ``span = (1 + lost_frames) period`` after its command acts; at the end of an
+        on-phase (``arrival``) the last plan arrives within one period of acting and its
+        arrival takes effect at the next tick, ``span = period``. 0 when not deferred."""
+        if not self.deferred or self.period == 0:
+            return np.zeros(np.shape(eta)[:-1])
+        span = self.period if arrival else (1 + self.lost_frames) * self.period
+        return support_AD(model, eta, span, bound=2 * model.umax)
 
     @property
     def ideal(self) -> bool:
@@ -316,13 +335,15 @@ class Design:
         Direction in which ``A_D(t_off*)`` touches ``∂S*``.
     t_max_used : float
         The on-phase target ``S*_used = R(t_max_used)``, shrunk so that the
-        deviations of a sampled implementation (the set ``2 A_D(horizon)``)
+        deviations of a sampled implementation (the set ``2 A_D(horizon)``, with
+        deferred switches also ``C``: :meth:`Sampling.control_deviation`)
         around it stay in ``W`` (s), and at most ``25 / lam_u`` with an unstable
         eigenvalue ``lam_u`` (so that ``S*`` keeps clear of the edge of ``X_0`` in
         floating point). Equal to ``t_max`` for ideal feedback otherwise.
     t_off : float or None
         The off-time actually used (s): from anywhere in the arrival set
-        ``E = 2 A_D(horizon) ⊕ ball(arrival_tolerance)`` the state stays inside
+        ``E = 2 A_D(horizon) ⊕ C(period) ⊕ ball(arrival_tolerance)`` (``C``: deferred
+        arrivals only) the state stays inside
         ``S*_used`` for ``t_off + reaction``. ``None`` if never needed.
     t_contact, eta_contact :
         Length ``t_off + reaction`` (s) of the worst off-phase, from the link
@@ -403,6 +424,7 @@ class Design:
                 "latency": self.sampling.latency,
                 "lost_frames": self.sampling.lost_frames,
                 "arrival_tolerance": self.sampling.arrival_tolerance,
+                "deferred": self.sampling.deferred,
                 "arrival_radius": self.arrival_radius,
                 "t_max_used": self.t_max_used,
                 "t_off_used": self.t_off,
@@ -505,8 +527,11 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     # ---- margins for a sampled implementation
     horizon = sampling.horizon
 
-    def deviation(eta):  # support of 2 A_D(horizon): how far a plan can drift between samples
-        return support_AD(model, eta, horizon, bound=2 * model.dmax)
+    def deviation(eta):  # support of 2 A_D(horizon) ⊕ C: how far a plan can drift between samples
+        return support_AD(model, eta, horizon, bound=2 * model.dmax) + sampling.control_deviation(model, eta)
+
+    def arrival_set(eta):  # support of 2 A_D(horizon) ⊕ C(period): where an on-phase ends
+        return support_AD(model, eta, horizon, bound=2 * model.dmax) + sampling.control_deviation(model, eta, True)
 
     if worst_ratio(deviation) >= 0:
         raise ModelError(
@@ -522,9 +547,9 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     eps = sampling.arrival_tolerance
 
     def arrival_lift(eta, s):
-        # Support of e^{A s} E at eta, E = 2 A_D(horizon) ⊕ ball(eps): h_E(e^{A's} eta).
+        # Support of e^{A s} E at eta, E = 2 A_D(horizon) ⊕ C(period) ⊕ ball(eps): h_E(e^{A's} eta).
         turned = _expAT(model, s, eta)
-        return support_AD(model, turned, horizon, bound=2 * model.dmax) + eps * np.linalg.norm(turned, axis=-1)
+        return arrival_set(turned) + eps * np.linalg.norm(turned, axis=-1)
 
     def robust_margin(s: float, refine: bool = True) -> float:
         return off_margin(t_max_used, s, arrival_lift, refine)[0]
@@ -589,7 +614,8 @@ def _arrival_radius(model: AxisModel, sampling: Sampling) -> float:
     if sampling.horizon == 0:
         return sampling.arrival_tolerance
     r, _ = max_over_directions(
-        lambda e: support_AD(model, e, sampling.horizon, bound=2 * model.dmax) / np.linalg.norm(e, axis=-1),
+        lambda e: (support_AD(model, e, sampling.horizon, bound=2 * model.dmax)
+                   + sampling.control_deviation(model, e, True)) / np.linalg.norm(e, axis=-1),
         model.n,
     )
     return r + sampling.arrival_tolerance

@@ -490,6 +490,55 @@ def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
     assert 0 < d.duty < 1
 
 
+@pytest.mark.parametrize("params", [dict(PAPER), DRAG, SADDLE], ids=["paper", "drag", "saddle"])
+@pytest.mark.parametrize(
+    "sampling",
+    [Sampling(period=1e-3, deferred=True),
+     Sampling(period=5e-4, latency=2e-4, arrival_tolerance=2e-3, lost_frames=1, deferred=True)],
+    ids=["period", "all-margins"],
+)
+def test_deferred_switch_design_guarantee_holds_on_a_grid(params, sampling):
+    """Switches and arrivals at the next sample tick (docs/theory.md section 5.11): the tube
+    S*used ⊕ 2 A_D(horizon) ⊕ C((1 + lost_frames) period) stays in W and touches it, and from the
+    arrival set E = 2 A_D(horizon) ⊕ C(period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s),
+    the off-phase stays in S*used for t_off plus the wait for the first command. The margins cost
+    off-time against the same sampling with exact switches."""
+    from dataclasses import replace
+
+    model = AxisModel.build(**params)
+    d = design(model, sampling)
+    exact = design(model, replace(sampling, deferred=False))
+    assert d.t_max_used < exact.t_max_used and d.t_off < exact.t_off
+    span = (1 + sampling.lost_frames) * sampling.period
+
+    def C(eta, s):
+        return support_AD(model, eta, s, bound=2 * model.umax)
+
+    size = max_over_angles(lambda e: support_R(model, e, d.t_max_used))[0]
+    wait = (1 + sampling.lost_frames) * sampling.period + 2 * sampling.latency
+    worst = -np.inf
+    for s in np.linspace(0.0, d.t_off + wait, 17):
+        Es = expm(model.A * s)
+
+        def excess(eta):
+            turned = eta @ Es
+            h_E = support_AD(model, turned, sampling.horizon, bound=2 * model.dmax) + C(turned, sampling.period)
+            h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
+            return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
+
+        worst = max(worst, max_over_angles(excess, count=720, refine=3)[0])
+    assert worst / size <= 1e-9
+    W = model.region
+
+    def spread(t):
+        return lambda e: (support_R(model, e, t) + support_AD(model, e, sampling.horizon, bound=2 * model.dmax)
+                          + C(e, span)) / W.support(e)
+
+    assert max_over_angles(spread(d.t_max_used))[0] == pytest.approx(1.0, abs=1e-8)
+    assert max_over_angles(spread(1.01 * d.t_max_used))[0] > 1.0
+    assert d.summary()["margins"]["deferred"] is True
+
+
 def test_sampled_design_refuses_hopeless_sampling(paper):
     """A sample period comparable to t_off leaves no off-time: refused with key sample_rate."""
     model, ideal = paper
