@@ -40,6 +40,36 @@ with ``vy = vz = 0`` and 13 when every field is zero. The other frames end with 
 field that is never zero here (``coordinate_frame``, ``target_component``,
 ``mavlink_version``), so their lengths do not depend on the values.
 
+Plan commands
+-------------
+With ``[channel] commands = "plan"`` one downlink frame per sample carries the whole
+plan of every axis of the drone, and the drone executes it on board
+(:meth:`MavlinkFleet.plan_command`). The frame is the same standard
+SET_POSITION_TARGET_LOCAL_NED (84), ``MAV_FRAME_LOCAL_NED``, ``type_mask`` 0x0C3F
+(acceleration only), so its length is that of every command (65 bytes) and a tlog
+reads with the common dialect (``mavlogdump.py --dialect common``, as every other
+frame here); the plan's times travel in the fields that mask ignores:
+
+=================  =======================================================
+field              meaning (per NED axis: x/vx/afx north, y/vy/afy east,
+                   z/vz/afz down)
+=================  =======================================================
+``afx, afy, afz``  first-arc acceleration, m/s^2 (``umax`` times the sign)
+``x, y, z``        switch instant, s after the command takes effect: the
+                   acceleration changes sign there
+``vx, vy, vz``     arrival instant, s after the command takes effect: the
+                   acceleration is 0 from there on (``inf``: never, a level
+                   held until the next command)
+``yaw, yaw_rate``  0 (ignored)
+=================  =======================================================
+
+An autopilot that knows nothing of plans (ArduCopter in GUIDED, PX4 in offboard)
+accepts the frame as the acceleration target it is and applies the first arc until
+the next command; an on-board plan executor (a companion computer or an autopilot
+script reading the message) applies the switch and the arrival as well. Only axes
+of order 2 fit (one switch each): three axes of order 3 would need twelve numbers,
+one more than the message's eleven floats.
+
 Switching the feedback link
 ---------------------------
 ``link_on`` / ``link_off`` announce the switch with standard common-dialect
@@ -426,13 +456,45 @@ class MavlinkFleet:
         bytes
             The packed frame, ``COMMAND_LEN`` = 65 bytes (+13 signed).
         """
+        return self.plan_command(drone, t_s, accel, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), time_boot_ms=time_boot_ms)
+
+    def plan_command(self, drone: int, t_s: float, accel, t_switch, t_arrive, *,
+                     time_boot_ms: int | None = None) -> bytes:
+        """A whole plan in one SET_POSITION_TARGET_LOCAL_NED (``[channel] commands =
+        "plan"``; field mapping: module docstring, "Plan commands").
+
+        Parameters
+        ----------
+        drone : int
+            Target drone index, 0-based.
+        t_s : float
+            Simulation time, s.
+        accel : array_like, shape (3,)
+            First-arc acceleration of the north, east and down axes (``umax`` times
+            the first-arc sign; the level of a linear law), m/s^2; sent in ``afx,
+            afy, afz``.
+        t_switch, t_arrive : array_like, shape (3,)
+            Per axis, when the plan switches to the opposite acceleration and when it
+            arrives (acceleration 0 from then on), s after the command takes effect;
+            ``inf``: never (the level is held until the next command). Sent in ``x, y,
+            z`` and ``vx, vy, vz``.
+        time_boot_ms : int, optional
+            Ground station's time since boot, ms; default ``boot_ms(t_s)``.
+
+        Returns
+        -------
+        bytes
+            The packed frame, ``COMMAND_LEN`` = 65 bytes (+13 signed), like :meth:`command`.
+        """
         target = self._mav(drone).srcSystem
         if time_boot_ms is None:
             time_boot_ms = _boot_ms(t_s)
-        afx, afy, afz = accel.tolist() if isinstance(accel, np.ndarray) else accel
+        a = [float(v) for v in accel]
+        ts = [float(v) for v in t_switch]
+        te = [float(v) for v in t_arrive]
         msg = mavlink2.MAVLink_set_position_target_local_ned_message(
             time_boot_ms, target, DRONE_COMPONENT_ID, mavlink2.MAV_FRAME_LOCAL_NED,
-            ACCEL_ONLY_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, afx, afy, afz, 0.0, 0.0,
+            ACCEL_ONLY_TYPE_MASK, *ts, *te, *a, 0.0, 0.0,
         )
         return self._pack(self._gcs, msg, t_s)
 
