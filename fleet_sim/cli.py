@@ -26,16 +26,24 @@ def _design(args) -> int:
         check_out_file(args.plot, "--plot")
     scenario = load_scenario(args.scenario)
     wind = _wind_statistics(scenario)
+    from .commands import mode_costs
+
+    costs = mode_costs(scenario)
     result = {"scenario": scenario.name,
               "wind": {"model": scenario.wind.get("model", "none"), "beyond_dmax": beyond_dmax(scenario.wind),
                        "covering_level": COVER_LEVEL},
               "axes": {name: {**spec.design.summary(), "p_beyond_dmax": wind[name][0],
-                              "dmax_covering_wind": wind[name][1]}
-                       for name, spec in scenario.axes.items()}}
+                              "dmax_covering_wind": wind[name][1],
+                              **({"linear": spec.linear.summary()} if spec.linear is not None else {})}
+                       for name, spec in scenario.axes.items()},
+              "commands": {"used": scenario.channel.commands, "modes": costs}}
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         print(_design_table(scenario, wind))
+        print(_commands_table(scenario, costs))
+        if scenario.policy.kind == "continuous-linear":
+            print(_linear_table(scenario))
     if args.plot:
         from .plots import plot_design, save_figure
 
@@ -60,6 +68,49 @@ def _wind_statistics(scenario) -> dict[str, tuple[float | None, float | None]]:
             for name, spec in scenario.axes.items()}
 
 
+def _aligned(rows) -> list[str]:
+    """Rows of strings as columns (the first left-aligned), a rule under the header."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return lines
+
+
+def _commands_table(scenario, costs) -> str:
+    """What each ``[channel] commands`` mode costs: frames and bits per sample, off-time."""
+    rows = [("commands", "cmd frames/sample", "bits/sample", "t_off used s", "duty", "")]
+    for mode, c in costs.items():
+        rows.append((mode, f"<= {c['command_frames_per_sample']}", f"<= {c['bits_per_sample']:.0f}",
+                     "-" if c["t_off_used"] is None else f"{c['t_off_used']:.4f}",
+                     "-" if c["duty"] is None else f"{c['duty']:.3f}",
+                     ("refused" if c["refused"] else "") + (" (used)" if mode == scenario.channel.commands else "")))
+    lines = [""] + _aligned(rows)
+    overhead = ", one radio packet each" if scenario.channel.constrained else ""
+    lines.append(f"bits/sample: the longest telemetry frame and the command frames{overhead}; t_off used: the "
+                 "shortest over the axes")
+    for mode, c in costs.items():
+        if c["refused"]:
+            lines.append(f"{mode} refused: {c['refused']}")
+    return "\n".join(lines)
+
+
+def _linear_table(scenario) -> str:
+    """The saturated linear baseline per axis: gain, closed-loop poles, invariant set."""
+    rows = [("axis", "gain K", "|poles| per period", "invariant set", "")]
+    for name, spec in scenario.axes.items():
+        lin = spec.linear
+        if lin is None:
+            continue
+        size = (lin.level / lin.level_in_W) ** 0.5
+        rows.append((name, " ".join(f"{k:.4g}" for k in lin.K), " ".join(f"{abs(p):.4f}" for p in lin.poles),
+                     f"x'Px <= {lin.level:.4g}", f"{size:.3f} of the largest inside W"))
+    lines = [""] + _aligned(rows)
+    lines.append("continuous-linear: u = sat(-K x, umax) held over each period; K from the discrete LQR on the "
+                 "ZOH axis (Q = diag(1/w_i^2), w_i the half-extents of W; R = 1/umax^2); violations count from "
+                 "entering the invariant set")
+    return "\n".join(lines)
+
+
 def _design_table(scenario, wind) -> str:
     from .wind import COVER_LEVEL, beyond_dmax, wind_config
 
@@ -75,10 +126,7 @@ def _design_table(scenario, wind) -> str:
                      fmt(m["t_max_used"]), fmt(m["t_off_used"]), f"{s['duty']:.3f}",
                      "needed" if s["feedback_needed"] else "never again", f"{spec.model.dmax:.4g}",
                      "-" if share is None else f"{share:.3g}", "-" if covering is None else f"{covering:.4g}"))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
-             for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines = _aligned(rows)
     ch = scenario.channel
     lines.append("")
     delay = " (a command acts at the next sample tick)" if scenario.timing.delay_ticks else ""

@@ -27,7 +27,8 @@ __all__ = ["compare", "compare_jobs", "policy_overrides", "run_compare"]
 
 COLUMNS = ["policy", "safety_violations", "deadline_misses", "max_miss_delay_s", "comm_time_s", "link_duty",
            "messages", "bytes", "offered_load_bps", "air_load_bps", "airtime_s", "utilisation_mean", "lost_frames", "energy_j",
-           "control_effort", "mean_on_time_s", "mean_off_time_s", "max_gauge"]
+           "control_effort", "mean_on_time_s", "mean_off_time_s", "max_gauge", "commands",
+           "command_frames_per_sample", "bits_per_sample"]
 
 
 def policy_overrides(base, kind: str) -> dict:
@@ -37,6 +38,8 @@ def policy_overrides(base, kind: str) -> dict:
     set them: ``periodic`` is on for the longest ``t_max`` (used) of its axes and
     off for the shortest ``t_off`` (used), a schedule that the theory keeps safe;
     ``event-triggered`` triggers at half of ``W`` (``threshold = 0.5``).
+    ``continuous`` sends one command per sample: on a scenario with ``[channel]
+    commands = "exact"`` (refused for it) it runs with ``"plan"``, the same control.
     """
     own = dict(base.source.get("policy", {}))
     table = {"kind": kind}
@@ -52,7 +55,10 @@ def policy_overrides(base, kind: str) -> dict:
         table["threshold"] = own.get("threshold", 0.5)
     elif kind == "intermittent" and "wake_together" in own:
         table["wake_together"] = own["wake_together"]
-    return {"policy": table}
+    out = {"policy": table}
+    if kind == "continuous" and base.channel.commands == "exact":
+        out["channel.commands"] = "plan"
+    return out
 
 
 def _execute(path: str, kind: str, overrides: dict, seed: int | None) -> dict:
@@ -112,22 +118,28 @@ def run_compare(path, out=None, seed=None, command=None) -> int:
     table.to_csv(out / "compare.csv", index=False)
     save_figure(plot_compare(table), out / "compare.png")
     shown = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
-             "offered_load_bps", "air_load_bps", "energy_j", "control_effort", "max_gauge"]
+             "command_frames_per_sample", "offered_load_bps", "air_load_bps", "energy_j", "control_effort",
+             "max_gauge"]
     rows = table[shown].values.tolist()
     ref = table.set_index("policy")
     lines = [f"# {name}: link policies compared", "",
              f"The scenario `{Path(path).name}` run once per policy (same wind, same seed).", "",
              markdown_table(shown, rows), ""]
-    if "intermittent" in ref.index and "continuous" in ref.index:
-        ratio = ref.loc["intermittent", "comm_time_s"] / ref.loc["continuous", "comm_time_s"]
-        load = "air_load_bps" if ref["air_load_bps"].notna().all() else "offered_load_bps"
-        air = ref.loc["intermittent", load] / ref.loc["continuous", load]
-        lines += [f"Intermittent feedback keeps the link on {100 * ratio:.0f} % of the time continuous "
-                  f"feedback does and puts {100 * air:.0f} % of its bits on air, with "
+    load = "air_load_bps" if ref["air_load_bps"].notna().all() else "offered_load_bps"
+    for other, what in (("continuous", "continuous (min-max) feedback"),
+                        ("continuous-linear", "the saturated linear controller")):
+        if "intermittent" not in ref.index or other not in ref.index:
+            continue
+        ratio = ref.loc["intermittent", "comm_time_s"] / ref.loc[other, "comm_time_s"]
+        air = ref.loc["intermittent", load] / ref.loc[other, load]
+        lines += [f"Against {what}: intermittent feedback keeps the link on {100 * ratio:.0f} % of the time and "
+                  f"puts {100 * air:.0f} % of its bits on air "
+                  f"({ref.loc['intermittent', 'command_frames_per_sample']:.3g} against "
+                  f"{ref.loc[other, 'command_frames_per_sample']:.3g} command frames per sample), with "
                   f"{int(ref.loc['intermittent', 'safety_violations'])} safety violation(s) and "
                   f"{int(ref.loc['intermittent', 'deadline_misses'])} deadline miss(es) against "
-                  f"{int(ref.loc['continuous', 'safety_violations'])} and "
-                  f"{int(ref.loc['continuous', 'deadline_misses'])}.", ""]
+                  f"{int(ref.loc[other, 'safety_violations'])} and "
+                  f"{int(ref.loc[other, 'deadline_misses'])}.", ""]
     lines += ["![comparison](compare.png)", "", f"Runs: {store.tally.sentence()}.", ""]
     (out / "compare.md").write_text("\n".join(lines))
     write_record(out, scenario, clock, command, scenario.seed if seed is None else seed)

@@ -63,7 +63,7 @@ from policies.time_optimal import MinMaxFeedback, PlanTable
 from . import mavlink, phases
 from .channel import Channel
 from .errors import InputError
-from .kernels import ENTER_TOL
+from .kernels import AT_SAMPLES, ENTER_TOL, EXACT, PLAN
 from .ledger import Ledger
 from .records import GaugeHistogram, IntervalLog, LinkLog, MissLog, Record, Recorder
 from .scenario import Scenario
@@ -79,7 +79,7 @@ def make_policy(scenario: Scenario, t_off: np.ndarray, drone_of: np.ndarray) -> 
     n = t_off.shape[0]
     if spec.kind == "intermittent":
         return Intermittent(t_off)
-    if spec.kind == "continuous":
+    if spec.kind in ("continuous", "continuous-linear"):
         return Continuous(n)
     if spec.kind == "periodic":
         period = spec.on_time + spec.off_time
@@ -174,6 +174,9 @@ class Engine:
         self.Ts = scenario.timing.Ts
         self.delay_ticks = scenario.timing.delay_ticks  # ticks until a command acts
 
+        self.mode = {"exact": EXACT, "at-samples": AT_SAMPLES, "plan": PLAN}[scenario.channel.commands]
+        # the saturated linear baseline: per slot its design (gain, Lyapunov matrix, invariant level)
+        self.linear = [s.linear for s in specs] if scenario.policy.kind == "continuous-linear" else None
         self.feedback = [MinMaxFeedback(s.model) for s in specs]
         self.planner = PlanTable(self.feedback)
         drone_of = np.repeat(np.arange(D), S)
@@ -209,7 +212,8 @@ class Engine:
         self.together = scenario.policy.wake_together
         self.loss = scenario.channel.loss
         self.slack = (1 + scenario.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
-        self.fused = (fused and not scenario.channel.constrained and self.loss == 0 and tlog is None)
+        self.fused = (fused and not scenario.channel.constrained and self.loss == 0 and tlog is None
+                      and self.linear is None)
 
     # ------------------------------------------------------------------ setup
     def _initial_states(self) -> np.ndarray:
@@ -231,8 +235,35 @@ class Engine:
         while out.shape[0] < count:
             cand = self.rng_init.uniform(-half, half, size=(max(64, 4 * count), 2))
             keep = fb.min_time(cand) <= spec.design.t_max_used
+            if self.linear is not None:  # and in the linear baseline's invariant set
+                keep &= self.linear[slot].inside(cand)
             out = np.concatenate([out, cand[keep]])
         return out[:count]
+
+    def _entered(self, x: np.ndarray) -> np.ndarray:
+        """Axes whose states ``x`` (N, 2) lie in their safe target: ``S*_used`` (``t* <=
+        t_max_used``), or the linear baseline's invariant set."""
+        if self.linear is None:
+            return self.planner.plan(self.tab.model_of, x).t_go <= self.tab.t_max_used * (1 + ENTER_TOL)
+        out = np.empty(x.shape[0], dtype=bool)
+        for slot, lin in enumerate(self.linear):
+            rows = self.slot_of == slot
+            out[rows] = lin.inside(x[rows])
+        return out
+
+    def linear_plans(self, rows: np.ndarray, x_plan: np.ndarray, x_now: np.ndarray):
+        """The saturated linear law's plans of the axes ``rows``: ``u = sat(-K x_plan,
+        umax)`` from the states ``x_plan`` (k, 2) the commands act on, as
+        ``(u / umax, inf, inf)`` (a level held until the next command); an axis whose
+        sampled state ``x_now`` (k, 2) is in the invariant set has entered it."""
+        level = np.empty(rows.size)
+        slots = self.slot_of[rows]
+        for slot, lin in enumerate(self.linear):
+            mine = slots == slot
+            level[mine] = lin.control(x_plan[mine]) / lin.model.umax
+            self.st.entered[rows[mine & lin.inside(x_now)]] = True
+        never = np.full(rows.size, np.inf)
+        return level, never, never.copy()
 
     def _gauge(self, x: np.ndarray) -> np.ndarray:
         """W-gauge of states ``x`` (N, 2) through each axis model's region."""
@@ -288,7 +319,7 @@ class Engine:
             self.wind = make_wind(sc.wind, drones=D, dt=self.dt, rng=self.rng_wind)
         x0 = self._initial_states()
         self.st = st = FleetState.initial(self.batch.to_eigen(x0), D)
-        st.entered[:] = self.planner.plan(self.tab.model_of, x0).t_go <= self.tab.t_max_used * (1 + ENTER_TOL)
+        st.entered[:] = self._entered(x0)
         st.gauge[:] = self._gauge(x0)
         self.intervals, self.links, self.misses = IntervalLog(), LinkLog(), MissLog(D)
         self.gauges = GaugeHistogram()
@@ -312,7 +343,7 @@ class Engine:
             # a tdma slot also holds the switch and arrival commands its sample may bring,
             # next to a tick's share of the heartbeats
             beats = math.ceil((D + 1) * self.Ts) * (L["HEARTBEAT"] + sc.channel.packet_overhead)
-            slots = chan.slots(longest, 3, beats)
+            slots = chan.slots(longest, 3 if self.mode == EXACT else 1, beats)
             self.scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts)
         # every drone that asks gets a good sample: no stale plans, no deadline to miss
         self.everyone = self.scheduler is None and self.loss == 0

@@ -44,7 +44,7 @@ def chunk_ticks(drones: int, period_steps: int, ticks: int, observers: bool) -> 
 
 
 @njit(cache=True, error_model="numpy")
-def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, worst, clip, overhead,
+def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip, overhead,
                  ned_slots, wind, tab, rule, st, rec, plans, out):
     """Drone ``d`` through the ticks ``c0 .. c0 + n_ticks - 1`` of a chunk whose wind row 0
     is step ``k_base``. ``plans``: the planner's tables; ``out``: the chunk's records
@@ -125,7 +125,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, w
                     x0, x1 = state_of(tab.P, i, st.xi[i, 0], st.xi[i, 1])
                 sg, tsw, tgo = plan_one(tab.model_of[i], x0, x1, Z, la, lb, orient, span)
                 sg, tsw, tgo, gone, final, switch, arrive = settle_one(i, sg, tsw, tgo, Ts, tab.t_max_used,
-                                                                       st.entered, t_apply)
+                                                                       st.entered, t_apply, mode)
                 if gone:
                     st.gone[i] = True
                 counts[d, 2] += switch + arrive
@@ -171,8 +171,8 @@ def _link(d, S, t0, key, st, n, keys, starts, ends, counts):
         counts[d, 3] += 1
 
 
-def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, worst, clip, overhead, ned_slots, wind,
-           tab, rule, st, rec, plans, out, block_hist, ok):
+def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip, overhead, ned_slots,
+           wind, tab, rule, st, rec, plans, out, block_hist, ok):
     """Every drone through a chunk of ticks, blocks of ``BLOCK`` drones in parallel."""
     D = st.link_on.size
     n_blocks = (D + BLOCK - 1) // BLOCK
@@ -181,7 +181,7 @@ def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, worst, cli
         mine = (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, block_hist[b], prev, rows,
                 at)
         for d in range(b * BLOCK, min(D, (b + 1) * BLOCK)):
-            if not _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, together, worst, clip,
+            if not _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip,
                                 overhead, ned_slots, wind, tab, rule, st, rec, plans, mine):
                 ok[0] = False
 
@@ -227,8 +227,8 @@ def run_fused(run, progress=None) -> None:
         ln_n[:] = 0
         counts[:] = 0
         with parallel_chunksize(1):
-            kernel(c0, n_ticks, m, steps, k_base, dt, run.Ts, S, run.delay_ticks, run.together, run.worst,
-                   run.clip, overhead, ned, wind, tab, run.rule, st, rec, plans, out, block_hist, ok)
+            kernel(c0, n_ticks, m, steps, k_base, dt, run.Ts, S, run.delay_ticks, run.mode, run.together,
+                   run.worst, run.clip, overhead, ned, wind, tab, run.rule, st, rec, plans, out, block_hist, ok)
         run.timing["dynamics"] += time.perf_counter() - started
         if not ok[0]:
             raise ValueError("LOCAL_POSITION_NED: a state value exceeds float32: the fleet diverged")

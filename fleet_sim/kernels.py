@@ -28,7 +28,8 @@ from numba import njit, prange
 from policies._kernels import _plan_one, serial_and_parallel
 from policies.link import wants_off, wants_on
 
-__all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "PARALLEL_WORK", "GAUGE_TOL", "ENTER_TOL"]
+__all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "PARALLEL_WORK", "GAUGE_TOL", "ENTER_TOL",
+           "EXACT", "AT_SAMPLES", "PLAN"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
 ENTER_TOL = 1e-12  # relative tolerance of the S* test t* <= t_max (floating point)
@@ -46,7 +47,8 @@ def _psi(lam, h):
 
 @njit(cache=True, error_model="numpy")
 def _control(t, sign, ts, te):
-    """Planned control sign at absolute time ``t``."""
+    """Planned control sign at absolute time ``t`` (``u = umax`` times it; a linear law's
+    level ``u / umax`` in ``[-1, 1]`` with ``ts = te = inf``, held until the next command)."""
     if t >= te:
         return 0.0
     return sign if t < ts else -sign
@@ -151,12 +153,27 @@ def plan_one(model, x0, x1, Z, la, lb, orient, span):
     return _plan_one(za, zb, la[model], lb[model], orient[model], span[model])
 
 
+EXACT, AT_SAMPLES, PLAN = 0, 1, 2
+"""How plans travel (``[channel] commands``): a frame at each switch and arrival too;
+switch and arrival at the next sample tick; the whole plan in one frame."""
+
+
 @njit(cache=True)
-def settle_one(r, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply):
+def _next_tick(t, Ts):
+    """``t`` (s after a command acts, >= 0) rounded up to the tick grid: when a switch
+    or an arrival at ``t`` takes effect with commands at the sample ticks only."""
+    if t <= 0.0:
+        return 0.0
+    return math.ceil(t / Ts - FINAL_TOL) * Ts
+
+
+@njit(cache=True)
+def settle_one(r, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply, mode):
     """Read a fresh plan of axis ``r`` (see :func:`settle_plans`); returns
     ``(sign, t_switch, t_go, gone, final, switch, arrive)`` with absolute times."""
     gone = False
-    if not math.isfinite(t_go):
+    far = not math.isfinite(t_go)
+    if far:
         if sign != 0.0:
             t_switch = t_go = 1.000001 * Ts
         else:
@@ -165,33 +182,39 @@ def settle_one(r, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply):
     if t_go <= t_max_used[r] * (1 + ENTER_TOL):
         entered[r] = True
     final = t_go <= Ts * (1 + FINAL_TOL)
-    switch = t_switch > 0 and t_switch < t_go and t_switch < Ts
-    arrive = final and t_go > 0
+    switch = mode == EXACT and t_switch > 0 and t_switch < t_go and t_switch < Ts
+    arrive = mode == EXACT and final and t_go > 0
+    if mode == AT_SAMPLES and not far:
+        t_switch = _next_tick(t_switch, Ts)
+        t_go = _next_tick(t_go, Ts)
     return sign, t_apply + t_switch, t_apply + t_go, gone, final, switch, arrive
 
 
 @njit(cache=True)
-def settle_plans(rows, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply):
+def settle_plans(rows, sign, t_switch, t_go, Ts, t_max_used, entered, t_apply, mode):
     """Read fresh plans of the axes ``rows`` ((k,) arrays, changed in place).
 
     A plan past the horizon (``t_go = inf`` with a sign: in ``X_0`` but far) keeps
     its first arc until the next sample; outside ``X_0`` (no sign) the control is 0
     (Lemma 12: nothing brings it back). An axis whose min-max time is within
-    ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). Then the
-    switch and arrival times become absolute (``t_apply`` + relative, s).
+    ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). With
+    ``mode = AT_SAMPLES`` the switch and the arrival move to the next sample tick
+    (multiples of ``Ts`` after ``t_apply``). Then the switch and arrival times become
+    absolute (``t_apply`` + relative, s).
 
     Returns
     -------
     gone, final, switch, arrive : (k,) bool
-        Outside ``X_0``; the plan arrives before the next command (``Ts``, s); it
-        switches, or arrives with a control to stop, between two samples.
+        Outside ``X_0``; the plan arrives before the next command (``Ts``, s); with
+        ``mode = EXACT``, it switches, or arrives with a control to stop, between two
+        samples (its own command frame).
     """
     k = rows.size
     gone, final = np.zeros(k, dtype=np.bool_), np.zeros(k, dtype=np.bool_)
     switch, arrive = np.zeros(k, dtype=np.bool_), np.zeros(k, dtype=np.bool_)
     for j in range(k):
         sign[j], t_switch[j], t_go[j], gone[j], final[j], switch[j], arrive[j] = settle_one(
-            rows[j], sign[j], t_switch[j], t_go[j], Ts, t_max_used, entered, t_apply)
+            rows[j], sign[j], t_switch[j], t_go[j], Ts, t_max_used, entered, t_apply, mode)
     return gone, final, switch, arrive
 
 
@@ -358,8 +381,8 @@ def link_changes(on, link_on, phase_start, t0, S):
 def _adversary(t, sign, ts, te, dmax, flip, sign0):
     """Worst-case disturbance: f_d* along the plan, the tight off signal after it."""
     c = _control(t, sign, ts, te)
-    if c != 0.0:
-        return -dmax * c
+    if c != 0.0:  # -dmax sign(u): a linear law's level is a fraction of umax
+        return -dmax if c > 0.0 else dmax
     return dmax * (sign0 if t - te < flip else -sign0)
 
 
@@ -430,7 +453,7 @@ def advance_axis(i, k0, n_steps, j0, dt, worst, clip, wind, tab, st, rec):
                     a0 = math.exp(l0 * h) * a0 + _psi(l0, h) * w
                     a1 = math.exp(l1 * h) * a1 + _psi(l1, h) * w
                 lo = hi
-        eff += um * min(max(tau_e, 0.0), dt)
+        eff += um * abs(s) * min(max(tau_e, 0.0), dt)
         x0 = p00 * a0 + p01 * a1
         x1 = p10 * a0 + p11 * a1
         y0 = abs(x0 * s0)

@@ -11,8 +11,11 @@ Message types and who sends them:
 
 =================================  =========  =============================================
 ``LOCAL_POSITION_NED``             drone      telemetry: one per granted sample (all axes)
-``SET_POSITION_TARGET_LOCAL_NED``  ground     the command answering a sample; one more at a
-                                              plan's switch or arrival between two samples
+``SET_POSITION_TARGET_LOCAL_NED``  ground     the command answering a sample (``[channel]
+                                              commands``: with ``"exact"`` one more at a plan's
+                                              switch or arrival between two samples; with
+                                              ``"at-samples"`` one at a tick where a stale plan
+                                              switches; with ``"plan"`` none)
 ``COMMAND_LONG``                   ground     link switch (SET_MESSAGE_INTERVAL)
 ``COMMAND_ACK``                    drone      its answer
 ``HEARTBEAT``                      both       1 Hz per system, staggered over the second
@@ -26,6 +29,7 @@ import math
 import numpy as np
 
 from . import mavlink
+from .kernels import PLAN
 
 __all__ = ["Ledger", "FrameLog", "TYPES", "heartbeats_in", "heartbeat_times"]
 
@@ -237,14 +241,19 @@ class FrameLog:
         for d in lost.tolist():
             self._add(t, lambda d=d: self._drop(self.mav.telemetry(d, t, zero, zero)))
         for i, d in enumerate(ids.tolist()):
-            a = self._accel(plan, d, t_apply)
             ti = t + float(offsets[i])
             tc = ti + lat  # the answer goes out once the telemetry is in
+            if e.mode == PLAN:  # the whole plan in the frame
+                fields = self._plan_fields(plan, d, t_apply)
+                encode = lambda d=d, f=fields, tc=tc: self.mav.plan_command(d, tc, *f)  # noqa: E731
+            else:
+                a = self._accel(plan, d, t_apply)
+                encode = lambda d=d, a=a, tc=tc: self.mav.command(d, tc, a)  # noqa: E731
             self._add(ti, lambda d=d, p=pos[i], v=vel[i], ti=ti: [self.mav.telemetry(d, ti, p, v)])
             if delivered[i]:
-                self._add(tc, lambda d=d, a=a, tc=tc: [self.mav.command(d, tc, a)])
+                self._add(tc, lambda encode=encode: [encode()])
             else:
-                self._add(tc, lambda d=d, a=a, tc=tc: self._drop(self.mav.command(d, tc, a)))
+                self._add(tc, lambda encode=encode: self._drop(encode()))
 
     @staticmethod
     def _drop(frame) -> list:
@@ -270,6 +279,21 @@ class FrameLog:
             if f >= 0 and t < te[k]:
                 acc[f] = e.tab.umax[rows[k]] * (sign[k] if t < ts[k] else -sign[k])
         return acc
+
+    def _plan_fields(self, plan, drone: int, t_apply: float):
+        """Per NED field of ``drone``'s planned axes: first-arc acceleration (m/s^2), switch
+        and arrival instants (s after ``t_apply``, when the command acts; ``inf``: never),
+        as :meth:`MavlinkFleet.plan_command` takes them."""
+        e = self.e
+        rows, sign, ts, te = plan
+        acc, t_sw, t_arr = np.zeros(3), np.zeros(3), np.zeros(3)
+        for k in np.flatnonzero(e.tab.drone_of[rows] == drone).tolist():
+            f = e.ned_slots[e.tab.slot_of[rows[k]]]
+            if f >= 0 and te[k] > t_apply:
+                acc[f] = e.tab.umax[rows[k]] * sign[k]
+                t_sw[f] = max(ts[k] - t_apply, 0.0)
+                t_arr[f] = te[k] - t_apply
+        return acc, t_sw, t_arr
 
     def heartbeats(self, t0: float, t1: float) -> None:
         for system, t in heartbeat_times(t0, t1, self.e.hb_phase):

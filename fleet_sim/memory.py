@@ -64,7 +64,7 @@ def _phases(scenario) -> float:
     """Expected on/off phases of the run (see the module docstring)."""
     axes = len(scenario.fleet.axes) * scenario.fleet.drones
     policy = scenario.policy
-    if policy.kind == "continuous":
+    if policy.kind in ("continuous", "continuous-linear"):
         return float(axes)
     if policy.kind == "periodic":
         cycle = max(policy.on_time + policy.off_time, scenario.dt)

@@ -132,7 +132,7 @@ def summary(result) -> dict:
         airtime_by_type["radio packet overhead"] = ch["overhead_bytes"] * bt
     util = ch["utilisation"]
     q = ch["delay_quantiles"]
-    return {
+    out = {
         "scenario": sc.name,
         "seed": result.seed,
         "drones": sc.fleet.drones,
@@ -184,7 +184,12 @@ def summary(result) -> dict:
         "beyond_dmax_steps": int(pa["beyond_dmax_steps"].sum()),
         "beyond_dmax_share": float(pa["beyond_dmax_steps"].sum() / (steps * pa["beyond_dmax_steps"].size)),
         "axes": axis_entries,
+        "commands": sc.channel.commands,
     }
+    from .commands import sample_costs
+
+    out.update(sample_costs(out))
+    return out
 
 
 def _mean(s) -> float | None:

@@ -12,8 +12,11 @@ and the :class:`Clock`:
    samples (every drone that asks on an unconstrained channel; the scheduler's
    choice on a shared one, with early wake-ups), and frame loss is drawn;
 4. :func:`plan` - the ground station: telemetry in, predict and estimate ``d``
-   (with a command delay), plan each on-axis's min-max time-optimal control,
-   commands out; drones without a fresh plan keep their last one;
+   (with a command delay), plan each on-axis's min-max time-optimal control (or the
+   level of the saturated linear law), commands out (``[channel] commands``: with
+   ``"exact"`` also one per switch and arrival between samples; with ``"at-samples"``
+   those move to the next tick; with ``"plan"`` the drone runs them on board);
+   drones without a fresh plan keep their last one;
 5. :func:`track_deadlines` - a good sample ends a deadline miss, none by the
    deadline starts one; the channel closes the tick;
 6. :func:`integrate` - wind, then the exact dynamics of every axis up to ``t1``.
@@ -31,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import mavlink
-from .kernels import (closing_axes, estimate_d, install_plans, integrate_tick, link_changes, predict,
+from .kernels import (AT_SAMPLES, PLAN, closing_axes, estimate_d, install_plans, integrate_tick, link_changes, predict,
                       settle_plans, wake_rows, waking_axes)
 from .scheduler import Requests
 
@@ -247,13 +250,18 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
         else:
             x_plan = run.batch.rows_state(st.xi, plan_rows)
         started = time.perf_counter()
-        p = run.plan_axes(plan_rows, x_plan)
-        sg, tsw, tgo = p.sign, p.t_switch, p.t_go
-        run.timing["plan"] += time.perf_counter() - started
-        # the plans' switch and arrival times become absolute (s)
-        gone, final, switch, arrive = settle_plans(plan_rows, sg, tsw, tgo, run.Ts, tab.t_max_used, st.entered,
-                                                   t_apply)
-        st.gone[plan_rows[gone]] = True
+        if run.linear is None:
+            p = run.plan_axes(plan_rows, x_plan)
+            sg, tsw, tgo = p.sign, p.t_switch, p.t_go
+            run.timing["plan"] += time.perf_counter() - started
+            # the plans' switch and arrival times become absolute (s)
+            gone, final, switch, arrive = settle_plans(plan_rows, sg, tsw, tgo, run.Ts, tab.t_max_used, st.entered,
+                                                       t_apply, run.mode)
+            st.gone[plan_rows[gone]] = True
+        else:  # one level held until the next command
+            sg, tsw, tgo = run.linear_plans(plan_rows, x_plan, run.batch.rows_state(st.xi, plan_rows))
+            final = switch = arrive = np.zeros(plan_rows.size, dtype=bool)
+            run.timing["plan"] += time.perf_counter() - started
         the_plan = (plan_rows, sg, tsw, tgo)
         if run.ledger.log is not None:
             run.ledger.log.sample(ids, pos, vel, t0, the_plan, cmd_ok[tel_ok], granted[~tel_ok], g.offsets[tel_ok])
@@ -266,7 +274,7 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
             st.pend_final[plan_rows] = final
         else:
             install(run, plan_rows, sg, tsw, tgo, final)
-    if run.everyone:
+    if run.everyone or run.mode == PLAN:  # with plan frames the drones run the switches and arrivals on board
         return
     # drones without a fresh plan keep the last one: its switch and arrival commands
     ok = np.zeros(run.D, dtype=bool)
@@ -274,6 +282,8 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
     stale = np.flatnonzero(np.repeat(st.link_on & ~ok, S) & st.on)
     if stale.size:
         lo, hi = t0 + run.delay_ticks * run.Ts, t0 + (run.delay_ticks + 1) * run.Ts
+        if run.mode == AT_SAMPLES:  # switches and arrivals on the tick grid: a tick is in one window only
+            lo, hi = lo - 1e-9 * run.Ts, hi - 1e-9 * run.Ts
         ts_, te_ = st.plan_ts[stale], st.plan_te[stale]
         old = (stale, st.plan_sign[stale], ts_, te_)
         sw = (ts_ >= lo) & (ts_ < hi) & (ts_ < te_)

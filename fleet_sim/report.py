@@ -66,6 +66,7 @@ def run_report(result, s: dict) -> str:
         "`t_max`, `t_off*` are the paper's ideal values (eqs. 12, 14); the used values carry the margins "
         "for sampled feedback (sample period, latency, arrival tolerance).",
         "",
+        *_commands_section(sc, s),
         "## Figures",
         "",
         "State trajectory of the first drone with W and S* (the paper's Fig. 2):",
@@ -89,6 +90,34 @@ def run_report(result, s: dict) -> str:
         at = parts.index("## Axis designs and measured phases")
         parts[at:at] = _channel_section(result, s)
     return _finish(parts, s)
+
+
+def _commands_section(sc, s: dict) -> list[str]:
+    """What each ``[channel] commands`` mode costs (the design's bounds) next to what this run
+    measured with its own mode."""
+    from .commands import mode_costs
+
+    costs = mode_costs(sc)
+    rows = []
+    for mode, c in costs.items():
+        used = mode == s["commands"]
+        measured = (f"{s['command_frames_per_sample']:.3g} / {s['bits_per_sample']:.4g}"
+                    if used and s["bits_per_sample"] is not None else "")
+        rows.append([f"**{mode}**" if used else mode, c["command_frames_per_sample"], c["bits_per_sample"],
+                     "refused" if c["refused"] else ("-" if c["t_off_used"] is None else c["t_off_used"]),
+                     "-" if c["duty"] is None else c["duty"], measured])
+    lines = ["## Commands: frames, bits and off-time per mode", "",
+             markdown_table(["commands", "command frames / sample (at most)", "bits / sample (at most)",
+                             "t_off used (s)", "design duty", "this run: frames / bits per sample"], rows), "",
+             (f"This run used `{s['commands']}`. Bits per sample at most: the longest telemetry frame and the "
+              "command frames" + (", one radio packet each" if sc.channel.constrained else "") +
+              "; measured: all air bits (heartbeats and link switches included) per delivered sample. "
+              "`plan` carries the whole plan in the one command (the control of `exact`); `at-samples` "
+              "defers switches and arrivals to the next tick, which the margins pay for in off-time."), ""]
+    for mode, c in costs.items():
+        if c["refused"]:
+            lines += [f"* `{mode}` is refused for this scenario: {c['refused']}"]
+    return lines + [""] if any(c["refused"] for c in costs.values()) else lines
 
 
 def _tables_note(result, s: dict) -> str:

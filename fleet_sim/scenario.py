@@ -14,6 +14,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from policies.model import AxisModel, ModelError
+from policies.linear import LinearDesign, design_linear
 from policies.sets import Design, Sampling
 
 from .errors import InputError
@@ -34,6 +35,7 @@ __all__ = [
     "parse_scenario",
     "read_toml",
     "set_dotted",
+    "COMMANDS",
     "COMPONENTS",
     "POLICIES",
     "WIND_KINDS",
@@ -42,7 +44,12 @@ __all__ = [
 COMPONENTS = ("north", "east", "down", "none")
 """Direction of an axis in the local NED frame ("none": not driven by wind, e.g. yaw)."""
 
-POLICIES = ("intermittent", "continuous", "periodic", "event-triggered")
+POLICIES = ("intermittent", "continuous", "continuous-linear", "periodic", "event-triggered")
+COMMANDS = ("plan", "at-samples", "exact")
+"""How plans travel to the drones (``[channel] commands``; the first is the default):
+``plan``, one frame per sample carrying the whole plan, executed on board;
+``at-samples``, one frame per sample, the plan's switch and arrival taking effect at
+the next sample tick; ``exact``, a frame at each plan switch and arrival too."""
 SCHEDULERS = ("edf", "round-robin", "tdma", "fifo")
 WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
 MIN_DT = 1e-9
@@ -72,6 +79,9 @@ class AxisSpec:
         ``d = drag * v_wind``.
     design : Design
         Offline design with the scenario's sampling margins.
+    linear : LinearDesign or None
+        The saturated linear baseline's gain and invariant set (policy
+        ``continuous-linear`` only).
     """
 
     name: str
@@ -79,6 +89,7 @@ class AxisSpec:
     component: str
     drag: float
     design: Design
+    linear: LinearDesign | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,6 +139,12 @@ class ChannelSpec:
         lost (independent draws from the scenario seed).
     signing : bool
         Sign every MAVLink 2 frame (13 bytes more each).
+    commands : str
+        How plans travel to the drones (one of :data:`COMMANDS`): ``"plan"`` (one
+        SET_POSITION_TARGET_LOCAL_NED per sample carries the whole plan, executed on
+        board), ``"at-samples"`` (one per sample; the plan's switch and arrival take
+        effect at the next sample tick, which the design's margins include) or
+        ``"exact"`` (also one at each switch and arrival between samples).
     """
 
     sample_rate: float
@@ -138,6 +155,7 @@ class ChannelSpec:
     max_packet: int = 250
     packing: bool = True
     loss: float = 0.0
+    commands: str = COMMANDS[0]
 
     @property
     def constrained(self) -> bool:
@@ -282,9 +300,14 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
 
     channel = _channel(top.sub("channel", {}), dt)
     policy = _policy(top.sub("policy", {}))
+    if policy.kind == "continuous" and channel.commands == "exact":
+        raise InputError("continuous feedback sends one command per sample: with 'exact' it would re-plan a switch "
+                         "and an arrival between the samples near the origin; use 'plan' (the same control, "
+                         "executed on board) or 'at-samples'", file=file, key="channel.commands")
+    deferred = channel.commands == "at-samples" and policy.kind != "continuous-linear"
     timing = resolve_timing(channel.sample_rate, dt, latency=channel.latency, constrained=channel.constrained,
                             lost_frames=policy.lost_frames, arrival_tolerance=policy.arrival_tolerance,
-                            file=file)
+                            deferred=deferred, file=file)
     sampling = timing.sampling
     axes_table = top.sub("axes")
     if not axes_table.names():
@@ -293,6 +316,8 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
         raise axes_table.error(None, f"holds {len(axes_table.names())} axis models, more than a scenario may "
                                      f"({MAX_AXES}; each is designed offline)")
     axes = {n: _axis(axes_table.sub(n), n, sampling) for n in axes_table.names()}
+    if policy.kind == "continuous-linear":
+        axes = {n: _with_linear(a, timing, policy, file) for n, a in axes.items()}
     fleet = _fleet(top.sub("fleet"), axes)
     wind = _wind(top.sub("wind", {}), dt, file)
     scheduler = _scheduler(top.sub("scheduler", {}))
@@ -313,10 +338,10 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
         value = getattr(policy, key)
         if value is not None and value < dt:
             raise InputError(f"must be at least one step dt = {dt:g} s, got {value:g}", file=file, key=f"policy.{key}")
-    if wind.get("model") == "worst-case" and policy.kind not in ("intermittent", "continuous"):
+    if wind.get("model") == "worst-case" and policy.kind not in ("intermittent", "continuous", "continuous-linear"):
         raise InputError(
-            "the worst-case wind is the adversary of the min-max feedback; use it with the "
-            "intermittent or continuous policy",
+            "the worst-case wind is the adversary of the min-max feedback (against a linear law: -dmax sign(u)); "
+            "use it with the intermittent, continuous or continuous-linear policy",
             file=file, key="wind.model",
         )
     return Scenario(name, duration, dt, seed, axes, fleet, wind, channel, scheduler, policy, energy,
@@ -349,8 +374,9 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
     if "max_packet" in t and not radio["packing"]:
         raise t.error("max_packet", "only matters with packing = true (one packet per frame otherwise)")
     radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
+    commands = t.choice("commands", COMMANDS, COMMANDS[0])
     t.finish(known=("bitrate",))
-    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, **radio)
+    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, commands=commands, **radio)
 
 
 def _scheduler(t: Table) -> SchedulerSpec:
@@ -401,6 +427,19 @@ def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     return AxisSpec(name, model, component, drag, _axis_design(t, model, sampling, region))
 
 
+def _with_linear(spec: AxisSpec, timing: Timing, policy: PolicySpec, file: str | None) -> AxisSpec:
+    """``spec`` with the saturated linear baseline's design at the scenario's clock; an
+    :class:`InputError` on ``policy.kind`` when the baseline has no invariant set."""
+    if spec.model.n != 2:
+        raise InputError(f"the saturated linear baseline is designed for axes of order 2; axis model "
+                         f"{spec.name!r} has n = {spec.model.n}", file=file, key="policy.kind")
+    try:
+        linear = design_linear(spec.model, timing.Ts, bool(timing.delay_ticks), policy.lost_frames)
+    except ModelError as exc:
+        raise InputError(f"axis {spec.name!r}: {exc.message}", file=file, key="policy.kind") from None
+    return replace(spec, linear=linear)
+
+
 REGION_KEYS = ("alpha", "scales", "limits")
 """The keys of an axis's safe region ``W`` (exactly one of them)."""
 
@@ -436,6 +475,11 @@ def _axis_design(t: Table, model: AxisModel, sampling: Sampling, region: dict) -
         failure: Exception = exc
     except (ValueError, ArithmeticError, TypeError) as exc:  # the numerics of the design gave up
         failure = exc
+    if sampling.deferred and _designs(model, replace(sampling, deferred=False)):
+        raise InputError("with commands = 'at-samples' the switches and arrivals deferred to the next sample tick "
+                         f"leave no room in the margins of axis {t.path.split('.')[-1]!r} (docs/theory.md section "
+                         "5.11); use 'plan' (no margin for it) or raise channel.sample_rate",
+                         file=t.file, key="channel.commands")
     blame = _margin_to_blame(model, sampling)
     if blame == "lost_frames":
         raise InputError(f"{sampling.lost_frames} consecutive lost frames are more than the margins can allow "

@@ -76,6 +76,8 @@ __all__ = [
 ]
 
 DEFAULT_POLICIES = ("intermittent", "continuous")
+BASELINES = (("continuous", "ratio_to_continuous"), ("continuous-linear", "ratio_to_continuous_linear"))
+"""The continuous baselines and the column of each policy's minimum bitrate relative to theirs."""
 REFERENCE_BITRATE = 1e12
 """bit/s: a constrained channel with plenty of capacity (the reference runs)."""
 WIDEN = 1.25
@@ -90,8 +92,8 @@ MAX_SEEDS = 10_000
 FLOOR_BPS = 1000.0
 """bit/s: start of the bracket when the reference runs carry no traffic at all."""
 SIZING_COLUMNS = ["drones", "policy", "min_bitrate", "found", "necessary_bps", "worst_case_bps", "duty",
-                  "worst_case_duty", "bits_per_sample", "reference_air_load_bps", "lo_bps", "evaluations",
-                  "runs", "seeds", "note"]
+                  "worst_case_duty", "bits_per_sample", "command_frames_per_sample", "reference_air_load_bps",
+                  "lo_bps", "evaluations", "runs", "seeds", "note"]
 RUN_COLUMNS = ["drones", "policy", "bitrate", "seed", "role", "deadline_misses", "safety_violations",
                "link_duty", "air_load_bps", "samples", "pass"]
 
@@ -223,6 +225,7 @@ def _execute(path: str, key: RunKey, overrides: dict) -> dict:
         "seed": key.seed, "deadline_misses": s["deadline_misses"], "safety_violations": s["safety_violations"],
         "link_duty": s["link_duty"], "air_load_bps": s["air_load_bps"], "air_bits": 8.0 * s["air_bytes"],
         "samples": int(s["messages_by_type"].get("LOCAL_POSITION_NED", 0)), "duration_s": s["duration_s"],
+        "commands": int(s["messages_by_type"].get("SET_POSITION_TARGET_LOCAL_NED", 0)),
         "pass": s["deadline_misses"] == 0 and s["safety_violations"] == 0,
     }
 
@@ -421,6 +424,7 @@ def _reference_figures(rows: list[dict], scenario) -> dict:
     fig = {
         "duty": sum(r["link_duty"] for r in rows) / len(rows),
         "bits_per_sample": air_bits / samples if samples else math.nan,
+        "command_frames_per_sample": sum(r.get("commands", math.nan) for r in rows) / samples if samples else math.nan,
         "reference_air_load_bps": sum(r["air_load_bps"] for r in rows) / len(rows),
         "worst_case_duty": worst_case_duty(scenario),
         "ok": all(r["pass"] for r in rows),
@@ -525,14 +529,16 @@ def _sizing_table(searches: list[Search], figures: dict, request: SizeRequest) -
             "drones": s.drones, "policy": s.policy, "min_bitrate": s.min_bitrate,
             "found": bool(math.isfinite(s.min_bitrate)), "necessary_bps": s.necessary,
             "worst_case_bps": s.worst_case, "duty": f["duty"], "worst_case_duty": f["worst_case_duty"],
-            "bits_per_sample": f["bits_per_sample"], "reference_air_load_bps": f["reference_air_load_bps"],
+            "bits_per_sample": f["bits_per_sample"], "command_frames_per_sample": f["command_frames_per_sample"],
+            "reference_air_load_bps": f["reference_air_load_bps"],
             "lo_bps": s.lo_bps, "evaluations": len(s.passed), "runs": (1 + len(s.passed)) * request.seeds,
             "seeds": request.seeds, "note": _note(s),
         })
     table = pd.DataFrame(rows, columns=SIZING_COLUMNS)
-    if "continuous" in request.policies:
-        cont = table[table.policy == "continuous"].set_index("drones")["min_bitrate"]
-        table["ratio_to_continuous"] = table["min_bitrate"] / table["drones"].map(cont)
+    for baseline, column in BASELINES:
+        if baseline in request.policies:
+            ref = table[table.policy == baseline].set_index("drones")["min_bitrate"]
+            table[column] = table["min_bitrate"] / table["drones"].map(ref)
     return table
 
 
@@ -577,10 +583,9 @@ def fleet_sentence(part: pd.DataFrame) -> str:
             said.append(f"{format_bitrate(r['min_bitrate'])} with {r['policy']}{feedback}")
         else:
             said.append(f"no bitrate found with {r['policy']}{feedback}")
-    ratios = [f"{r['policy']}: {100 * r['ratio_to_continuous']:.0f} % of continuous"
-              for _, r in part.iterrows()
-              if r["policy"] != "continuous" and "ratio_to_continuous" in r
-              and math.isfinite(r["ratio_to_continuous"])]
+    ratios = [f"{r['policy']}: {100 * r[column]:.0f} % of {baseline}"
+              for _, r in part.iterrows() for baseline, column in BASELINES
+              if r["policy"] not in (b for b, _ in BASELINES) and column in r and math.isfinite(r[column])]
     sentence = f"{n} drone{'s' if n != 1 else ''} need{'s' if n == 1 else ''} " + ", ".join(said)
     return sentence + (f" ({'; '.join(ratios)})" if ratios else "") + "."
 
@@ -592,17 +597,17 @@ def _sentences(sizing: pd.DataFrame) -> list[str]:
 def _table_rows(sizing: pd.DataFrame) -> tuple[list[str], list[list]]:
     """Header and rows of the report's table (bitrates with k/M prefixes)."""
     header = ["drones", "policy", "min bitrate", "necessary", "worst case", "duty", "design duty",
-              "bits/sample", "bitrates run"]
-    has_ratio = "ratio_to_continuous" in sizing
-    if has_ratio:
-        header.append("of continuous")
+              "bits/sample", "cmd frames/sample", "bitrates run"]
+    ratios = [(b, c) for b, c in BASELINES if c in sizing]
+    header += [f"of {b}" for b, _ in ratios]
     rows = []
     for _, r in sizing.iterrows():
         row = [int(r["drones"]), r["policy"], format_bitrate(r["min_bitrate"]) if r["found"] else "not found",
                format_bitrate(r["necessary_bps"]), format_bitrate(r["worst_case_bps"]), float(r["duty"]),
-               float(r["worst_case_duty"]), float(r["bits_per_sample"]), int(r["evaluations"])]
-        if has_ratio:
-            ratio = r["ratio_to_continuous"]
+               float(r["worst_case_duty"]), float(r["bits_per_sample"]), float(r["command_frames_per_sample"]),
+               int(r["evaluations"])]
+        for _, column in ratios:
+            ratio = r[column]
             row.append(f"{100 * ratio:.0f} %" if math.isfinite(ratio) else "-")
         rows.append(row)
     return header, rows

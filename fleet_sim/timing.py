@@ -89,7 +89,7 @@ def tick_steps(sample_rate: float, dt: float, *, file: str | None = None) -> int
 
 
 def resolve_timing(sample_rate: float, dt: float, *, latency: float, constrained: bool, lost_frames: int,
-                   arrival_tolerance: float, file: str | None = None) -> Timing:
+                   arrival_tolerance: float, deferred: bool = False, file: str | None = None) -> Timing:
     """The :class:`Timing` of a channel and policy.
 
     Parameters
@@ -106,10 +106,13 @@ def resolve_timing(sample_rate: float, dt: float, *, latency: float, constrained
         Consecutive lost samples the margins allow for.
     arrival_tolerance : float
         Extra arrival-ball radius (state units).
+    deferred : bool
+        A plan's switch and arrival take effect at the next sample tick (``[channel]
+        commands = "at-samples"``): the design adds their deviation.
     """
     steps = tick_steps(sample_rate, dt, file=file)
     delay = 1 if latency > 0 or constrained else 0
     period = steps * dt
     sampling = Sampling(period=period, latency=0.5 * period if delay else 0.0,
-                        arrival_tolerance=arrival_tolerance, lost_frames=lost_frames)
+                        arrival_tolerance=arrival_tolerance, lost_frames=lost_frames, deferred=deferred)
     return Timing(dt, steps, delay, sampling)
