@@ -7,7 +7,7 @@ Three ways for plans to reach the drones (:data:`fleet_sim.scenario.COMMANDS`):
                 the control is that of ``exact``, so are the margins.
 ``at-samples``  one command per sample; a plan's switch and arrival take effect at the next
                 sample tick; the design adds the deviation this causes (docs/theory.md
-                section 5.11), which costs off-time.
+                section 5.12), which costs off-time.
 ``exact``       the command answering each sample and one more at every plan switch and
                 arrival between samples: up to ``1 + 2 S`` command frames per sample for a
                 drone of ``S`` axes.

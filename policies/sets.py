@@ -279,7 +279,7 @@ class Sampling:
         A plan's switch and arrival take effect at the next sample tick instead of at
         their own instants (commands only at the ticks): the control differs from the
         plan's for less than one ``period`` after each, which the margins add as
-        :meth:`control_deviation` (docs/theory.md section 5.11).
+        :meth:`control_deviation` (docs/theory.md section 5.12).
     """
 
     period: float = 0.0

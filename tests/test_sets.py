@@ -498,7 +498,7 @@ def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
     ids=["period", "all-margins"],
 )
 def test_deferred_switch_design_guarantee_holds_on_a_grid(params, sampling):
-    """Switches and arrivals at the next sample tick (docs/theory.md section 5.11): the tube
+    """Switches and arrivals at the next sample tick (docs/theory.md section 5.12): the tube
     S*used ⊕ 2 A_D(horizon) ⊕ C((1 + lost_frames) period) stays in W and touches it, and from the
     arrival set E = 2 A_D(horizon) ⊕ C(period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s),
     the off-phase stays in S*used for t_off plus the wait for the first command. The margins cost
