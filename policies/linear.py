@@ -122,10 +122,11 @@ class LinearDesign:
         return np.clip(-np.asarray(x, dtype=float) @ self.K, -self.model.umax, self.model.umax)
 
     def summary(self) -> dict:
-        """Plain values for ``fleet-sim design --json``."""
+        """Plain values for ``fleet-sim design --json`` (``poles`` as ``[real, imaginary]`` pairs;
+        ``invariant_size``: ``sqrt(level / level_in_W)``, 1 for the largest ellipse inside ``W``)."""
         size = float(np.sqrt(self.level / self.level_in_W))
         return {"gain": self.K.tolist(), "Q": np.diag(self.Q).tolist(), "R": self.R,
-                "poles": self.poles.tolist(), "level": self.level, "level_in_W": self.level_in_W,
+                "poles": [[float(p.real), float(p.imag)] for p in self.poles], "level": self.level, "level_in_W": self.level_in_W,
                 "invariant_size": size, "lyapunov_P": self.P.tolist()}
 
 

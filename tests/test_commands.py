@@ -257,3 +257,40 @@ def test_plan_tlog_reads_with_the_common_dialect(tmp_path):
     simulate(sc, tlog_path=path)
     names = [r.msg_type for r in mavlink.read_tlog(path)]
     assert names.count(CMD) == names.count(TEL) > 0 and "BAD_DATA" not in names
+
+
+# ---------------------------------------------------------------------------- what design and compare say
+def test_design_reports_each_mode_and_the_linear_baseline(tmp_path):
+    """``fleet-sim design --json``: per mode the command frames and bits of a sample (at most) and
+    the off-time left, at-samples refused with one lost frame; the linear baseline's gain and set."""
+    import json
+
+    path = tmp_path / "linear.toml"
+    path.write_text(SHARED.read_text().replace('kind = "intermittent"', 'kind = "continuous-linear"'))
+    out = subprocess.run([sys.executable, "-m", "fleet_sim", "design", str(SHARED), "--json"], capture_output=True,
+                         text=True, cwd=ROOT, check=True)
+    modes = json.loads(out.stdout)["commands"]["modes"]
+    assert modes["plan"]["command_frames_per_sample"] == 1 and modes["exact"]["command_frames_per_sample"] == 5
+    assert modes["plan"]["t_off_used"] == modes["exact"]["t_off_used"] > 0
+    assert modes["at-samples"]["refused"] and modes["plan"]["refused"] is None
+    assert modes["plan"]["bits_per_sample"] == 8 * (mavlink.TELEMETRY_MAX_LEN + mavlink.COMMAND_LEN + 2 * 12)
+    out = subprocess.run([sys.executable, "-m", "fleet_sim", "design", str(path), "--json"], capture_output=True,
+                         text=True, cwd=ROOT, check=True)
+    lin = json.loads(out.stdout)["axes"]["north"]["linear"]
+    assert len(lin["gain"]) == 2 and 0 < lin["invariant_size"] <= 1 and max(abs(complex(*p)) for p in lin["poles"]) < 1
+
+
+def test_compare_runs_continuous_with_plan_frames_on_an_exact_scenario():
+    from fleet_sim.compare import policy_overrides
+
+    base = shared(channel__commands="exact")
+    assert policy_overrides(base, "continuous")["channel.commands"] == "plan"
+    assert "channel.commands" not in policy_overrides(base, "intermittent")
+    assert "channel.commands" not in policy_overrides(shared(), "continuous")
+
+
+def test_summary_says_the_mode_and_what_a_sample_cost():
+    s = run(channel__commands="exact", duration=1.0)
+    assert s["commands"] == "exact"
+    assert s["command_frames_per_sample"] == s["messages_by_type"][CMD] / s["messages_by_type"][TEL] > 1
+    assert s["bits_per_sample"] == pytest.approx(8 * s["air_bytes"] / s["messages_by_type"][TEL])
