@@ -42,6 +42,16 @@ def run(**overrides) -> dict:
     return summary(Engine(shared(**overrides)).run())
 
 
+def unconstrained(overrides: dict):
+    """The example fleet with ``overrides`` on an unconstrained channel (no bitrate, no scheduler)."""
+    from fleet_sim.scenario import parse_scenario
+
+    data = dict(load_scenario(SHARED, {**overrides, "channel.bitrate": 1e12}).source)
+    data.pop("scheduler")
+    data["channel"] = {k: v for k, v in data["channel"].items() if k not in ("bitrate", "packet_overhead")}
+    return parse_scenario(data, file="free")
+
+
 WORST = {"wind": {"model": "worst-case"}, "fleet.drones": 6, "duration": 2.0,
          "fleet.initial_state": {"north": "random", "east": "random"}}
 
@@ -52,16 +62,7 @@ def test_every_mode_keeps_the_guarantee_under_the_worst_case_adversary(commands,
     """The adversary (f_d* along each plan, the tight off signal after it) finds no violation in any
     mode, with the margins of that mode, on a shared and on an unconstrained channel."""
     ov = {**WORST, "channel.commands": commands, "policy.lost_frames": lost_frames}
-    if bitrate is None:
-        sc = load_scenario(SHARED, {**ov, "channel.bitrate": 1e12})
-        data = dict(sc.source)
-        data.pop("scheduler")
-        data["channel"] = {k: v for k, v in data["channel"].items() if k not in ("bitrate", "packet_overhead")}
-        from fleet_sim.scenario import parse_scenario
-
-        sc = parse_scenario(data, file="free")
-    else:
-        sc = load_scenario(SHARED, ov)
+    sc = unconstrained(ov) if bitrate is None else load_scenario(SHARED, ov)
     res = Engine(sc).run()
     s = summary(res)
     assert s["axes_never_in_S_star"] == 0
@@ -294,3 +295,14 @@ def test_summary_says_the_mode_and_what_a_sample_cost():
     assert s["commands"] == "exact"
     assert s["command_frames_per_sample"] == s["messages_by_type"][CMD] / s["messages_by_type"][TEL] > 1
     assert s["bits_per_sample"] == pytest.approx(8 * s["air_bytes"] / s["messages_by_type"][TEL])
+
+
+@pytest.mark.parametrize("commands", ["at-samples", "exact"])
+def test_fused_pass_equals_tick_by_tick_in_each_mode(commands):
+    """On an unconstrained channel the compiled pass of many ticks gives the tick-by-tick
+    results, bit for bit, with switches at the ticks too."""
+    free = unconstrained({"duration": 1.0, "channel.commands": commands, "policy.lost_frames": 0,
+                          "fleet.initial_state": {"north": "random", "east": "random"}})
+    a, b = Engine(free).run(), Engine(free, fused=False).run()
+    assert summary(a) == summary(b)
+    assert a.intervals.equals(b.intervals)
