@@ -22,7 +22,7 @@ import tempfile
 import time
 from contextlib import contextmanager
 from functools import cached_property
-from numbers import Integral
+from numbers import Integral, Real
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -403,11 +403,13 @@ def sweep(study, grid: Mapping[str, Sequence] | None = None, replicates: int = 1
         return run_sweep(plan, folder, workers=workers, cluster=cluster, progress=progress, command=command)
 
 
-def size(scenario, drones, policies: Sequence[str] | None = None, seeds: int = 3, tolerance: float = 0.02,
-         duration: float | None = None, out=None, *, workers: int | None = None, cluster: str | None = None,
+def size(scenario, drones=None, policies: Sequence[str] | None = None, seeds: int = 3, tolerance: float = 0.02,
+         duration: float | None = None, out=None, *, bitrates=None, holdout: int = 10,
+         target_misses: float | None = None, workers: int | None = None, cluster: str | None = None,
          progress: bool = False, command: Sequence[str] | None = None) -> pd.DataFrame:
     """The smallest air bitrate (bit/s) that carries each fleet size with no deadline miss
-    and no safety violation, per link policy (:mod:`fleet_sim.sizing`).
+    and no safety violation, per link policy, or with ``bitrates`` the largest fleet each
+    bitrate carries; checked on held-out seeds (:mod:`fleet_sim.sizing`).
 
     Parameters
     ----------
@@ -423,6 +425,13 @@ def size(scenario, drones, policies: Sequence[str] | None = None, seeds: int = 3
         Stop when ``hi / lo <= 1 + tolerance``.
     duration : float, optional
         Overrides the scenario's duration (s).
+    bitrates : float, sequence of float or str, optional
+        Air bitrates (bit/s; a string as ``--bitrate`` takes it: ``"250k,1M"``): find the
+        largest fleet of each instead (then no ``drones``).
+    holdout : int, optional
+        Held-out seeds that must pass the answer (0: no validation).
+    target_misses : float or str, optional
+        Deadline misses per drone-hour allowed (default: none at all).
     out : str or Path, optional
         Keep the runs (``out/runs/``) and write ``sizing.csv``, ``sizing_runs.csv``,
         ``sizing.png``, ``report.md``, ``scenario.toml``, ``metadata.json``; default a
@@ -439,9 +448,12 @@ def size(scenario, drones, policies: Sequence[str] | None = None, seeds: int = 3
     """
     from .sizing import parse_request, run_size
 
-    sizes = drones if isinstance(drones, str) else [drones] if isinstance(drones, Integral) else list(drones)
+    def listed(v):
+        return v if v is None or isinstance(v, str) else [v] if isinstance(v, Real) else list(v)
+
     source = source_of(scenario)
-    request = parse_request(source, sizes, policies, seeds, tolerance, duration)
+    request = parse_request(source, listed(drones), policies, seeds, tolerance, duration, bitrates=listed(bitrates),
+                            holdout=holdout, target=target_misses)
     with _folder(out) as folder:
         sizing, _ = run_size(request, folder, workers=workers, cluster=cluster, progress=progress,
                              base=source.load(), command=command)

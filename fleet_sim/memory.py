@@ -25,7 +25,9 @@ tick and ``T = ceil(steps / m)`` ticks:
   ``max(1, steps // 20000)`` steps: :class:`fleet_sim.records.Record`), ``n`` the
   largest axis order (state components, control, disturbance);
 * ``CHUNK_BYTES``: the compiled pass that runs independent drones through many ticks
-  at once, its wind (at most 16 MB) and its per-tick records.
+  at once, its wind (at most 16 MB) and its per-tick records;
+* with Gilbert-Elliott loss (``[channel.loss]`` a table) ``D LOSS_DRONE_BYTES +
+  LOSS_BLOCK_BYTES`` more: each drone's random stream and the uniforms drawn ahead.
 
 The constants lie above the peaks measured with ``tracemalloc`` (numpy buffers of the
 engine and the summary; the compiled kernels' scratch is not traced), by 1.3 to 3
@@ -56,6 +58,10 @@ CHUNK_BYTES = 64e6
 WORKER_BYTES = 300e6
 """Bytes of one more worker process before it simulates anything (Python, numpy, numba
 and the compiled kernels: about 260 MB measured)."""
+LOSS_DRONE_BYTES = 1500
+"""Bytes per drone of a Gilbert-Elliott run: its random stream (about 1 kB measured)."""
+LOSS_BLOCK_BYTES = 4e6
+"""Bytes of the uniforms a Gilbert-Elliott run draws ahead, and of drawing them (3 MB measured)."""
 
 
 def _phases(scenario) -> float:
@@ -98,6 +104,8 @@ def _parts(scenario, record=None) -> tuple[float, float]:
     steps = scenario.steps
     ticks = math.ceil(steps / m)
     fleet = D * (DRONE_BYTES + 24.0 * m) + D * S * (AXIS_BYTES + PHASE_BYTES)
+    if scenario.channel.bursty is not None:
+        fleet += D * LOSS_DRONE_BYTES + LOSS_BLOCK_BYTES
     recorded = _recorded(scenario, record)
     length = (_phases(scenario) - D * S) * PHASE_BYTES + ticks * TICK_BYTES + 16.0 * recorded + CHUNK_BYTES
     return fleet, length

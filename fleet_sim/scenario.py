@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
@@ -22,6 +22,9 @@ from .files import read_toml
 from .geo import DEFAULT_HOME, check_home
 from .tables import Table, as_array, plain
 from .timing import Timing, resolve_timing, tick_steps
+
+if TYPE_CHECKING:
+    from .loss import BurstyLoss
 
 __all__ = [
     "AxisSpec",
@@ -143,7 +146,10 @@ class ChannelSpec:
         packet per frame.
     loss : float
         Probability that a telemetry frame or a command frame answering it is
-        lost (independent draws from the scenario seed).
+        lost (independent draws from the scenario seed); 0 with ``bursty``.
+    bursty : BurstyLoss or None
+        ``[channel.loss]`` as a table: a Gilbert-Elliott chain per drone link, one
+        step per sample tick (:mod:`fleet_sim.loss`); ``None`` for the scalar ``loss``.
     signing : bool
         Sign every MAVLink 2 frame (13 bytes more each).
     commands : str
@@ -162,11 +168,17 @@ class ChannelSpec:
     max_packet: int = 250
     packing: bool = True
     loss: float = 0.0
+    bursty: BurstyLoss | None = None
     commands: str = COMMANDS[0]
 
     @property
     def constrained(self) -> bool:
         return self.bitrate is not None
+
+    @property
+    def lossy(self) -> bool:
+        """Frames can be lost (either loss model)."""
+        return self.loss > 0 or self.bursty is not None
 
 
 @dataclass(frozen=True)
@@ -463,7 +475,13 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
         raise t.error("latency", f"with a bitrate the round trip 2 x {latency:g} s must leave airtime in the "
                                  f"sample period ({period:g} s in whole steps of dt); lower the latency")
     signing = t.boolean("signing", False)
-    loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
+    bursty = None
+    if isinstance(t.data.get("loss"), Mapping):  # [channel.loss]: a Gilbert-Elliott chain per drone link
+        from .loss import parse_bursty
+
+        bursty, loss = parse_bursty(t.sub("loss")), 0.0
+    else:
+        loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
     if loss >= 1.0:
         raise t.error("loss", "must be < 1 (every frame lost leaves no feedback)")
     radio = {}
@@ -478,7 +496,7 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
     radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
     commands = t.choice("commands", COMMANDS, COMMANDS[0])
     t.finish(known=("bitrate",))
-    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, commands=commands, **radio)
+    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, bursty=bursty, commands=commands, **radio)
 
 
 def _scheduler(t: Table) -> SchedulerSpec:
