@@ -295,6 +295,14 @@ class Sampling:
         return (1 + self.lost_frames) * self.period + 2.0 * self.latency
 
     @property
+    def arrival_horizon(self) -> float:
+        """Longest open-loop stretch of the final plan of an on-phase (s): from the sample it
+        was made from until its planned arrival, ``period + 2 latency``. A plan is final only
+        when it arrives within one period of acting, and it is made from a fresh sample, so
+        lost frames do not lengthen it (``docs/theory.md`` Step 5)."""
+        return self.period + 2.0 * self.latency
+
+    @property
     def reaction(self) -> float:
         """Longest time from the link switching on to the first command acting (s): the
         first good sample may come ``(1 + lost_frames)`` periods after the switch-on
@@ -342,8 +350,8 @@ class Design:
         floating point). Equal to ``t_max`` for ideal feedback otherwise.
     t_off : float or None
         The off-time actually used (s): from anywhere in the arrival set
-        ``E = 2 A_D(horizon) ⊕ C(period) ⊕ ball(arrival_tolerance)`` (``C``: deferred
-        arrivals only) the state stays inside
+        ``E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance)`` (``C``:
+        deferred arrivals only) the state stays inside
         ``S*_used`` for ``t_off + reaction``. ``None`` if never needed.
     t_contact, eta_contact :
         Length ``t_off + reaction`` (s) of the worst off-phase, from the link
@@ -530,9 +538,6 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     def deviation(eta):  # support of 2 A_D(horizon) ⊕ C: how far a plan can drift between samples
         return support_AD(model, eta, horizon, bound=2 * model.dmax) + sampling.control_deviation(model, eta)
 
-    def arrival_set(eta):  # support of 2 A_D(horizon) ⊕ C(period): where an on-phase ends
-        return support_AD(model, eta, horizon, bound=2 * model.dmax) + sampling.control_deviation(model, eta, True)
-
     if worst_ratio(deviation) >= 0:
         raise ModelError(
             f"sampling too slow: between samples (horizon {horizon:g} s) the state may drift "
@@ -547,9 +552,9 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     eps = sampling.arrival_tolerance
 
     def arrival_lift(eta, s):
-        # Support of e^{A s} E at eta, E = 2 A_D(horizon) ⊕ C(period) ⊕ ball(eps): h_E(e^{A's} eta).
+        # Support of e^{A s} E at eta, E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(eps): h_E(e^{A's} eta).
         turned = _expAT(model, s, eta)
-        return arrival_set(turned) + eps * np.linalg.norm(turned, axis=-1)
+        return _arrival_set(model, sampling, turned) + eps * np.linalg.norm(turned, axis=-1)
 
     def robust_margin(s: float, refine: bool = True) -> float:
         return off_margin(t_max_used, s, arrival_lift, refine)[0]
@@ -610,12 +615,18 @@ def _expAT(model: AxisModel, s: float, eta: np.ndarray) -> np.ndarray:
     return (np.exp(model.lam * s) * (np.asarray(eta) @ model.P)) @ model.P_inv
 
 
+def _arrival_set(model: AxisModel, sampling: Sampling, eta: np.ndarray) -> np.ndarray:
+    """Support at ``eta`` of ``2 A_D(arrival_horizon) ⊕ C(period)``, where an on-phase ends
+    (``C`` only for deferred arrivals, docs/theory.md Steps 5 and 5.12), without the ball."""
+    return (support_AD(model, eta, sampling.arrival_horizon, bound=2 * model.dmax)
+            + sampling.control_deviation(model, eta, arrival=True))
+
+
 def _arrival_radius(model: AxisModel, sampling: Sampling) -> float:
-    if sampling.horizon == 0:
+    if sampling.arrival_horizon == 0:
         return sampling.arrival_tolerance
     r, _ = max_over_directions(
-        lambda e: (support_AD(model, e, sampling.horizon, bound=2 * model.dmax)
-                   + sampling.control_deviation(model, e, True)) / np.linalg.norm(e, axis=-1),
+        lambda e: _arrival_set(model, sampling, e) / np.linalg.norm(e, axis=-1),
         model.n,
     )
     return r + sampling.arrival_tolerance
