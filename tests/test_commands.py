@@ -57,7 +57,8 @@ WORST = {"wind": {"model": "worst-case"}, "fleet.drones": 6, "duration": 2.0,
 
 
 @pytest.mark.parametrize("commands, lost_frames, bitrate", [
-    ("exact", 1, 2e6), ("plan", 1, 2e6), ("plan", 0, None), ("at-samples", 0, 2e6), ("at-samples", 0, None)])
+    ("exact", 1, 2e6), ("plan", 1, 2e6), ("plan", 0, None), ("at-samples", 0, 2e6), ("at-samples", 1, 2e6),
+    ("at-samples", 0, None)])
 def test_every_mode_keeps_the_guarantee_under_the_worst_case_adversary(commands, lost_frames, bitrate):
     """The adversary (f_d* along each plan, the tight off signal after it) finds no violation in any
     mode, with the margins of that mode, on a shared and on an unconstrained channel."""
@@ -137,9 +138,10 @@ def test_continuous_with_exact_commands_is_refused():
 
 
 def test_at_samples_without_room_is_blamed_on_the_commands():
-    """With one lost frame allowed the deferred switches leave no off-time at 50 Hz."""
+    """With two lost frames allowed the deferred switches leave no off-time at 50 Hz ("plan" designs)."""
+    shared(channel__commands="plan", policy__lost_frames=2)
     with pytest.raises(InputError) as info:
-        shared(channel__commands="at-samples", policy__lost_frames=1)
+        shared(channel__commands="at-samples", policy__lost_frames=2)
     assert info.value.key == "channel.commands"
     assert "'plan'" in info.value.message
 
@@ -263,7 +265,8 @@ def test_plan_tlog_reads_with_the_common_dialect(tmp_path):
 # ---------------------------------------------------------------------------- what design and compare say
 def test_design_reports_each_mode_and_the_linear_baseline(tmp_path):
     """``fleet-sim design --json``: per mode the command frames and bits of a sample (at most) and
-    the off-time left, at-samples refused with one lost frame; the linear baseline's gain and set."""
+    the off-time left (at-samples much less of it with one lost frame, refused with two); the linear
+    baseline's gain and set."""
     import json
 
     path = tmp_path / "linear.toml"
@@ -273,7 +276,15 @@ def test_design_reports_each_mode_and_the_linear_baseline(tmp_path):
     modes = json.loads(out.stdout)["commands"]["modes"]
     assert modes["plan"]["command_frames_per_sample"] == 1 and modes["exact"]["command_frames_per_sample"] == 5
     assert modes["plan"]["t_off_used"] == modes["exact"]["t_off_used"] > 0
-    assert modes["at-samples"]["refused"] and modes["plan"]["refused"] is None
+    assert modes["at-samples"]["refused"] is None and modes["plan"]["refused"] is None
+    assert 0 < modes["at-samples"]["t_off_used"] < 0.1 * modes["plan"]["t_off_used"]
+    assert modes["at-samples"]["bits_per_sample"] == modes["plan"]["bits_per_sample"]
+    lossy = tmp_path / "lossy.toml"
+    lossy.write_text(SHARED.read_text().replace("lost_frames = 1 ", "lost_frames = 2 "))
+    out = subprocess.run([sys.executable, "-m", "fleet_sim", "design", str(lossy), "--json"], capture_output=True,
+                         text=True, cwd=ROOT, check=True)
+    modes2 = json.loads(out.stdout)["commands"]["modes"]
+    assert modes2["at-samples"]["refused"] and modes2["plan"]["refused"] is None
     assert modes["plan"]["bits_per_sample"] == 8 * (mavlink.TELEMETRY_MAX_LEN + mavlink.COMMAND_LEN + 2 * 12)
     out = subprocess.run([sys.executable, "-m", "fleet_sim", "design", str(path), "--json"], capture_output=True,
                          text=True, cwd=ROOT, check=True)
