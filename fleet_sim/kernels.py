@@ -329,32 +329,36 @@ def wake_rows(rows, at, on, phase_start, off_until, trigger):
 
 
 @njit(cache=True)
-def link_change(d, S, on, link_on, phase_start, t0):
+def link_change(d, S, on, link_on, phase_start, off_until, t0):
     """Does drone ``d``'s link switch? A link is on while any of its ``S`` axes is.
 
     Returns ``(change, at)``: ``+1`` when it starts (at the earliest switch-on of its
     on-axes, at most ``t0``), ``-1`` when it stops (at the latest switch-off of its
-    axes), ``0`` (and ``nan``) otherwise. ``link_on[d]`` is updated.
+    axes), ``0`` (and ``nan``) otherwise. ``link_on[d]`` is updated. A link whose axes
+    are all off does not stop when one of them wakes (``off_until``) before the latest
+    switch-off: a plan's arrival can lie up to a period ahead, and an off-time shorter
+    than that would otherwise start the next link before the last one stopped.
     """
     any_on = False
-    lo, hi = math.inf, -math.inf
+    lo, hi, wake = math.inf, -math.inf, math.inf
     for i in range(d * S, (d + 1) * S):
         if on[i]:
             any_on = True
             lo = min(lo, phase_start[i])
         else:
             hi = max(hi, phase_start[i])
+            wake = min(wake, off_until[i])
     if any_on and not link_on[d]:
         link_on[d] = True
         return 1, min(lo, t0)
-    if link_on[d] and not any_on:
+    if link_on[d] and not any_on and wake > hi:
         link_on[d] = False
         return -1, hi
     return 0, math.nan
 
 
 @njit(cache=True)
-def link_changes(on, link_on, phase_start, t0, S):
+def link_changes(on, link_on, phase_start, off_until, t0, S):
     """Links that switch at ``t0``, over all drones (see :func:`link_change`;
     ``link_on`` is updated in place).
 
@@ -366,7 +370,7 @@ def link_changes(on, link_on, phase_start, t0, S):
     first, last = np.empty(D), np.empty(D)
     n_start = n_stop = 0
     for d in range(D):
-        change, at = link_change(d, S, on, link_on, phase_start, t0)
+        change, at = link_change(d, S, on, link_on, phase_start, off_until, t0)
         if change > 0:
             started[n_start], first[n_start] = d, at
             n_start += 1

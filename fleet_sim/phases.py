@@ -96,7 +96,7 @@ def due_of(link_start: np.ndarray, last_ok: np.ndarray, Ts: float) -> np.ndarray
 def update_links(run, t0: float) -> None:
     """A drone's link is on while any of its axes is: record starts and stops (and their frames)."""
     st = run.st
-    started, first, stopped, last = link_changes(st.on, st.link_on, st.phase_start, t0, run.S)
+    started, first, stopped, last = link_changes(st.on, st.link_on, st.phase_start, st.off_until, t0, run.S)
     if started.size:  # at the earliest switch-on of its axes
         st.link_start[started] = first
         run.ledger.link_switch(started, first, on=True)

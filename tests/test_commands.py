@@ -317,3 +317,23 @@ def test_fused_pass_equals_tick_by_tick_in_each_mode(commands):
     a, b = Engine(free).run(), Engine(free, fused=False).run()
     assert summary(a) == summary(b)
     assert a.intervals.equals(b.intervals)
+
+
+@pytest.mark.parametrize("channel, fused", [("shared", False), ("free", True), ("free", False)])
+def test_a_drones_links_never_overlap_with_off_times_shorter_than_a_period(channel, fused):
+    """With "at-samples" and one lost frame the off-time on the shared channel (3 ms, with the
+    command delay) is shorter than a period: an axis wakes before the other axis's planned
+    arrival, and the drone's link stays on between them instead of starting again before it
+    stopped; link duty at most 1. Without the delay (free channel, tick by tick and in the fused
+    pass) the links never overlap either."""
+    ov = {"channel.commands": "at-samples", "policy.lost_frames": 1, "duration": 2.0, "fleet.drones": 6}
+    sc = load_scenario(SHARED, ov) if channel == "shared" else unconstrained(ov)
+    assert (sc.axes["north"].design.t_off < sc.timing.Ts) == (channel == "shared")
+    eng = Engine(sc, fused=fused)
+    s = summary(eng.run())
+    drone, start, end = eng.links.arrays()
+    for d in range(6):
+        a, b = start[drone == d], end[drone == d]
+        order = np.argsort(a)
+        assert np.all(a[order][1:] >= b[order][:-1])
+    assert s["link_duty"] < 1.0  # some links did go off: the test sees stops and starts
