@@ -160,13 +160,12 @@ def _interval(r, on, start, end, n, phase, starts, ends):
 def _link(d, S, t0, key, st, n, keys, starts, ends, counts):
     """Record drone ``d``'s link switch, if any (``key`` orders the records as the
     tick-by-tick run makes them); a switch costs a COMMAND_LONG and a COMMAND_ACK."""
-    change, at = link_change(d, S, st.on, st.link_on, st.phase_start, st.off_until, t0)
+    change, at, since = link_change(d, S, st.on, st.link_on, st.phase_start, st.link_start, t0)
     if change > 0:
-        st.link_start[d] = at
         counts[d, 3] += 1
     elif change < 0:
         k = n[d]
-        keys[d, k], starts[d, k], ends[d, k] = key, st.link_start[d], at
+        keys[d, k], starts[d, k], ends[d, k] = key, since, at
         n[d] = k + 1
         counts[d, 3] += 1
 

@@ -329,55 +329,59 @@ def wake_rows(rows, at, on, phase_start, off_until, trigger):
 
 
 @njit(cache=True)
-def link_change(d, S, on, link_on, phase_start, off_until, t0):
+def link_change(d, S, on, link_on, phase_start, link_start, t0):
     """Does drone ``d``'s link switch? A link is on while any of its ``S`` axes is.
 
-    Returns ``(change, at)``: ``+1`` when it starts (at the earliest switch-on of its
-    on-axes, at most ``t0``), ``-1`` when it stops (at the latest switch-off of its
-    axes), ``0`` (and ``nan``) otherwise. ``link_on[d]`` is updated. A link whose axes
-    are all off does not stop when one of them wakes (``off_until``) before the latest
-    switch-off: a plan's arrival can lie up to a period ahead, and an off-time shorter
-    than that would otherwise start the next link before the last one stopped.
+    Returns ``(change, at, since)``: ``+1`` when it starts (at the earliest switch-on of
+    its on-axes, not before the last stop, at most ``t0``), ``-1`` when it stops (at
+    the latest switch-off of its axes, ``since`` its start), ``0`` (and ``nan``)
+    otherwise. ``link_on[d]`` and ``link_start[d]`` (the start while on, the last stop
+    while off) are updated. A plan's arrival, where its on-phase ends, can lie up to a
+    period ahead, and an axis of the drone can wake before it: its link then starts
+    again when the last one stops, not before.
     """
     any_on = False
-    lo, hi, wake = math.inf, -math.inf, math.inf
+    lo, hi = math.inf, -math.inf
     for i in range(d * S, (d + 1) * S):
         if on[i]:
             any_on = True
             lo = min(lo, phase_start[i])
         else:
             hi = max(hi, phase_start[i])
-            wake = min(wake, off_until[i])
     if any_on and not link_on[d]:
         link_on[d] = True
-        return 1, min(lo, t0)
-    if link_on[d] and not any_on and wake > hi:
+        at = max(min(lo, t0), min(link_start[d], t0))
+        link_start[d] = at
+        return 1, at, math.nan
+    if link_on[d] and not any_on:
         link_on[d] = False
-        return -1, hi
-    return 0, math.nan
+        since = link_start[d]
+        link_start[d] = hi
+        return -1, hi, since
+    return 0, math.nan, math.nan
 
 
 @njit(cache=True)
-def link_changes(on, link_on, phase_start, off_until, t0, S):
+def link_changes(on, link_on, phase_start, link_start, t0, S):
     """Links that switch at ``t0``, over all drones (see :func:`link_change`;
-    ``link_on`` is updated in place).
+    ``link_on`` and ``link_start`` are updated in place).
 
     Returns ``started`` (drones) with ``first``, their switch-on times (s), and
-    ``stopped`` with ``last``, their switch-off times (s).
+    ``stopped`` with ``since`` and ``last``, the start and stop times (s) of their links.
     """
     D = link_on.size
     started, stopped = np.empty(D, dtype=np.int64), np.empty(D, dtype=np.int64)
-    first, last = np.empty(D), np.empty(D)
+    first, since, last = np.empty(D), np.empty(D), np.empty(D)
     n_start = n_stop = 0
     for d in range(D):
-        change, at = link_change(d, S, on, link_on, phase_start, off_until, t0)
+        change, at, begun = link_change(d, S, on, link_on, phase_start, link_start, t0)
         if change > 0:
             started[n_start], first[n_start] = d, at
             n_start += 1
         elif change < 0:
-            stopped[n_stop], last[n_stop] = d, at
+            stopped[n_stop], since[n_stop], last[n_stop] = d, begun, at
             n_stop += 1
-    return started[:n_start], first[:n_start], stopped[:n_stop], last[:n_stop]
+    return started[:n_start], first[:n_start], stopped[:n_stop], since[:n_stop], last[:n_stop]
 
 
 # ---------------------------------------------------------------------------- dynamics

@@ -96,12 +96,11 @@ def due_of(link_start: np.ndarray, last_ok: np.ndarray, Ts: float) -> np.ndarray
 def update_links(run, t0: float) -> None:
     """A drone's link is on while any of its axes is: record starts and stops (and their frames)."""
     st = run.st
-    started, first, stopped, last = link_changes(st.on, st.link_on, st.phase_start, st.off_until, t0, run.S)
+    started, first, stopped, since, last = link_changes(st.on, st.link_on, st.phase_start, st.link_start, t0, run.S)
     if started.size:  # at the earliest switch-on of its axes
-        st.link_start[started] = first
         run.ledger.link_switch(started, first, on=True)
     if stopped.size:  # at the latest switch-off of its axes
-        run.links.add(stopped, st.link_start[stopped], last)
+        run.links.add(stopped, since, last)
         waiting = ~np.isnan(st.miss_from[stopped])
         if waiting.any():  # the link went off during a deadline miss: it ends with it
             run.misses.end(stopped[waiting], last[waiting], st.miss_from)

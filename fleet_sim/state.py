@@ -107,8 +107,8 @@ class FleetState(NamedTuple):
         largest gauge, excursions out of ``W`` and time outside, the largest excess,
         and whether the last step was outside.
     link_on, link_start, last_ok, miss_from : (D,)
-        Per drone: link on, since when, the last good sample, and the deadline of a
-        running deadline miss (``nan``: none).
+        Per drone: link on, since when (while off: when it stopped), the last good
+        sample, and the deadline of a running deadline miss (``nan``: none).
     """
 
     xi: np.ndarray

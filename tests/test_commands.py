@@ -335,5 +335,5 @@ def test_a_drones_links_never_overlap_with_off_times_shorter_than_a_period(chann
     for d in range(6):
         a, b = start[drone == d], end[drone == d]
         order = np.argsort(a)
-        assert np.all(a[order][1:] >= b[order][:-1])
+        assert np.all(a[order][1:] >= b[order][:-1] - 1e-9)  # to the rounding of the tick grid
     assert s["link_duty"] < 1.0  # some links did go off: the test sees stops and starts
