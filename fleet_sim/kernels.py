@@ -32,7 +32,7 @@ from policies._kernels import _plan_one, serial_and_parallel
 from policies.link import wants_off, wants_on
 
 __all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "control_level", "PARALLEL_WORK",
-           "GAUGE_TOL", "ENTER_TOL"]
+           "GAUGE_TOL", "ENTER_TOL", "EXACT", "AT_SAMPLES", "PLAN"]
 
 GAUGE_TOL = 1e-9  # relative tolerance of the W test (floating point)
 ENTER_TOL = 1e-12  # relative tolerance of the S* test t* <= t_max (floating point)
@@ -239,20 +239,37 @@ def plan_one(model, x0, x1, Z, la, lb, orient, span):
     return _plan_one(za, zb, la[model], lb[model], orient[model], span[model])
 
 
+EXACT, AT_SAMPLES, PLAN = 0, 1, 2
+"""How plans travel (``[channel] commands``): a frame at each switch and arrival too;
+switches and arrival at the next sample tick; the whole plan in one frame."""
+
+
+@njit(cache=True)
+def _next_tick(t, Ts):
+    """``t`` (s after a command acts, >= 0) rounded up to the tick grid: when a switch
+    or an arrival at ``t`` takes effect with commands at the sample ticks only."""
+    if t <= 0.0:
+        return 0.0
+    return math.ceil(t / Ts - FINAL_TOL) * Ts
+
+
 @njit(cache=True, inline="always")
-def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply):
+def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply, mode):
     """Read a fresh plan of an axis of order ``n`` (see :func:`settle_plans`): first-arc
-    ``sign``, ``switches`` (a 3-tuple, the first ``n - 1`` used) and ``t_go`` relative s.
+    ``sign``, ``switches`` (a 3-tuple, the first ``n - 1`` used) and ``t_go`` relative s;
+    ``mode`` how plans travel (:data:`EXACT`, :data:`AT_SAMPLES`, :data:`PLAN`).
 
     Returns ``(u, c, gone, final, entered, switch, arrive)``: the plan's segments as
-    4-tuples (:func:`segments`: ``n`` arcs of ``±umax``, absolute ends), outside ``X_0``,
-    arrives before the next command, has entered ``S*``; ``switch`` (a 3-tuple of
-    bools) whether each switch, and ``arrive`` whether the arrival (a control to stop),
-    falls between two samples. (Inlined where it is called: returning this many values
-    from a call costs as much as the rest of a sample's bookkeeping.)
+    4-tuples (:func:`segments`: ``n`` arcs of ``umax sign``, alternating, absolute
+    ends), outside ``X_0``, arrives before the next command, has entered ``S*``; with
+    ``mode = EXACT``, ``switch`` (a 3-tuple of bools) whether each switch, and
+    ``arrive`` whether the arrival (a control to stop), falls between two samples (its
+    own command frame). (Inlined where it is called: returning this many values from a
+    call costs as much as the rest of a sample's bookkeeping.)
     """
     gone = False
-    if not math.isfinite(t_go):
+    far = not math.isfinite(t_go)
+    if far:
         if sign != 0.0:  # past the horizon: the first arc until the next sample
             t_go = 1.000001 * Ts
         else:
@@ -263,15 +280,20 @@ def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply):
     r0 = switches[0] if switches[0] < t_go else t_go
     r1 = switches[1] if n > 2 and switches[1] < t_go else t_go
     r2 = switches[2] if n > 3 and switches[2] < t_go else t_go
+    exact = mode == EXACT
+    switch = (exact and 0.0 < r0 < t_go and r0 < Ts, exact and 0.0 < r1 < t_go and r1 < Ts,
+              exact and 0.0 < r2 < t_go and r2 < Ts)
+    arrive = exact and final and t_go > 0
+    if mode == AT_SAMPLES and not far:
+        r0, r1, r2, t_go = _next_tick(r0, Ts), _next_tick(r1, Ts), _next_tick(r2, Ts), _next_tick(t_go, Ts)
     end = t_apply + t_go
     u = (umax * sign, umax * -sign, umax * sign if n > 2 else 0.0, umax * -sign if n > 3 else 0.0)
     c = (t_apply + r0, t_apply + r1 if n > 2 else end, t_apply + r2 if n > 3 else end, end)
-    switch = (0.0 < r0 < t_go and r0 < Ts, 0.0 < r1 < t_go and r1 < Ts, 0.0 < r2 < t_go and r2 < Ts)
-    return u, c, gone, final, entered, switch, final and t_go > 0
+    return u, c, gone, final, entered, switch, arrive
 
 
 @njit(cache=True)
-def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entered, t_apply, K):
+def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entered, t_apply, K, mode):
     """Read fresh plans of the axes ``rows`` (``sign``, ``t_go`` (k,), ``switches`` (k, W)
     relative s, ``W >= n - 1`` per axis) into plans of ``K`` segments.
 
@@ -279,8 +301,10 @@ def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entere
     its first arc until the next sample; outside ``X_0`` (no sign) the control is 0
     (Lemma 12: nothing brings it back). An axis whose min-max time is within
     ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). The arcs
-    alternate ``±umax`` (``umax``, ``order`` over all axes); the segment ends become
-    absolute (``t_apply`` + relative, s).
+    alternate ``umax sign`` (``umax``, ``order`` over all axes; a linear law's
+    ``sign`` is its level ``u / umax``); with ``mode = AT_SAMPLES`` the switches and
+    the arrival move to the next sample tick (multiples of ``Ts`` after ``t_apply``).
+    Then the segment ends become absolute (``t_apply`` + relative, s).
 
     Returns
     -------
@@ -289,8 +313,9 @@ def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entere
     gone, final : (k,) bool
         Outside ``X_0``; the plan arrives before the next command (``Ts``, s).
     cmd : (k, K) bool
-        Column ``j < K - 1``: switch ``j`` falls between two samples; column ``K - 1``:
-        the plan arrives (a control to stop) between two samples.
+        With ``mode = EXACT``: column ``j < K - 1``, switch ``j`` falls between two
+        samples; column ``K - 1``, the plan arrives (a control to stop) between two
+        samples (each its own command frame).
     """
     k, W = rows.size, switches.shape[1]
     plan_u, plan_t = np.zeros((k, K)), np.zeros((k, K))
@@ -300,7 +325,7 @@ def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entere
         r = rows[j]
         sw = (switches[j, 0], switches[j, 1] if W > 1 else math.inf, switches[j, 2] if W > 2 else math.inf)
         u, c, gone[j], final[j], ent, switch, arrive = settle_one(sign[j], sw, t_go[j], order[r], umax[r], Ts,
-                                                                 t_max_used[r], t_apply)
+                                                                 t_max_used[r], t_apply, mode)
         if ent:
             entered[r] = True
         write_plan(plan_u, plan_t, j, u, c)
@@ -423,12 +448,16 @@ def wake_rows(rows, at, on, phase_start, off_until, trigger):
 
 
 @njit(cache=True)
-def link_change(d, S, on, link_on, phase_start, t0):
+def link_change(d, S, on, link_on, phase_start, link_start, t0):
     """Does drone ``d``'s link switch? A link is on while any of its ``S`` axes is.
 
-    Returns ``(change, at)``: ``+1`` when it starts (at the earliest switch-on of its
-    on-axes, at most ``t0``), ``-1`` when it stops (at the latest switch-off of its
-    axes), ``0`` (and ``nan``) otherwise. ``link_on[d]`` is updated.
+    Returns ``(change, at, since)``: ``+1`` when it starts (at the earliest switch-on of
+    its on-axes, not before the last stop, at most ``t0``), ``-1`` when it stops (at
+    the latest switch-off of its axes, ``since`` its start), ``0`` (and ``nan``)
+    otherwise. ``link_on[d]`` and ``link_start[d]`` (the start while on, the last stop
+    while off) are updated. A plan's arrival, where its on-phase ends, can lie up to a
+    period ahead, and an axis of the drone can wake before it: its link then starts
+    again when the last one stops, not before.
     """
     any_on = False
     lo, hi = math.inf, -math.inf
@@ -440,34 +469,38 @@ def link_change(d, S, on, link_on, phase_start, t0):
             hi = max(hi, phase_start[i])
     if any_on and not link_on[d]:
         link_on[d] = True
-        return 1, min(lo, t0)
+        at = max(min(lo, t0), min(link_start[d], t0))
+        link_start[d] = at
+        return 1, at, math.nan
     if link_on[d] and not any_on:
         link_on[d] = False
-        return -1, hi
-    return 0, math.nan
+        since = link_start[d]
+        link_start[d] = hi
+        return -1, hi, since
+    return 0, math.nan, math.nan
 
 
 @njit(cache=True)
-def link_changes(on, link_on, phase_start, t0, S):
+def link_changes(on, link_on, phase_start, link_start, t0, S):
     """Links that switch at ``t0``, over all drones (see :func:`link_change`;
-    ``link_on`` is updated in place).
+    ``link_on`` and ``link_start`` are updated in place).
 
     Returns ``started`` (drones) with ``first``, their switch-on times (s), and
-    ``stopped`` with ``last``, their switch-off times (s).
+    ``stopped`` with ``since`` and ``last``, the start and stop times (s) of their links.
     """
     D = link_on.size
     started, stopped = np.empty(D, dtype=np.int64), np.empty(D, dtype=np.int64)
-    first, last = np.empty(D), np.empty(D)
+    first, since, last = np.empty(D), np.empty(D), np.empty(D)
     n_start = n_stop = 0
     for d in range(D):
-        change, at = link_change(d, S, on, link_on, phase_start, t0)
+        change, at, begun = link_change(d, S, on, link_on, phase_start, link_start, t0)
         if change > 0:
             started[n_start], first[n_start] = d, at
             n_start += 1
         elif change < 0:
-            stopped[n_stop], last[n_stop] = d, at
+            stopped[n_stop], since[n_stop], last[n_stop] = d, begun, at
             n_stop += 1
-    return started[:n_start], first[:n_start], stopped[:n_stop], last[:n_stop]
+    return started[:n_start], first[:n_start], stopped[:n_stop], since[:n_stop], last[:n_stop]
 
 
 # ---------------------------------------------------------------------------- dynamics

@@ -107,6 +107,8 @@ __all__ = [
 ]
 
 DEFAULT_POLICIES = ("intermittent", "continuous")
+BASELINES = (("continuous", "ratio_to_continuous"), ("continuous-linear", "ratio_to_continuous_linear"))
+"""The continuous baselines and the column of each policy's answer relative to theirs."""
 DEFAULT_HOLDOUT = 10
 """Held-out seeds that must pass the answer (``--holdout``)."""
 MAX_ROUNDS = 4
@@ -132,10 +134,12 @@ HOLDOUT_COLUMNS = ["holdout", "holdout_seeds", "holdout_rounds", "holdout_passed
                    "holdout_misses", "holdout_violations", "holdout_drone_hours", "holdout_miss_rate",
                    "holdout_rate_lo", "holdout_rate_hi", "confirmed", "seed_band_lo", "seed_band_hi"]
 SIZING_COLUMNS = ["drones", "policy", "min_bitrate", "found", "necessary_bps", "worst_case_bps", "duty",
-                  "worst_case_duty", "bits_per_sample", "reference_air_load_bps", "lo_bps", "evaluations",
+                  "worst_case_duty", "bits_per_sample", "command_frames_per_sample", "reference_air_load_bps", "lo_bps",
+                  "evaluations",
                   "runs", "seeds", *HOLDOUT_COLUMNS, "note"]
 FLEET_COLUMNS = ["bitrate", "policy", "max_drones", "found", "necessary_drones", "worst_case_drones", "duty",
-                 "worst_case_duty", "bits_per_sample", "reference_drones", "hi_drones", "evaluations", "runs",
+                 "worst_case_duty", "bits_per_sample", "command_frames_per_sample", "reference_drones", "hi_drones",
+                 "evaluations", "runs",
                  "seeds", *HOLDOUT_COLUMNS, "note"]
 RUN_COLUMNS = ["drones", "policy", "bitrate", "seed", "role", "deadline_misses", "safety_violations",
                "link_duty", "air_load_bps", "samples", "loss_bursts_beyond_slack", "pass", "runs_at_point",
@@ -375,6 +379,7 @@ def _execute(source: Source, key: RunKey, overrides: dict) -> dict:
         "link_duty": s["link_duty"], "air_load_bps": s["air_load_bps"], "air_bits": 8.0 * s["air_bytes"],
         "samples": int(s["messages_by_type"].get("LOCAL_POSITION_NED", 0)), "duration_s": s["duration_s"],
         "loss_bursts_beyond_slack": s["loss_bursts"]["longer_than_slack"],
+        "commands": int(s["messages_by_type"].get("SET_POSITION_TARGET_LOCAL_NED", 0)),
     }
     row["pass"] = run_passed(row)
     return row
@@ -856,6 +861,7 @@ def _reference_figures(rows: list[dict], scenario, target: float | None = None) 
     fig = {
         "duty": sum(r["link_duty"] for r in rows) / len(rows),
         "bits_per_sample": air_bits / samples if samples else math.nan,
+        "command_frames_per_sample": sum(r.get("commands", math.nan) for r in rows) / samples if samples else math.nan,
         "reference_air_load_bps": sum(r["air_load_bps"] for r in rows) / len(rows),
         "worst_case_duty": worst_case_duty(scenario),
         "ok": verdict(rows, target),
@@ -1025,6 +1031,7 @@ def _common_columns(study: Study, runs: pd.DataFrame, inverse: bool, f: dict) ->
     lo, hi = _seed_band(study, runs, inverse)
     s = study.search
     return {"duty": f["duty"], "worst_case_duty": f["worst_case_duty"], "bits_per_sample": f["bits_per_sample"],
+            "command_frames_per_sample": f["command_frames_per_sample"],
             "evaluations": len(s.evaluated), "seeds": len(study.seeds), **study.holdout_figures(),
             "seed_band_lo": lo, "seed_band_hi": hi, "note": _note(study)}
 
@@ -1042,9 +1049,10 @@ def _sizing_table(studies: list[Study], figures: dict, request: SizeRequest, run
             **_common_columns(study, runs, False, f),
         })
     table = pd.DataFrame(rows, columns=SIZING_COLUMNS)
-    if "continuous" in request.policies:
-        cont = table[table.policy == "continuous"].set_index("drones")["min_bitrate"]
-        table["ratio_to_continuous"] = table["min_bitrate"] / table["drones"].map(cont)
+    for baseline, column in BASELINES:
+        if baseline in request.policies:
+            ref = table[table.policy == baseline].set_index("drones")["min_bitrate"]
+            table[column] = table["min_bitrate"] / table["drones"].map(ref)
     return table
 
 
@@ -1062,9 +1070,10 @@ def _fleet_table(studies: list[Study], figures: dict, request: SizeRequest, base
             **_common_columns(study, runs, True, f),
         })
     table = pd.DataFrame(rows, columns=FLEET_COLUMNS)
-    if "continuous" in request.policies:
-        cont = table[table.policy == "continuous"].set_index("bitrate")["max_drones"]
-        table["ratio_to_continuous"] = table["max_drones"] / table["bitrate"].map(cont).replace(0, math.nan)
+    for baseline, column in BASELINES:
+        if baseline in request.policies:
+            ref = table[table.policy == baseline].set_index("bitrate")["max_drones"]
+            table[column] = table["max_drones"] / table["bitrate"].map(ref).replace(0, math.nan)
     return table
 
 

@@ -536,12 +536,18 @@ class Sampling:
         an on-phase may end, on top of what sampling causes.
     lost_frames : int
         Consecutive lost samples during which the last plan keeps running.
+    deferred : bool
+        A plan's switch and arrival take effect at the next sample tick instead of at
+        their own instants (commands only at the ticks): the control differs from the
+        plan's for less than one ``period`` after each, which the margins add as
+        :meth:`control_deviation` (docs/theory.md section 5.12).
     """
 
     period: float = 0.0
     latency: float = 0.0
     arrival_tolerance: float = 0.0
     lost_frames: int = 0
+    deferred: bool = False
 
     @property
     def horizon(self) -> float:
@@ -565,6 +571,19 @@ class Sampling:
         the :attr:`horizon`."""
         return self.horizon
 
+    def control_deviation(self, model: AxisModel, eta: np.ndarray, arrival: bool = False) -> np.ndarray:
+        """Support (state units, shape (...,)) of the set ``C(span)`` holding the deviation
+        from the planned path that :attr:`deferred` switches and arrivals cause: the
+        control is off the plan's by at most ``2 umax``, and only while the plan runs, so
+        ``C(span) = (2 umax / dmax) A_D(span)``. During an on-phase a plan runs up to
+        ``span = (1 + lost_frames) period`` after its command acts; at the end of an
+        on-phase (``arrival``) the last plan arrives within one period of acting and its
+        arrival takes effect at the next tick, ``span = period``. 0 when not deferred."""
+        if not self.deferred or self.period == 0:
+            return np.zeros(np.shape(eta)[:-1])
+        span = self.period if arrival else (1 + self.lost_frames) * self.period
+        return support_AD(model, eta, span, bound=2 * model.umax)
+
     @property
     def ideal(self) -> bool:
         return self.horizon == 0 and self.reaction == 0 and self.arrival_tolerance == 0
@@ -585,13 +604,15 @@ class Design:
         Direction in which ``A_D(t_off*)`` touches ``∂S*``.
     t_max_used : float
         The on-phase target ``S*_used = R(t_max_used)``, shrunk so that the
-        deviations of a sampled implementation (the set ``2 A_D(horizon)``)
+        deviations of a sampled implementation (the set ``2 A_D(horizon)``, with
+        deferred switches also ``C``: :meth:`Sampling.control_deviation`)
         around it stay in ``W`` (s), and at most ``25 / lam_u`` with an unstable
         eigenvalue ``lam_u`` (so that ``S*`` keeps clear of the edge of ``X_0`` in
         floating point). Equal to ``t_max`` for ideal feedback otherwise.
     t_off : float or None
         The off-time actually used (s): from anywhere in the arrival set
-        ``E = 2 A_D(arrival_horizon) ⊕ ball(arrival_tolerance)`` the state stays inside
+        ``E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance)`` (``C``:
+        deferred arrivals only) the state stays inside
         ``S*_used`` for ``t_off + reaction``. ``None`` if never needed.
     t_contact, eta_contact :
         Length ``t_off + reaction`` (s) of the worst off-phase, from the link
@@ -685,6 +706,7 @@ class Design:
                 "latency": self.sampling.latency,
                 "lost_frames": self.sampling.lost_frames,
                 "arrival_tolerance": self.sampling.arrival_tolerance,
+                "deferred": self.sampling.deferred,
                 "arrival_radius": self.arrival_radius,
                 "t_max_used": self.t_max_used,
                 "t_off_used": self.t_off,
@@ -823,7 +845,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
 
     # ---- margins for a sampled implementation
     horizon = sampling.horizon
-    deviation = AD(horizon, bound=2 * model.dmax)  # 2 A_D(horizon): how far a plan can drift between samples
+    deviation = _deviation_node(model, sampling, horizon)  # 2 A_D(horizon) ⊕ C: how far a plan can drift
 
     if worst_ratio(deviation) >= 0:
         raise ModelError(
@@ -838,11 +860,11 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
 
     eps = sampling.arrival_tolerance
 
-    arrival = AD(sampling.arrival_horizon, bound=2 * model.dmax)  # the final plan's open-loop span
+    arrival = _arrival_node(model, sampling)  # the final plan's open-loop span
 
     def arrival_lift(s: float) -> _Node:
-        # Support of e^{A s} E at eta, E = 2 A_D(arrival_horizon) ⊕ ball(eps): h_E(e^{A's} eta). The final
-        # plan of an on-phase runs at most period + 2 latency open loop, whatever the lost frames.
+        # Support of e^{A s} E at eta, E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(eps): h_E(e^{A's} eta).
+        # The final plan of an on-phase runs at most period + 2 latency open loop, whatever the lost frames.
         return _Turned(_Combine("+", arrival, _Combine("*", _Norm(), k=eps)), model, s)
 
     def robust_margin(s: float, refine: bool = True, starts=None) -> float:
@@ -914,10 +936,27 @@ def _expAT(model: AxisModel, s: float, eta: np.ndarray) -> np.ndarray:
     return (np.exp(model.lam * s) * (np.asarray(eta) @ model.P)) @ model.P_inv
 
 
+def _deviation_node(model: AxisModel, sampling: Sampling, span: float) -> _Node:
+    """Support of ``2 A_D(span) ⊕ C``: a plan's drift over ``span`` (s), with the deviation
+    of deferred switches and arrivals (:meth:`Sampling.control_deviation`)."""
+    node = _Support(model, span, forward=True, bound=2 * model.dmax)
+    if sampling.deferred and sampling.period > 0:
+        node = _Combine("+", node, _Support(model, (1 + sampling.lost_frames) * sampling.period, forward=True,
+                                            bound=2 * model.umax))
+    return node
+
+
+def _arrival_node(model: AxisModel, sampling: Sampling) -> _Node:
+    """Support of ``2 A_D(arrival_horizon) ⊕ C(period)``, where an on-phase ends (``C`` only
+    for deferred arrivals, docs/theory.md Steps 5 and 5.12), without the ball."""
+    node = _Support(model, sampling.arrival_horizon, forward=True, bound=2 * model.dmax)
+    if sampling.deferred and sampling.period > 0:
+        node = _Combine("+", node, _Support(model, sampling.period, forward=True, bound=2 * model.umax))
+    return node
+
+
 def _arrival_radius(model: AxisModel, sampling: Sampling) -> float:
     if sampling.arrival_horizon == 0:
         return sampling.arrival_tolerance
-    r, _ = max_over_directions(
-        _Combine("/", _Support(model, sampling.arrival_horizon, forward=True, bound=2 * model.dmax), _Norm()),
-        model.n)
+    r, _ = max_over_directions(_Combine("/", _arrival_node(model, sampling), _Norm()), model.n)
     return r + sampling.arrival_tolerance

@@ -35,7 +35,7 @@ def scenario(axes: dict, drones: int, duration: float, *, wind=None, init=None, 
         "fleet": {"drones": drones, "axes": list(axes),
                   "initial_state": init or {a: "random" for a in axes}},
         "wind": wind or {"model": "worst-case"},
-        "channel": {"sample_rate": rate, **(channel or {})},
+        "channel": {"sample_rate": rate, "commands": "exact", **(channel or {})},
         "policy": {"kind": "intermittent", "wake_together": False},
     }, file="order-n")
 
@@ -213,3 +213,17 @@ def test_latency_with_a_three_state_axis():
     s = summary(Engine(sc).run())
     assert s["safety_violations"] == 0 and s["axes_never_in_S_star"] == 0
     assert s["comm_time_s"] < sc.duration * sc.fleet.drones
+
+
+def test_plan_frames_do_not_carry_three_arc_plans():
+    """A plan frame holds one switch per axis: "plan" is refused for a 3-state axis (on the
+    key to change), and "exact" counts up to n frames more per axis and sample."""
+    from fleet_sim.commands import mode_costs
+    from fleet_sim.errors import InputError
+
+    with pytest.raises(InputError) as info:
+        scenario({"north": LAG, "down": DOWN}, 1, 0.1, channel={"commands": "plan"})
+    assert info.value.key == "channel.commands" and "'north' has n = 3" in info.value.message
+    costs = mode_costs(scenario({"north": LAG, "down": DOWN}, 1, 0.1))
+    assert costs["exact"]["command_frames_per_sample"] == 1 + 3 + 2
+    assert "one switch per axis" in costs["plan"]["refused"]
