@@ -161,7 +161,7 @@ def test_design_of_a_three_state_axis_is_drawn_projected():
     projections, M_1, A_D, the worst-case off phase and its contact point projected."""
     lag = dict(THREE_STATE, component="north")
     sc = parse_scenario({"duration": 1.0, "dt": 1e-3, "axes": {"lag": lag}, "fleet": {"drones": 1},
-                         "channel": {"sample_rate": 500.0}})
+                         "channel": {"sample_rate": 500.0, "commands": "exact"}})
     spec = sc.axes["lag"]
     fig = plot_design([spec])
     ax = fig.axes[0]
