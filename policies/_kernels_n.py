@@ -15,12 +15,18 @@ are padded with ``T``. It brings the level's state to its origin when
 ``phi_i(t) = (1 - e^{-lam_i t}) / lam_i``. A stable mode's equation is multiplied by
 ``e^{lam_i T}`` (then every term is bounded by ``1 / |lam_i|``: the plan may be long).
 
-Cold start (the switching surface ``M_{m-1}`` of the paper, evaluated online): the
-surface is the graph, over the modes ``k+1, ...``, of the last coordinate that the
-order-(m-1) plan of those modes produces in mode ``k``; the side of it gives the first
-arc's sign, and the first arc ends where it meets the surface, a root of the vertical
-offset ``D(t)`` along the arc (safeguarded Newton with the surface's exact slope, and
-bisection). Warm start: Newton on the ``m`` equations from a given plan.
+Cold start: the state is a single arc (``M_1``), or on the switching surface
+``M_{m-1}`` of the paper, to rounding: then that plan. Else the surface, the graph over the
+modes ``k+1, ...`` of the coordinate ``k`` that the order-(m-1) plan of those modes
+produces (evaluated online, one lower-order plan), gives the first arc's sign by its
+side, and Newton's method on the ``m`` equations starts from the sub-plan with a short
+arc added. Should Newton fail, the first arc is followed to where it meets the surface,
+the one root of the vertical offset ``D(t)`` along it (Newton with the surface's exact
+slope, in a bracket, bisection as the safeguard). Warm start: Newton from a given plan.
+Of two valid plans within the residual accepted, the shorter is the min-max one; near a
+face of fewer switches the min-max time is only Hoelder-continuous, which is why a state
+on a face (to rounding) takes the face's plan rather than Newton's (see
+:func:`_plan_level`).
 """
 
 from __future__ import annotations
@@ -36,7 +42,9 @@ from ._kernels import _plan_one, njit, serial_and_parallel
 __all__ = ["plan_n_array", "OUTSIDE", "PLANNED", "FAR"]
 
 OUTSIDE, PLANNED, FAR = 0, 1, 2  # status: outside X_0; planned; in X_0 but beyond the horizon
-_SOLVE_TOL = 1e-13  # Newton stops when the largest relative residual is below this
+_SOLVE_TOL = 1e-15  # Newton stops when the largest relative residual is below this (or stalls)
+_ACCEPT = 1e-13  # ... and accepts a plan whose residual is below this
+_EPS = 2.220446049250313e-16  # double precision
 
 
 @njit
@@ -173,7 +181,8 @@ def _ordered(t, m):
 @njit
 def _newton(z, lam, k, s, t, iters, ws):
     """Newton on the plan equations of level ``k`` from ``t`` (updated in place), with
-    backtracking on the largest relative residual; ``ws`` is scratch (2 n + 6, n).
+    backtracking on the largest residual relative to the terms' sizes; ``ws`` is scratch
+    (2 n + 6, n).
     ``True`` when it converged to an ordered plan (``0 <= t_1 <= ... <= T``)."""
     n = lam.shape[0]
     m = n - k
@@ -192,15 +201,30 @@ def _newton(z, lam, k, s, t, iters, ws):
         for q in range(m):
             big = max(big, abs(d[0, q]))
         alpha = 1.0 if big <= T else T / big  # at most a doubling of the plan per step
-        new = math.inf
-        for _ in range(30):
+        prev, d_prev = 0.0, 0.0  # no arc shrinks by more than 90 % in one step (the times stay ordered)
+        for q in range(m):
+            arc, d_arc = t[q] - prev, d[0, q] - d_prev
+            if d_arc < 0.0 and arc + alpha * d_arc < 0.1 * arc:
+                alpha = 0.9 * arc / -d_arc
+            prev, d_prev = t[q], d[0, q]
+        # Backtrack on the residuals measured against the current iterate's term sizes (a
+        # Newton step shrinks every residual for a short enough step; relative to the trial's
+        # own sizes it might not).
+        accepted = False
+        new = merit
+        for _ in range(16):
             for q in range(m):
-                tn[q] = max(t[q] + alpha * d[0, q], 0.0)
+                tn[q] = t[q] + alpha * d[0, q]
             new = _residual(z, lam, k, s, tn, F2, J2, sc2)
-            if new < merit:
+            fixed = 0.0
+            for r in range(m):
+                if sc[r] > 0.0:
+                    fixed = max(fixed, abs(F2[r]) / sc[r])
+            if fixed < merit:
+                accepted = True
                 break
             alpha *= 0.5
-        if not new < merit:
+        if not accepted:
             break
         for q in range(m):
             t[q] = tn[q]
@@ -209,7 +233,7 @@ def _newton(z, lam, k, s, t, iters, ws):
             for r in range(m):
                 J[r, q] = J2[r, q]
         merit = new
-    return merit <= 1e3 * _SOLVE_TOL and _ordered(t, m)
+    return merit <= _ACCEPT and _ordered(t, m)
 
 
 @njit
@@ -221,10 +245,41 @@ def _arc_point(z, lam, k, s, t, out):
 
 
 @njit
+def _single_arc(z, lam, k, out):
+    """If the state of the modes ``k ..`` is reached by one arc (``M_1``) to rounding, its
+    sign, with the arc's time in ``out[0:m]``; else 0.
+
+    ``zeta_i = -s phi_i(T)``: ``T`` from mode ``k`` (the most stable: the best
+    conditioned), then every mode is checked to 8 ulps. Near ``M_1`` the min-max time is
+    only Hoelder-continuous (of order ``1/m``), so a plan found by Newton for a state within
+    rounding of ``M_1`` would carry a wiggle of arcs of relative length ``eps^(1/m)``.
+    """
+    n = lam.shape[0]
+    m = n - k
+    y = abs(z[k])
+    lk = lam[k]
+    if y == 0.0 or (lk > 0.0 and not lk * y < 1.0):
+        return 0.0
+    s = -1.0 if z[k] > 0.0 else 1.0
+    T = y if lk == 0.0 else -math.log1p(-lk * y) / lk
+    for i in range(k + 1, n):
+        li = lam[i]
+        phi = T if li == 0.0 else -math.expm1(-li * T) / li
+        if abs(z[i] + s * phi) > 8.0 * _EPS * (abs(z[i]) + T * math.exp(-li * T)):
+            return 0.0
+    for q in range(m):
+        out[q] = T
+    return s
+
+
+@njit
 def _plan2(z, lam, k, t, ws):
     """Order-2 plan of the modes ``k, k+1`` (the kernel of :mod:`policies._kernels`);
     returns ``(status, sign)``, times into ``t[0:2]`` (``ws`` unused: the signature of
     a level)."""
+    single = _single_arc(z, lam, k, t)
+    if single != 0.0:
+        return PLANNED, single
     la, lb = lam[k], lam[k + 1]
     if abs(la) >= abs(lb):
         ia, ib = k, k + 1
@@ -250,10 +305,11 @@ def _offset(p, lam, k, sg, sub, ws):
     """Where ``p`` lies against the switching surface ``M_{m-1}`` of level ``k``, given
     the plan ``(sg, sub)`` of its modes ``k+1 ..``.
 
-    Returns ``(D, rate0, rate1, has_rate)``: ``D = p_k - G(p_{k+1..})`` and ``rate0 + s
-    rate1`` its rate of change along the arc ``w = s``, all times ``e^{lam_k T'}`` when
-    ``lam_k < 0`` (a positive factor; ``T'`` is the sub-plan's time). ``ws`` is scratch
-    (2 n + 6, n).
+    Returns ``(D, rate0, rate1, curv, has_rates)``: ``D = p_k - G(p_{k+1..})``, ``rate0 + s
+    rate1`` its rate of change along the arc ``w = s``, and ``curv`` the offset's second
+    derivative along the surface's fold (``D ~ curv eps^2 / 2`` for a last arc ``eps`` added
+    to the sub-plan), all times ``e^{lam_k T'}`` when ``lam_k < 0`` (a positive factor;
+    ``T'`` is the sub-plan's time). ``ws`` is scratch (2 n + 6, n).
     """
     n = lam.shape[0]
     m = n - k
@@ -265,25 +321,29 @@ def _offset(p, lam, k, sg, sub, ws):
         g += _coef(q + 1, m - 1) * _term(lv, sub[q], Tp)
     D = p[k] * lift - sg * g
     # Rate: dD/dt = (lam_k p_k + s) - grad G . (lam_S p_S + s 1), grad G = r J_S^-1, where
-    # J_S and r are the sub-plan's Jacobian in the modes k+1.. and in mode k.
+    # J_S and r are the sub-plan's Jacobian in the modes k+1.. and in mode k. The fold:
+    # phi_k''(T') - grad G . phi_S''(T'), phi'' = -lam e^{-lam T'}.
     M = ws[0:n]
-    Y = ws[n:n + 2]
+    Y = ws[n:n + 3]
     for r in range(m - 1):
         li = lam[k + 1 + r]
         row_lift = math.exp(li * Tp) if li < 0.0 else 1.0
         Y[0, r] = li * p[k + 1 + r] * row_lift
         Y[1, r] = row_lift
+        Y[2, r] = -li * _slope(li, Tp, Tp)
         for q in range(m - 1):
             M[r, q] = _coef(q + 1, m - 1) * _slope(li, sub[q], Tp)
-    if not _solve(M, Y, m - 1, 2):
-        return D, 0.0, 0.0, False
+    if not _solve(M, Y, m - 1, 3):
+        return D, 0.0, 0.0, 0.0, False
     rate0 = lv * p[k] * lift
     rate1 = lift
+    curv = -lv * _slope(lv, Tp, Tp)
     for q in range(m - 1):
         rq = _coef(q + 1, m - 1) * _slope(lv, sub[q], Tp)
         rate0 -= rq * Y[0, q]
         rate1 -= rq * Y[1, q]
-    return D, rate0, rate1, True
+        curv -= rq * Y[2, q]
+    return D, rate0, rate1, curv, True
 
 
 @njit
@@ -345,6 +405,9 @@ def _plan_level(z, lam, k, out, ws):
         for q in range(m):
             out[q] = 0.0
         return PLANNED, 0.0
+    single = _single_arc(z, lam, k, out)
+    if single != 0.0:
+        return PLANNED, single
     w = ws[0]
     sub, p, sub_lo, sub_n = w[2 * n + 2], w[2 * n + 3], w[2 * n + 4], w[2 * n + 5]
     status, sg = _sub_level(z, lam, k + 1, sub, ws[2:])
@@ -352,29 +415,45 @@ def _plan_level(z, lam, k, out, ws):
         for q in range(m):
             out[q] = math.inf
         return status, 0.0
-    D0, r0, r1, has0 = _offset(z, lam, k, sg, sub, w)
-    if D0 == 0.0:  # on the surface: the sub-plan, with an empty last arc
-        for q in range(m - 1):
-            out[q] = sub[q]
-        out[m - 1] = sub[m - 2]
+    # On the surface M_{m-1} to the accuracy of a plan: the sub-plan, with an empty last arc,
+    # is a valid plan of this level. Of all valid plans the shortest is the min-max one;
+    # Newton would find one with a wiggle of tiny arcs at its end instead, valid too, but
+    # longer by about (residual)^(1/(m - j)) near a face of j switches.
+    for q in range(m - 1):
+        out[q] = sub[q]
+    out[m - 1] = sub[m - 2]
+    if _residual(z, lam, k, sg, out, ws[1, 0], ws[1, 1:1 + n], ws[1, 1 + n]) <= _ACCEPT:
         return PLANNED, sg
+    D0, r0, r1, curv0, has0 = _offset(z, lam, k, sg, sub, w)
     d_pos = D0 > 0.0
     s = _orient(m) * (1.0 if d_pos else -1.0)
     Tp = sub[m - 2]
     if sg != 0.0 and Tp > 0.0:
-        if sg == s:  # a short last arc, of the order of the vertical mode's time constant
-            for q in range(m - 1):
+        if sg == s:  # a short last arc eps, from the fold D ~ curv eps^2 / 2 (the arc before it
+            # grows by eps too, keeping the state's projection on the surface), at most about the
+            # vertical mode's time constant (far from the surface the fold's estimate overshoots)
+            eps = min(0.7 / max(abs(lam[k]), 1e-300), 0.5 * Tp)
+            fold = math.sqrt(2.0 * abs(D0 / curv0)) if has0 and curv0 != 0.0 else math.nan
+            if 0.0 < fold < eps:
+                eps = fold
+            for q in range(m - 2):
                 out[q] = sub[q]
-            out[m - 1] = Tp + min(0.7 / max(abs(lam[k]), 1e-300), 0.5 * Tp)
-        else:  # a short first arc: the linear estimate of where the arc meets M_{m-1}
+            out[m - 2] = Tp + eps
+            out[m - 1] = Tp + 2.0 * eps
+        else:  # a short first arc delta (the linear estimate of where the arc meets M_{m-1}),
+            # then the sub-plan from the arc's end
             rate = r0 + s * r1
             delta = -D0 / rate if has0 and rate != 0.0 else math.nan
             if not 0.0 < delta <= Tp:
                 delta = 0.05 * Tp
-            out[0] = delta
-            for q in range(m - 1):
-                out[q + 1] = sub[q] + delta
-        if _newton(z, lam, k, s, out, 30, ws[1]):
+            _arc_point(z, lam, k, s, delta, p)
+            st, sg_d = _sub_level(p, lam, k + 1, sub_n, ws[2:])
+            if st != PLANNED:  # past X_0 of the sub-state: the sub-plan from the start instead
+                sg_d = sg
+                for q in range(m - 1):
+                    sub_n[q] = sub[q]
+            _join(s, delta, sg_d, sub_n, m, out)
+        if _newton(z, lam, k, s, out, 8, ws[1]):
             return PLANNED, s
     fastest = 0.0
     for i in range(k, n):
@@ -410,13 +489,13 @@ def _plan_level(z, lam, k, out, ws):
         if st != PLANNED:
             hi = cand
             continue
-        D_c, c0, c1, has_c = _offset(p, lam, k, sg_c, sub, w)
+        D_c, c0, c1, _, has_c = _offset(p, lam, k, sg_c, sub, w)
         D_prev = abs(D_n)
         t_n, D_n, rate_n, has_n, sg_n = cand, D_c, c0 + s * c1, has_c, sg_c
         for q in range(m - 1):
             sub_n[q] = sub[q]
         if D_c == 0.0 or (has_c and abs(D_c) <= 1e-14 * cand * abs(rate_n)):
-            return PLANNED, _polish(z, lam, k, _join(s, cand, sg_c, sub_n, m, out), out, w[n + 2], ws[1])
+            return PLANNED, _polish(z, lam, k, _join(s, cand, sg_c, sub_n, m, out), out, w[n + 3], ws[1])
         if (D_c > 0.0) == d_pos:
             lo, sg_lo = cand, sg_c
             for q in range(m - 1):
@@ -426,7 +505,7 @@ def _plan_level(z, lam, k, out, ws):
         if not math.isinf(hi) and hi - lo <= 4e-16 * hi:
             break
     if flipped:  # the bracket closed on the root
-        return PLANNED, _polish(z, lam, k, _join(s, lo, sg_lo, sub_lo, m, out), out, w[n + 2], ws[1])
+        return PLANNED, _polish(z, lam, k, _join(s, lo, sg_lo, sub_lo, m, out), out, w[n + 3], ws[1])
     for q in range(m):
         out[q] = math.inf
     if math.isinf(hi) and lam[k] <= 0.0:

@@ -14,11 +14,16 @@ so the support functions
 
 are integrals of ``|sum_i c_i e^{-r_i tau}|`` (``r = lam`` or ``r = -lam``). Between
 the zeros of the switching function (at most ``n - 1``; in closed form for
-``n = 2``) every piece integrates exactly, so no quadrature is involved.
+``n = 2``, isolated exactly for larger ``n``: :mod:`policies._expsum`) every piece
+integrates exactly, so no quadrature is involved. The gradient of a support function
+in ``eta`` is its boundary point and its Hessian is a sum over the zeros, both in
+closed form too.
 
 Containment of convex symmetric sets, ``P ⊆ Q``, holds iff ``h_P <= h_Q`` on the
-unit sphere; the worst direction is found by a dense search refined with a
-bounded scalar optimiser (``n = 2``) or a local optimiser on the sphere.
+unit sphere; the worst direction is found by a dense search refined around its
+peaks: for ``n = 2`` a grid of angles zoomed in, for ``n = 3, 4`` a cover of the
+sphere with a known covering radius and Newton's method on the sphere
+(:func:`max_over_directions`), whose accuracy the design reports.
 """
 
 from __future__ import annotations

@@ -295,11 +295,28 @@ class PlanTable:
             self._lam[m, :n] = f.model.lam
 
     def plan(self, model: np.ndarray, x: np.ndarray, start: Plan | None = None) -> Plan:
-        """Plans from states ``x`` (k, n_max) of models ``model`` (k,), flat arrays (k,).
+        """Plans from states ``x`` of models ``model``, flat arrays (k,).
 
-        A state of an order-n model uses ``x[:, :n]``; ``switches`` has shape
-        (k, n_max - 1). ``start``: flat plans (k,) to start from (see
-        :meth:`MinMaxFeedback.plan`).
+        Parameters
+        ----------
+        model : ndarray of int, shape (k,)
+            Index of each state's axis model in this table.
+        x : ndarray, shape (k, n_max)
+            States in the axes' units; a state of an order-n model uses ``x[:, :n]``
+            (the rest is ignored: zero-pad).
+        start : Plan, optional
+            Flat plans (k,) to start Newton from, e.g. ``previous.advance(dt)`` for the
+            same rows one sample of ``dt`` s later (see :meth:`MinMaxFeedback.plan`).
+
+        Returns
+        -------
+        Plan
+            ``sign`` (k,) in {-1, 0, +1}; ``switches`` (k, n_max - 1), s after the
+            sample, ascending, padded with ``t_go``; ``t_switch = switches[:, 0]``;
+            ``t_go`` (k,) s, ``inf`` outside ``X_0``. The control ``tau`` s after the
+            sample is ``umax * sign * (-1)^(number of switches <= tau)`` while
+            ``tau < t_go``, then 0 (:meth:`Plan.control_sign`); the worst-case
+            disturbance against it is ``-dmax`` times the same sign.
         """
         return self.plan_status(model, x, start)[0]
 

@@ -253,6 +253,21 @@ def _eigenvalues(draw, kind: str) -> np.ndarray:
     return np.sort([a, b])
 
 
+def built_system(lam, V, b_tilde, umax: float, dmax: float, region_kind: str, alpha: float, factors) -> System:
+    """The :class:`System` a strategy drew: ``W`` a ball of radius ``alpha``, or a weighted ball or
+    box of half-sizes ``alpha * factors``."""
+    if region_kind == "ball":
+        region = {"alpha": alpha}
+    elif region_kind == "weighted-ball":
+        region = {"scales": (alpha * factors).tolist()}
+    else:
+        region = {"limits": (alpha * factors).tolist()}
+    try:
+        return make_system(lam, V, b_tilde, umax, dmax, region)
+    except ModelError as err:  # pragma: no cover - the strategies are meant to avoid this
+        raise AssertionError(f"strategy built a refused model: {err.key}: {err}") from err
+
+
 @st.composite
 def systems(draw, kinds=KINDS, regions=("ball", "weighted-ball", "box")) -> System:
     """Random controllable 2-state axes with distinct real eigenvalues.
@@ -271,8 +286,6 @@ def systems(draw, kinds=KINDS, regions=("ball", "weighted-ball", "box")) -> Syst
     assert np.linalg.cond(V) < 50
     signs = draw(st.tuples(st.sampled_from([-1.0, 1.0]), st.sampled_from([-1.0, 1.0])))
     b_tilde = np.array(signs) * np.array([draw(st.floats(0.3, 3.0)), draw(st.floats(0.3, 3.0))])
-    A = V @ np.diag(lam) @ np.linalg.inv(V)
-    B = V @ b_tilde
     umax = draw(st.floats(0.5, 3.0))
     dmax = draw(st.floats(0.05, 0.9)) * umax
     alpha = draw(st.floats(0.05, 2.0))
@@ -282,16 +295,178 @@ def systems(draw, kinds=KINDS, regions=("ball", "weighted-ball", "box")) -> Syst
         # X_0 is bounded: keep W strictly inside it (W lies in the ball of radius 2*sqrt(2)*alpha).
         inside = x0_inradius(lam, V, b_tilde, umax - dmax) / (2 * np.sqrt(2))
         alpha = min(draw(st.floats(0.05, 0.8)) * inside, alpha)
-    if region_kind == "ball":
-        region = {"alpha": alpha}
-    elif region_kind == "weighted-ball":
-        region = {"scales": (alpha * factors).tolist()}
+    return built_system(lam, V, b_tilde, umax, dmax, region_kind, alpha, factors)
+
+
+
+
+# ----------------------------------------------------------------------------
+# Axes of order n >= 3
+# ----------------------------------------------------------------------------
+
+
+def plan_state_n(A, B, v_max: float, sign: float, switches, t_go: float) -> np.ndarray:
+    """The state that the bang-bang plan ``sign``, ``switches`` (ascending), ``t_go`` brings
+    exactly to the origin: ``x = -v_max sign sum_k (-1)^k int_{t_k}^{t_{k+1}} e^{-A tau} B dtau``
+    (built backwards from the origin, as :func:`plan_state`)."""
+    edges = [0.0, *switches, t_go]
+    arcs = enumerate(zip(edges[:-1], edges[1:]))
+    return -v_max * sign * sum((-1) ** k * arc_integral(A, B, a, b) for k, (a, b) in arcs)
+
+
+def run_plan_n(A, B, x, v_max: float, sign: float, switches, t_go: float) -> np.ndarray:
+    """Exact forward integration from ``x`` of ``v = sign v_max (-1)^(switches passed)`` until ``t_go``."""
+    edges = [0.0, *switches, t_go]
+    return propagate_piecewise(A, B, x, edges, [sign * v_max * (-1) ** k for k in range(len(edges) - 1)])
+
+
+def lp_feasible(A, B, v_max: float, x, T: float, steps: int) -> bool:
+    """Can ``|v| <= v_max``, constant on ``steps`` equal steps of ``[0, T]``, bring ``x`` to the origin
+    at ``T``? A linear program (scipy's HiGHS) on the exact discretisation (``expm``): the least
+    largest residual ``s`` of the end-point equations, each scaled to unit size, is at most 1e-12.
+    (Asking for the equations as constraints instead leaves the answer to HiGHS's feasibility
+    tolerance, 1e-7, which lets close eigenvalues reach the origin 1e-5 early, and near the
+    minimum time to its numerical-difficulty status.)"""
+    from scipy.optimize import linprog
+
+    A = np.asarray(A, float)
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n] = np.asarray(B, float)
+    E = expm(M * (T / steps))
+    Ad, Bd = E[:n, :n], E[:n, n]
+    cols = np.empty((n, steps))  # x_N = Ad^N x + sum_k Ad^(N-1-k) Bd v_k
+    col = Bd.copy()
+    for k in range(steps - 1, -1, -1):
+        cols[:, k] = col
+        col = Ad @ col
+    rhs = -np.linalg.matrix_power(Ad, steps) @ np.asarray(x, float)
+    size = np.maximum(np.abs(cols).max(axis=1), np.abs(rhs))
+    C, d, one = cols / size[:, None], rhs / size, np.ones((n, 1))
+    cost = np.zeros(steps + 1)
+    cost[-1] = 1.0  # variables (v_0 .. v_{N-1}, s): min s, -s <= C v - d <= s
+    res = linprog(cost, A_ub=np.block([[C, -one], [-C, -one]]), b_ub=np.concatenate([d, -d]),
+                  bounds=[(-v_max, v_max)] * steps + [(0.0, None)], method="highs",
+                  options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10})
+    assert res.status == 0, f"linear program failed at T = {T}: {res.message}"
+    return bool(res.x[-1] <= 1e-12)
+
+
+def lp_min_time(A, B, v_max: float, x, lo: float, hi: float, steps: int = 200, rtol: float = 1e-9) -> float:
+    """The minimum time by linear programming on a time grid: bisection on ``T`` in ``[lo, hi]``
+    (widened until it brackets) of :func:`lp_feasible`. Piecewise-constant inputs are admissible,
+    so the result is at least the true minimum time; a grid step ``T / steps`` more is always enough
+    (a cell holding a switch takes the switch's average), and in practice the excess is about 1 %
+    of a step."""
+    while lp_feasible(A, B, v_max, x, lo, steps) and lo > 0:
+        lo *= 0.5
+    while not lp_feasible(A, B, v_max, x, hi, steps):
+        lo, hi = hi, 2 * hi
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        if lp_feasible(A, B, v_max, x, mid, steps):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def sphere_max_reference(F, n: int, count: int = 20000, seed: int = 0, starts: int = 8) -> tuple[float, np.ndarray]:
+    """Max of a vectorised even ``F(eta)`` over unit ``eta`` in ``R^n``, independently of
+    ``policies.sets``: ``count`` random directions, then Nelder-Mead (scipy) on ``F(y / |y|)`` from the
+    ``starts`` best of them that lie apart (0.1 rad). Returns ``(value, eta)``; the value is a lower
+    bound of the maximum, within about 1e-12 of it for a smooth peak."""
+    from scipy.optimize import minimize
+
+    eta = np.random.default_rng(seed).standard_normal((count, n))
+    eta /= np.linalg.norm(eta, axis=1, keepdims=True)
+    vals = np.asarray(F(eta), float)
+    picked: list[int] = []
+    for k in np.argsort(vals)[::-1]:
+        if all(abs(float(eta[k] @ eta[j])) < np.cos(0.1) for j in picked):
+            picked.append(int(k))
+        if len(picked) == starts:
+            break
+    best = (float(vals[picked[0]]), eta[picked[0]])
+    for k in picked:
+        res = minimize(lambda y: -float(F((y / np.linalg.norm(y))[None])[0]), eta[k], method="Nelder-Mead",
+                       options={"xatol": 1e-14, "fatol": 1e-17, "maxiter": 20000, "maxfev": 20000})
+        if -res.fun > best[0]:
+            best = (float(-res.fun), res.x / np.linalg.norm(res.x))
+    return best
+
+
+def x0_inradius_n(lam, V, b_tilde, v_max: float, count: int = 2000) -> float:
+    """Inradius of ``X_0 = R(inf)`` of an axis whose modes are all unstable, any order:
+    ``min_eta h_R(inf)(eta)`` over ``count`` fixed random directions (trapezoid rule as
+    :func:`x0_inradius`). An overestimate by the directions' spacing: callers keep a margin."""
+    span = 40.0 / np.min(lam)
+    tau = np.concatenate([[0.0], np.geomspace(1e-7 * span, span, 4000)])
+    eta = np.random.default_rng(1).standard_normal((count, len(lam)))
+    eta /= np.linalg.norm(eta, axis=1, keepdims=True)
+    g = np.abs(((eta @ V) * b_tilde) @ np.exp(-np.outer(lam, tau)))
+    return float(v_max * np.min(np.trapezoid(g, tau, axis=-1)))
+
+
+KINDS_N = ("stable", "zero-stable", "mixed", "unstable", "any")
+
+
+def _eigenvalues_n(draw, kind: str, n: int, gap: float) -> np.ndarray:
+    mag = st.floats(0.1, 5.0)
+    if kind == "stable":
+        lam = [-draw(mag) for _ in range(n)]
+    elif kind == "zero-stable":
+        lam = [0.0] + [-draw(mag) for _ in range(n - 1)]
+    elif kind == "mixed":  # at least one unstable and one stable or neutral mode
+        lam = [draw(mag), draw(st.one_of(st.just(0.0), mag.map(lambda v: -v)))]
+        lam += [draw(st.one_of(st.just(0.0), mag, mag.map(lambda v: -v))) for _ in range(n - 2)]
+    elif kind == "unstable":
+        lam = [draw(mag) for _ in range(n)]
     else:
-        region = {"limits": (alpha * factors).tolist()}
-    try:
-        model = AxisModel.build(A, B, umax, dmax, **region)
-    except ModelError as err:  # pragma: no cover - the strategy is meant to avoid this
-        raise AssertionError(f"strategy built a refused model: {err.key}: {err}") from err
-    return System(lam, V, b_tilde, umax, dmax, region, model)
+        lam = [draw(st.one_of(st.just(0.0), mag, mag.map(lambda v: -v))) for _ in range(n)]
+    lam = np.sort(lam)
+    assume(np.min(np.diff(lam)) >= gap)
+    return lam
 
 
+@st.composite
+def systems_n(draw, n: int = 3, kinds=KINDS_N, regions=("ball", "weighted-ball", "box"), gap: float = 0.2) -> System:
+    """Random controllable n-state axes (n >= 3) with distinct real eigenvalues (1/s) in
+    ``[-5, 5]``, at least ``gap`` apart.
+
+    ``V = I + 0.7 U`` (``U`` uniform in [-1, 1]) with unit columns and condition number < 25,
+    ``b_tilde = V^-1 B`` with components of magnitude in [0.3, 3], ``umax`` in [0.5, 3],
+    ``dmax`` in [0.05, 0.9] umax, ``W`` a ball, weighted ball or box of size ``alpha`` in
+    [0.05, 2] times factors in [0.5, 2] per state. With all modes unstable ``W`` is scaled
+    to fit well inside the bounded ``X_0``.
+    """
+    kind = draw(st.sampled_from(kinds))
+    lam = _eigenvalues_n(draw, kind, n, gap)
+    U = np.array([[draw(st.floats(-1.0, 1.0)) for _ in range(n)] for _ in range(n)])
+    V = np.eye(n) + 0.7 * U
+    V /= np.linalg.norm(V, axis=0)
+    V[np.abs(V) < 1e-12] = 0.0  # no subnormal entries: they would make subnormal eigenvalues
+    assume(np.linalg.cond(V) < 25)
+    signs = np.array([draw(st.sampled_from([-1.0, 1.0])) for _ in range(n)])
+    b_tilde = signs * np.array([draw(st.floats(0.3, 3.0)) for _ in range(n)])
+    umax = draw(st.floats(0.5, 3.0))
+    dmax = draw(st.floats(0.05, 0.9)) * umax
+    alpha = draw(st.floats(0.05, 2.0))
+    region_kind = draw(st.sampled_from(regions))
+    factors = np.array([draw(st.floats(0.5, 2.0)) for _ in range(n)])
+    if np.all(lam > 0):  # W lies in the ball of radius 2 sqrt(n) alpha
+        inside = x0_inradius_n(lam, V, b_tilde, umax - dmax) / (2 * np.sqrt(n))
+        alpha = min(draw(st.floats(0.05, 0.7)) * inside, alpha)
+    return built_system(lam, V, b_tilde, umax, dmax, region_kind, alpha, factors)
+
+
+def quadrotor_axis(k: float = 0.4, tau: float = 0.08, umax: float = 5.0, dmax: float = 1.0,
+                   region: dict | None = None) -> AxisModel:
+    """A quadrotor axis with linear drag ``k`` (1/s) and a first-order actuator lag ``tau`` (s):
+    state (position m, velocity m/s, actuator acceleration m/s^2), ``A = [[0, 1, 0], [0, -k, 1],
+    [0, 0, -1/tau]]``, ``B = [0, 0, 1/tau]``, ``umax``, ``dmax`` in m/s^2. Default ``W``: the
+    weighted ball of 1 m, 1.5 m/s and 20 m/s^2 (the actuator state of ``R(t)`` grows like
+    ``v_max e^{t/tau}``, so its limit decides ``t_max`` unless it is wide)."""
+    A = [[0.0, 1.0, 0.0], [0.0, -k, 1.0], [0.0, 0.0, -1.0 / tau]]
+    return AxisModel.build(A, [0.0, 0.0, 1.0 / tau], umax, dmax, **(region or {"scales": [1.0, 1.5, 20.0]}))

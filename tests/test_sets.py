@@ -161,7 +161,12 @@ def test_support_AD_matches_quadrature(s, theta, rel):
 @given(systems(kinds=("unstable", "stable")), angles)
 def test_supports_at_infinite_horizon_match_quadrature(s, theta):
     """h_R(inf) = h_X0 (two unstable modes) and h_A_D(inf) (Hurwitz A) match quadrature on [0, inf)."""
-    eta = unit(theta)
+    assert_infinite_horizon_supports(s, unit(theta))
+
+
+def assert_infinite_horizon_supports(s, eta) -> None:
+    """h_R(inf) (all modes unstable) or h_A_D(inf) (Hurwitz A) at ``eta`` is quadrature on [0, inf)
+    to 1e-8."""
     tail = 60.0 / np.min(np.abs(s.lam))
     if np.all(s.lam > 0):
         ref = s.v_max * quad_abs(s.g(eta), np.inf, tail=tail)

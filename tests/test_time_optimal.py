@@ -546,15 +546,22 @@ def test_X0_with_two_unstable_modes_is_R_infinity(s, seed):
 def test_X0_with_one_unstable_mode_is_a_strip(s, seed):
     """One unstable mode lam_u: x in X_0 iff |w'x| < |w'B| v_max / lam_u, w the left eigenvector of lam_u
     (the mode's projection must stay within the reach of v_max); tested away from the strip's edges."""
+    # lam is ascending: index 1 is the unstable one
+    assert_X0_is_the_strip(s, 1, np.random.default_rng(seed).uniform(-3, 3, (40, 2)), 1e-6)
+
+
+def assert_X0_is_the_strip(s, u: int, spread, edge: float) -> None:
+    """States ``spread`` (k, n) times the strip's half-width of the one unstable mode ``u``: inside
+    X_0 iff |w'x| < |w'B| v_max / lam_u, t* infinite outside (not tested within ``edge`` relative
+    of the edges)."""
     fb = MinMaxFeedback(s.model)
-    rng = np.random.default_rng(seed)
-    w = s.left_eigvec(1)  # lam is ascending: index 1 is the unstable one
-    half_width = abs(w @ s.B) * s.v_max / s.lam[1]
-    x = rng.uniform(-3, 3, (40, 2)) * half_width / np.linalg.norm(w)
+    w = s.left_eigvec(u)
+    half_width = abs(w @ s.B) * s.v_max / s.lam[u]
+    x = spread * half_width / np.linalg.norm(w)
     ratio = np.abs(x @ w) / half_width
-    clear = np.abs(ratio - 1) > 1e-6
+    clear = np.abs(ratio - 1) > edge
     np.testing.assert_array_equal(fb.in_X0(x)[clear], ratio[clear] < 1)
-    assert np.all(np.isinf(fb.min_time(x[ratio > 1 + 1e-6])))
+    assert np.all(np.isinf(fb.min_time(x[ratio > 1 + edge])))
 
 
 @settings(max_examples=examples(15), deadline=None)
@@ -575,28 +582,32 @@ def test_X0_without_unstable_modes_is_everything(s, seed):
 
 def first_arc_under(s, fb, x0, disturbance, pieces: int = 12):
     """Continuous feedback f_u* along the first arc, exactly: u = sign * umax with a piecewise-constant d
-    until the state reaches the switching curve (located by bisection to 1e-13 s). Returns the largest
-    t + t*(x(t)) seen at the piece ends and just before the curve is reached.
+    until the state reaches the switching curve (the surface M_{n-1} for n >= 3), located by bisection
+    to 1e-13 T. Returns (time the curve is reached, largest t + t*(x(t)) at the piece ends and there, T).
 
     Off the curve f_u* is constant, so this is the exact closed loop; on the curve the feedback slides
     along it with equivalent control v = ±v_max (always feasible as dmax < umax), so the remaining
     time from there is exactly t*.
     """
-    sign, t1, T = plan_of(fb, x0)
+    sign, _, T = plan_of(fb, x0)
     t, x, worst = 0.0, x0.copy(), T
     dt = T / pieces
+
+    def on_first_arc(y):
+        q = fb.plan(y)
+        return float(q.sign) == sign and float(q.t_switch) > 0
+
     while True:
         d = disturbance(sign)
         x_next = propagate(s.A, s.B, x, sign * s.umax + d, dt)
-        if float(fb.sign(x_next)) == sign and plan_of(fb, x_next)[1] > 0:
+        if on_first_arc(x_next):
             t, x = t + dt, x_next
             worst = max(worst, t + float(fb.min_time(x)))
             continue
         lo, hi = 0.0, dt  # the curve is reached within this piece
         while hi - lo > 1e-13 * T:
             mid = 0.5 * (lo + hi)
-            x_mid = propagate(s.A, s.B, x, sign * s.umax + d, mid)
-            if float(fb.sign(x_mid)) == sign and plan_of(fb, x_mid)[1] > 0:
+            if on_first_arc(propagate(s.A, s.B, x, sign * s.umax + d, mid)):
                 lo = mid
             else:
                 hi = mid

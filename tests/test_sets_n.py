@@ -1,0 +1,316 @@
+"""Tests for policies.sets on axes of order 3 and 4: support functions, design, margins, accuracy.
+
+References: adaptive quadrature and exact arcs (conftest.py), and an independent search over the
+sphere (conftest.sphere_max_reference: 20,000 random directions, then Nelder-Mead) for the design's
+maxima.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from scipy.integrate import quad
+from scipy.linalg import expm
+
+from conftest import (
+    arc_integral,
+    examples,
+    make_system,
+    quad_abs,
+    quadrotor_axis,
+    sign_changes,
+    sphere_max_reference,
+    systems_n,
+)
+from policies.model import AxisModel
+from policies.sets import (
+    Sampling,
+    _Support,
+    abs_exp_integral,
+    boundary_point_AD,
+    boundary_point_R,
+    design,
+    support_AD,
+    support_R,
+)
+from test_sets import assert_infinite_horizon_supports
+
+orders = st.sampled_from([3, 4])
+
+
+def unit_vector(seed: int, n: int) -> np.ndarray:
+    e = np.random.default_rng(seed).standard_normal(n)
+    return e / np.linalg.norm(e)
+
+
+def horizon(s, rel: float) -> float:
+    return rel / np.max(np.abs(s.lam))
+
+
+# ----------------------------------------------------------------------------
+# Support functions, boundary points, Hessians
+# ----------------------------------------------------------------------------
+
+
+@settings(max_examples=examples(30), deadline=None)
+@given(orders.flatmap(systems_n), st.integers(0, 2**32 - 1), st.floats(0.02, 3.0))
+def test_supports_match_quadrature(s, seed, rel):
+    """h_R(t) and h_A_D(t) of order 3 and 4 axes = v_max (dmax) int_0^t |switching function|, by
+    adaptive quadrature between its zeros (a 4001-point scan), to 1e-8."""
+    eta = unit_vector(seed, s.model.n)
+    t = horizon(s, rel)
+    assert float(support_R(s.model, eta, t)) == pytest.approx(s.v_max * quad_abs(s.g(eta), t), rel=1e-8)
+    assert float(support_AD(s.model, eta, t)) == pytest.approx(s.dmax * quad_abs(s.g_forward(eta), t), rel=1e-8)
+
+
+@settings(max_examples=examples(10), deadline=None)
+@given(systems_n(3, kinds=("unstable", "stable")), st.integers(0, 2**32 - 1))
+def test_supports_at_infinite_horizon_match_quadrature(s, seed):
+    """h_R(inf) (all modes unstable: X_0) and h_A_D(inf) (Hurwitz A) match quadrature on [0, inf)."""
+    assert_infinite_horizon_supports(s, unit_vector(seed, 3))
+
+
+@settings(max_examples=examples(25), deadline=None)
+@given(orders.flatmap(systems_n), st.integers(0, 2**32 - 1), st.floats(0.05, 3.0))
+def test_boundary_points_are_the_bang_bang_integrals(s, seed, rel):
+    """boundary_point_R/AD = bound * int_0^t e^{-+A tau} B sign(switching function) (exact arcs between
+    its zeros), attain the support (eta.x = h(eta)) and lie in the set (zeta.x <= h(zeta))."""
+    n = s.model.n
+    eta = unit_vector(seed, n)
+    t = horizon(s, rel)
+    others = np.random.default_rng(seed + 1).standard_normal((200, n))
+    for bp, h, g, M, bound in ((boundary_point_R, support_R, s.g(eta), s.A, s.v_max),
+                               (boundary_point_AD, support_AD, s.g_forward(eta), -s.A, s.dmax)):
+        edges = [0.0, *sign_changes(g, 0.0, t), t]
+        ref = bound * sum(np.sign(float(g(0.5 * (a + b)))) * arc_integral(M, s.B, a, b)
+                          for a, b in zip(edges[:-1], edges[1:]))
+        x = bp(s.model, eta, t)
+        np.testing.assert_allclose(x, ref, rtol=1e-8, atol=1e-10 * np.linalg.norm(ref))
+        value = float(h(s.model, eta, t))
+        assert float(eta @ x) == pytest.approx(value, rel=1e-10)
+        assert np.all(others @ x <= h(s.model, others, t) + 1e-10 * value * np.linalg.norm(others, axis=1))
+
+
+@settings(max_examples=examples(15), deadline=None)
+@given(orders.flatmap(systems_n), st.integers(0, 2**32 - 1), st.floats(0.1, 2.0), st.booleans())
+def test_support_hessian_is_the_derivative_of_the_boundary_point(s, seed, rel, forward):
+    """The closed-form Hessian of a support function (2 bound sum_z v_z v_z' / |g'(tau_z)|, used by the
+    design's Newton steps on the sphere) equals the central difference of its gradient, the boundary
+    point, to 1e-5 (the difference's own error)."""
+    n = s.model.n
+    eta = unit_vector(seed, n)
+    node = _Support(s.model, horizon(s, rel), forward)
+    value, grad, H = node.derivs(eta[None], hess=True)
+    bp = boundary_point_AD if forward else boundary_point_R
+    np.testing.assert_allclose(grad[0], bp(s.model, eta, node.t) * (1 if forward else 1), rtol=1e-12,
+                               atol=1e-14 * np.linalg.norm(grad))
+    h = 1e-6
+    fd = np.array([(node.derivs((eta + h * e)[None], False)[1][0] - node.derivs((eta - h * e)[None], False)[1][0])
+                   / (2 * h) for e in np.eye(n)])
+    # a zero of the switching function within h of the horizon's ends or of another makes the
+    # difference jump: skip those
+    z = sign_changes(s.g_forward(eta) if forward else s.g(eta), 0.0, node.t)
+    assume(all(1e-3 * node.t < a < (1 - 1e-3) * node.t for a in z) and np.all(np.diff(z) > 1e-3 * node.t))
+    np.testing.assert_allclose(H[0], fd, rtol=1e-5, atol=1e-5 * np.max(np.abs(fd)))
+
+
+def test_two_zeros_closer_than_any_grid_are_both_found():
+    """A switching function of four exponentials with zeros 1e-7 s apart at 0.4 s (and one at 1.1 s):
+    root isolation finds all three (a 1025-point grid over [0, 2] s, 2e-3 s a cell, sees only the far
+    one), and the boundary integral J matches the exact arcs between them; the pair is worth
+    2e-7 e^{-r_i 0.4} in J, far above the agreement asked. (quad_abs, whose 4001-point scan misses
+    the pair too, still integrates |g| right: the pair changes it by O(gap^3).)"""
+    r = np.array([-1.0, 0.5, 2.0, 3.0])
+    zs = np.array([0.4, 0.4 + 1e-7, 1.1])
+    c = np.linalg.svd(np.exp(-np.outer(zs, r)))[2][-1]  # sum c_i e^{-r_i z} = 0 at the three zeros
+    g = lambda tau: np.exp(-np.multiply.outer(tau, r)) @ c  # noqa: E731
+    grid = np.linspace(0.0, 2.0, 1025)
+    assert np.sum(np.sign(g(grid[:-1])) != np.sign(g(grid[1:]))) == 1  # the grid sees only the far zero
+    J = abs_exp_integral(c, r, 2.0)
+    edges = [0.0, *zs, 2.0]
+    sign0 = np.sign(float(g(0.2)))
+    ref = sum(sign0 * (-1) ** k * np.array([quad(lambda s, ri=ri: np.exp(-ri * s), a, b, epsabs=0, epsrel=1e-13)[0]
+                                            for ri in r]) for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])))
+    # the rounded coefficients have their zeros within ~1e-9 s of the prescribed ones: 2e-8 relative
+    np.testing.assert_allclose(J, ref, rtol=2e-8)
+    assert np.min(np.abs(J - (ref + 2 * sign0 * 1e-7 * np.exp(-r * 0.4)))) > 1e-8
+    assert float(c @ J) == pytest.approx(quad_abs(g, 2.0), rel=1e-12)
+
+
+# ----------------------------------------------------------------------------
+# Design: t_max and t_off against the independent sphere search
+# ----------------------------------------------------------------------------
+
+
+def ratio_to_W(model, t):
+    W = model.region
+    return lambda e: support_R(model, e, t) / W.support(e)
+
+
+@settings(max_examples=examples(10), deadline=None)
+@given(orders.flatmap(systems_n))
+def test_R_t_max_is_inside_W_and_touches_it(s):
+    """Eq. 12, order 3 and 4: the independent search (for a box W with its face normals added) finds
+    max_eta h_R(t_max)/h_W = 1 (to 1e-8: the search's own accuracy on a peak) and never more than
+    1 + 1e-9; R(1.01 t_max) leaves W. The design reports the same maximum (its accuracy entry) to
+    within its stated value_error, and t_max to 1e-9."""
+    d = design(s.model)
+    ref, _ = sphere_max_reference(ratio_to_W(s.model, d.t_max), s.model.n)
+    if s.model.region.kind == "box":  # the maximum of h_R / h_W sits at a face normal, on a kink of h_W
+        ref = max(ref, float(np.max(ratio_to_W(s.model, d.t_max)(np.eye(s.model.n)))))
+    assert ref == pytest.approx(1.0, abs=1e-8)
+    assert ref <= 1.0 + 1e-9
+    assert sphere_max_reference(ratio_to_W(s.model, 1.01 * d.t_max), s.model.n, count=4000)[0] > 1.0
+    acc = d.summary()["accuracy"]["t_max"]
+    assert abs(acc["max"]) <= max(acc.get("value_error", 0.0), 1e-12)
+    assert acc["t_error"] <= 1e-9 * d.t_max
+
+
+@settings(max_examples=examples(10), deadline=None)
+@given(orders.flatmap(systems_n))
+def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
+    """Eq. 14, order 3 and 4: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 1e-8 of the size of S*) by the
+    independent search, never above 1e-9 of it; A_D(1.01 t_off) leaves S*; eta_star is a touching
+    direction."""
+    d = design(s.model)
+    if d.t_off is None:
+        return
+    m = s.model
+    size = sphere_max_reference(lambda e: support_R(m, e, d.t_max), m.n, count=4000)[0]
+
+    def gap(t):
+        return lambda e: support_AD(m, e, t) - support_R(m, e, d.t_max)
+
+    ref, _ = sphere_max_reference(gap(d.t_off_ideal), m.n)
+    assert ref == pytest.approx(0.0, abs=1e-8 * size)
+    assert ref <= 1e-9 * size
+    assert sphere_max_reference(gap(1.01 * d.t_off_ideal), m.n, count=4000)[0] > 0
+    e_star = d.eta_star / np.linalg.norm(d.eta_star)
+    assert float(gap(d.t_off_ideal)(e_star[None])[0]) == pytest.approx(0.0, abs=1e-10 * size)
+    acc = d.accuracy["t_off"]
+    assert abs(acc["max"]) <= acc["value_error"] <= 1e-10 * size
+    # t_error = value_error / (d/dt of the maximum): large where the maximum hardly grows with t, as
+    # when the switching function vanishes near t_off in the touching direction (seen: 3e-6 t_off)
+    assert acc["t_error"] <= 1e-5 * d.t_off_ideal
+    assert acc["peaks_refined"] >= 1 and acc["covering_radius"] < 0.2
+
+
+@settings(max_examples=examples(6), deadline=None)
+@given(systems_n(3, kinds=("stable",)), st.floats(0.8, 1.2))
+def test_hurwitz_axis_needs_feedback_iff_A_D_infinity_leaves_W(s, factor):
+    """Hurwitz A, order 3: with dmax scaled so that max_eta h_A_D(inf)/h_W (independent search) is
+    `factor`, the design needs feedback exactly when factor > 1 (tested 5 % away from 1)."""
+    assume(abs(factor - 1.0) > 0.05)
+    unit = make_system(s.lam, s.V, s.b_tilde, 2.0, 1.0, s.region)
+    W = unit.model.region
+    ratio, _ = sphere_max_reference(lambda e: support_AD(unit.model, e, np.inf) / W.support(e), 3, count=4000)
+    dmax = factor / ratio
+    scaled = make_system(s.lam, s.V, s.b_tilde, max(2.0, 2 * dmax), dmax, s.region)
+    d = design(scaled.model)
+    assert d.feedback_needed == (factor > 1.0)
+    if not d.feedback_needed:
+        assert d.t_off is None and d.duty == 0.0
+
+
+# ----------------------------------------------------------------------------
+# Margins of a sampled implementation
+# ----------------------------------------------------------------------------
+
+
+def robust_excess(model, d, sampling, instants: int = 7) -> float:
+    """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta)
+    (E = 2 A_D(horizon) ⊕ ball(arrival_tolerance)), by the independent search at a few instants."""
+    worst = -np.inf
+    for s in np.linspace(0.0, d.t_off + sampling.reaction, instants):
+        Es = expm(model.A * s)
+
+        def excess(eta):
+            turned = eta @ Es
+            h_E = support_AD(model, turned, sampling.horizon, bound=2 * model.dmax)
+            h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
+            return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
+
+        worst = max(worst, sphere_max_reference(excess, model.n, count=3000, starts=3)[0])
+    return worst
+
+
+@pytest.mark.parametrize("sampling", [Sampling(period=2e-3), Sampling(period=1e-3, latency=5e-4,
+                                                                          arrival_tolerance=1e-3, lost_frames=1)],
+                         ids=["period", "all-margins"])
+def test_sampled_design_of_the_quadrotor_axis(sampling):
+    """The quadrotor axis with margins: t_max_used <= t_max, t_off_used <= t_off*, the robust guarantee
+    (from the arrival set E the state stays in S*used for t_off + reaction) holds by the independent
+    search, and S*used ⊕ 2 A_D(horizon) stays in W and touches it."""
+    m = quadrotor_axis()
+    ideal = design(m)
+    d = design(m, sampling)
+    assert d.t_max == ideal.t_max and d.t_off_ideal == ideal.t_off_ideal
+    assert d.t_max_used <= d.t_max and d.t_off <= d.t_off_ideal
+    size = sphere_max_reference(lambda e: support_R(m, e, d.t_max_used), 3, count=4000)[0]
+    assert robust_excess(m, d, sampling) <= 1e-9 * size
+    W = m.region
+
+    def spread(t):
+        return lambda e: (support_R(m, e, t) + support_AD(m, e, sampling.horizon, bound=2 * m.dmax)) / W.support(e)
+
+    assert sphere_max_reference(spread(d.t_max_used), 3)[0] == pytest.approx(1.0, abs=1e-8)
+    assert sphere_max_reference(spread(1.01 * d.t_max_used), 3, count=4000)[0] > 1.0
+    margins = d.summary()["margins"]
+    assert margins["t_max_used"] == d.t_max_used and margins["t_off_used"] == d.t_off
+    for key in ("t_max", "t_off", "t_max_used", "t_off_used"):
+        assert d.accuracy[key]["t_error"] <= 1e-9 * d.t_max
+
+
+@settings(max_examples=examples(4), deadline=None)
+@given(systems_n(3, kinds=("stable", "zero-stable", "mixed")))
+def test_sampled_design_sets_are_nested(s):
+    """A sampled design (a period of 1 % of t_max) on random third-order axes: t_max_used <= t_max,
+    t_off_used <= t_off*, and the robust guarantee holds by the independent search."""
+    ideal = design(s.model)
+    if ideal.t_off is None:
+        return
+    sampling = Sampling(period=0.01 * ideal.t_max)
+    try:
+        d = design(s.model, sampling)
+    except Exception as err:  # the margins may leave no room: a clear refusal is fine
+        assert getattr(err, "key", None) == "sample_rate"
+        return
+    assert d.t_max_used <= d.t_max and d.t_off <= d.t_off_ideal
+    size = sphere_max_reference(lambda e: support_R(s.model, e, d.t_max_used), 3, count=4000)[0]
+    assert robust_excess(s.model, d, sampling, instants=5) <= 1e-9 * size
+
+
+# ----------------------------------------------------------------------------
+# The quadrotor axis
+# ----------------------------------------------------------------------------
+
+
+def test_quadrotor_design_is_cross_checked():
+    """The quadrotor axis (k = 0.4 1/s, tau = 0.08 s, umax = 5, dmax = 1 m/s^2): R(t_max) touches W and
+    A_D(t_off) touches S* by the independent search (to 1e-8), both 1 % later leave; a box W too."""
+    for region in ({"scales": [1.0, 1.5, 20.0]}, {"limits": [1.0, 1.5, 20.0]}):
+        m = quadrotor_axis(region=region)
+        d = design(m)
+        assert d.feedback_needed and 0 < d.t_off < d.t_max
+        assert sphere_max_reference(ratio_to_W(m, d.t_max), 3)[0] == pytest.approx(1.0, abs=1e-8)
+        size = sphere_max_reference(lambda e: support_R(m, e, d.t_max), 3, count=4000)[0]
+        gap = sphere_max_reference(lambda e: support_AD(m, e, d.t_off) - support_R(m, e, d.t_max), 3)[0]
+        assert gap == pytest.approx(0.0, abs=1e-8 * size)
+        assert sphere_max_reference(ratio_to_W(m, 1.01 * d.t_max), 3, count=4000)[0] > 1.0
+
+
+def test_design_summary_reports_the_accuracy():
+    """summary()['accuracy'] holds, for t_max and t_off, the cover used, the refined maximum and the
+    estimated errors; a box W is checked on its faces exactly; n = 2 names its method."""
+    d = design(quadrotor_axis()).summary()["accuracy"]
+    for key in ("t_max", "t_off"):
+        entry = d[key]
+        assert entry["cover_points"] > 1000 and 0 < entry["covering_radius"] < 0.1
+        assert entry["peaks_refined"] >= 1 and entry["cover_best"] <= entry["max"] + 1e-15
+        assert entry["value_error"] < 1e-12 and entry["t_error"] < 1e-12
+    box = design(quadrotor_axis(region={"limits": [1.0, 1.5, 20.0]})).accuracy["t_max"]
+    assert box["exact_directions"] == 3 and box["t_error"] == 0.0
+    two = design(AxisModel.build([[1.0, 0.0], [0.0, 10.0]], [1.0, 1.0], 1.0, 0.2, alpha=0.1)).summary()
+    assert "directions" in two["accuracy"]
