@@ -1,21 +1,29 @@
 """``fleet-sim compare``: one scenario under every link policy, side by side.
 
 Writes ``compare.csv`` (one row per policy with the summary keys), ``compare.png``
-(bar charts) and ``compare.md`` (a report page) into the output folder.
+(bar charts), ``compare.md`` (a report page), ``scenario.toml`` and ``metadata.json``
+into the output folder, and each policy's run into ``runs/`` (a restart reuses the
+runs whose scenario, seed and fleet-sim version are unchanged; see
+:mod:`fleet_sim.store`).
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
 import pandas as pd
 
 from .errors import InputError
+from .files import check_out_dir, default_out
+from .memory import check_memory
 from .metrics import summary
-from .scenario import POLICIES, load_scenario
+from .provenance import Clock
+from .scenario import POLICIES, Source, load_scenario, source_of
+from .store import Job, RunStore, fingerprint
 
-__all__ = ["compare", "policy_overrides", "run_compare"]
+__all__ = ["compare", "compare_jobs", "policy_overrides", "run_compare"]
 
 COLUMNS = ["policy", "safety_violations", "deadline_misses", "max_miss_delay_s", "comm_time_s", "link_duty",
            "messages", "bytes", "offered_load_bps", "air_load_bps", "airtime_s", "utilisation_mean", "lost_frames", "energy_j",
@@ -47,41 +55,105 @@ def policy_overrides(base, kind: str) -> dict:
     return {"policy": table}
 
 
-def compare(path, policies=POLICIES, seed=None) -> pd.DataFrame:
-    """Run the scenario at ``path`` under each policy; one row per policy."""
+def _execute(source: Source, kind: str, overrides: dict, seed: int | None) -> dict:
+    """Run the scenario ``source`` under the policy ``kind``; its row of ``compare.csv``."""
     from .runner import simulate
 
-    rows = []
-    base = load_scenario(path)
+    scenario = load_scenario(source, overrides)
+    started = time.perf_counter()
+    s = summary(simulate(scenario, seed=seed))
+    return {"policy": kind, **{k: s[k] for k in COLUMNS[1:]}, "wall_time_s": time.perf_counter() - started}
+
+
+def compare_jobs(scenario, policies=POLICIES, seed=None) -> list[Job]:
+    """One run per policy of ``scenario`` (a file, a Scenario, data or a Source), every
+    variant checked (also for memory) before the first run."""
+    source = source_of(scenario)
+    base = source.load()
+    jobs = []
     for kind in policies:
         if kind not in POLICIES:
             raise InputError(f"unknown policy {kind!r}; choose from {', '.join(POLICIES)}", key="--policies")
-        scenario = load_scenario(path, policy_overrides(base, kind))
-        started = time.perf_counter()
-        s = summary(simulate(scenario, seed=seed))
-        s["wall_time_s"] = time.perf_counter() - started
-        rows.append({"policy": kind, **{k: s[k] for k in COLUMNS[1:]}, "wall_time_s": s["wall_time_s"]})
-    return pd.DataFrame(rows)
+        overrides = policy_overrides(base, kind)
+        variant = source.load(overrides)
+        check_memory(variant)
+        run_seed = variant.seed if seed is None else seed
+        jobs.append(Job(kind, {"policy": kind, "seed": run_seed}, fingerprint(variant.source, run_seed),
+                        (source, kind, overrides, seed)))
+    return jobs
 
 
-def run_compare(path, out=None, seed=None) -> int:
-    """The ``compare`` command."""
+def compare(scenario, policies=POLICIES, seed: int | None = None, out=None, *, store: RunStore | None = None,
+            command=None) -> pd.DataFrame:
+    """Run a scenario under each link policy (same wind, same seed); one row per policy.
+
+    Parameters
+    ----------
+    scenario : Scenario, str, Path or mapping
+        The scenario (:func:`fleet_sim.load`), a scenario file or its data.
+    policies : sequence of str, optional
+        Link policies (default all of :data:`~fleet_sim.scenario.POLICIES`); the
+        baselines take their parameters from the scenario's design
+        (:func:`policy_overrides`).
+    seed : int, optional
+        Overrides the scenario's seed.
+    out : str or Path, optional
+        Keep each policy's run in ``out/runs/`` (the run store: a run whose scenario,
+        seed and fleet-sim version are unchanged is reused) and write ``compare.csv``,
+        ``compare.png``, ``compare.md``, ``scenario.toml`` and ``metadata.json`` there,
+        as ``fleet-sim compare`` does.
+    store : RunStore, optional
+        Without ``out``: keep and reuse the runs in this store.
+    command : sequence of str, optional
+        The command line, for ``metadata.json``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per policy: ``policy``, the summary figures (``safety_violations``,
+        ``deadline_misses``, ``comm_time_s`` (s), ``link_duty``, ``messages``,
+        ``offered_load_bps`` and ``air_load_bps`` (bit/s), ``energy_j`` (J), ...) and
+        the run's ``wall_time_s``. With ``out``, ``attrs["tally"]`` says how many runs
+        were reused and computed.
+    """
+    clock = Clock()
+    source = source_of(scenario)
+    jobs = compare_jobs(source, policies, seed)  # every variant valid and in memory before the folder is made
+    if out is None:
+        return _table(jobs, store)
+    out = check_out_dir(out)
+    with RunStore(out / "runs", _execute, workers=0) as kept:
+        table = _table(jobs, kept)
+    table.attrs["tally"] = kept.tally
+    _write_folder(table, source, out, clock, command, seed)
+    return table
+
+
+def _table(jobs: list[Job], store: RunStore | None) -> pd.DataFrame:
+    """The rows of ``jobs``, from ``store`` (or computed here without one), in job order."""
+    rows = store.run(jobs) if store is not None else {job.name: _execute(*job.args) for job in jobs}
+    return pd.DataFrame([rows[job.name] for job in jobs])
+
+
+SHOWN = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
+         "offered_load_bps", "air_load_bps", "energy_j", "control_effort", "max_gauge"]
+"""The columns of the comparison's report table."""
+
+
+def _write_folder(table: pd.DataFrame, source: Source, out: Path, clock: Clock, command, seed) -> None:
+    """``compare.csv``, ``compare.png``, ``compare.md``, ``scenario.toml`` and ``metadata.json``."""
     from .plots import plot_compare, save_figure
     from .report import markdown_table
+    from .runner import write_record
 
-    name = load_scenario(path).name
-    out = Path(out) if out is not None else Path("out") / f"{name}-compare"
-    out.mkdir(parents=True, exist_ok=True)
-    table = compare(path, seed=seed)
+    scenario = source.load()
     table.to_csv(out / "compare.csv", index=False)
     save_figure(plot_compare(table), out / "compare.png")
-    shown = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_duty", "messages",
-             "offered_load_bps", "air_load_bps", "energy_j", "control_effort", "max_gauge"]
-    rows = table[shown].values.tolist()
+    rows = table[SHOWN].values.tolist()
     ref = table.set_index("policy")
-    lines = [f"# {name}: link policies compared", "",
-             f"The scenario `{Path(path).name}` run once per policy (same wind, same seed).", "",
-             markdown_table(shown, rows), ""]
+    lines = [f"# {scenario.name}: link policies compared", "",
+             f"The scenario `{source.label}` run once per policy (same wind, same seed).", "",
+             markdown_table(SHOWN, rows), ""]
     if "intermittent" in ref.index and "continuous" in ref.index:
         ratio = ref.loc["intermittent", "comm_time_s"] / ref.loc["continuous", "comm_time_s"]
         load = "air_load_bps" if ref["air_load_bps"].notna().all() else "offered_load_bps"
@@ -92,8 +164,23 @@ def run_compare(path, out=None, seed=None) -> int:
                   f"{int(ref.loc['intermittent', 'deadline_misses'])} deadline miss(es) against "
                   f"{int(ref.loc['continuous', 'safety_violations'])} and "
                   f"{int(ref.loc['continuous', 'deadline_misses'])}.", ""]
-    lines += ["![comparison](compare.png)", ""]
+    lines += ["![comparison](compare.png)", "", f"Runs: {table.attrs['tally'].sentence()}.", ""]
     (out / "compare.md").write_text("\n".join(lines))
-    print(markdown_table(shown, rows))
-    print(f"\noutputs: {out}/ (compare.csv, compare.md, compare.png)")
+    write_record(out, scenario, clock, command, scenario.seed if seed is None else seed)
+
+
+def run_compare(path, out=None, seed=None, command=None) -> int:
+    """The ``compare`` command (:func:`compare` into a folder, then the table on the
+    terminal); ``command`` is the command line, for ``metadata.json``."""
+    from .report import markdown_table
+
+    name = load_scenario(path).name
+    out = out if out is not None else default_out(name, "-compare")
+    table = compare(path, seed=seed, out=out, command=command)
+    tally = table.attrs["tally"]
+    print(markdown_table(SHOWN, table[SHOWN].values.tolist()))
+    print(f"\n{tally.sentence()}")
+    for warning in tally.warnings:
+        print(f"fleet-sim: warning: {warning}", file=sys.stderr)
+    print(f"outputs: {out}/ (compare.csv, compare.md, compare.png, scenario.toml, metadata.json, runs/)")
     return 0

@@ -25,11 +25,13 @@ grid), and each tick runs the named phases of :mod:`fleet_sim.phases` over the o
    tick at which one keeps the design's guarantee (its last good sample, or the
    moment its link switched on, plus ``1 + lost_frames`` sample periods); each such
    episode is one deadline miss, with its delay until the next good sample;
-6. the wind gives the disturbance ``d`` of each axis, and the dynamics advance
-   exactly, splitting a step where the plan switches the control or where the
-   worst-case adversary switches. An on-phase whose plan arrives at the origin
-   before the next sample ends at the planned arrival instant, and the policy's
-   off-time starts there.
+6. the wind gives the disturbance ``d = drag * wind`` of each axis (in full where
+   ``|d| > dmax`` with ``[wind] beyond_dmax = "apply"``, the default, or clipped to
+   ``±dmax`` with ``"clip"``; the steps beyond ``dmax`` are counted either way), and
+   the dynamics advance exactly, splitting a step where the plan switches the
+   control or where the worst-case adversary switches. An on-phase whose plan
+   arrives at the origin before the next sample ends at the planned arrival
+   instant, and the policy's off-time starts there.
 
 Then every observer sees the tick (:class:`TickView`). Every frame passes through
 the :class:`~fleet_sim.ledger.Ledger` once. On an unconstrained channel without
@@ -63,6 +65,7 @@ from .channel import Channel
 from .errors import InputError
 from .kernels import ENTER_TOL
 from .ledger import Ledger
+from .loss import GilbertElliott
 from .records import GaugeHistogram, IntervalLog, LinkLog, MissLog, Record, Recorder
 from .scenario import Scenario
 from .scheduler import make_scheduler
@@ -168,12 +171,9 @@ class Engine:
         self.dt = scenario.dt
         seeds = np.random.SeedSequence(self.seed).spawn(3)
         self.rng_wind, self.rng_init, self.rng_channel = (np.random.default_rng(s) for s in seeds)
-        self.period_steps = int(round(1.0 / (scenario.channel.sample_rate * self.dt)))
-        self.Ts = self.period_steps * self.dt
-        # Telemetry up and the command down take 2 latency <= one sample period (the
-        # scenario checks it), with their airtime on a shared channel: a command then
-        # acts at the next sample tick.
-        self.delay_ticks = 1 if scenario.channel.latency > 0 or scenario.channel.constrained else 0
+        self.period_steps = scenario.timing.tick_steps
+        self.Ts = scenario.timing.Ts
+        self.delay_ticks = scenario.timing.delay_ticks  # ticks until a command acts
 
         self.feedback = [MinMaxFeedback(s.model) for s in specs]
         self.planner = PlanTable(self.feedback)
@@ -204,11 +204,14 @@ class Engine:
         self.observers = list(observers)
         self.threads = threads
         self.worst = scenario.wind.get("model") == "worst-case"
-        self.clip = True  # wind beyond dmax is clipped to it (the theory's assumption)
+        from .wind import beyond_dmax
+
+        self.clip = beyond_dmax(scenario.wind) == "clip"  # else the wind's d acts in full beyond dmax
         self.together = scenario.policy.wake_together
         self.loss = scenario.channel.loss
+        self.lossy = scenario.channel.lossy  # independent or Gilbert-Elliott loss: frames can be lost
         self.slack = (1 + scenario.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
-        self.fused = (fused and not scenario.channel.constrained and self.loss == 0 and tlog is None)
+        self.fused = (fused and not scenario.channel.constrained and not self.lossy and tlog is None)
 
     # ------------------------------------------------------------------ setup
     def _initial_states(self) -> np.ndarray:
@@ -302,7 +305,9 @@ class Engine:
             from .ledger import FrameLog
 
             log = FrameLog(self.mav, self.tlog, self)
-        self.ledger = Ledger(D, chan, L, log, self.hb_phase)
+        self.ledger = Ledger(D, chan, L, log, self.hb_phase, slack=sc.policy.lost_frames)
+        # each drone's Gilbert-Elliott chain (fleet_sim.loss), or None
+        self.loss_chain = None if sc.channel.bursty is None else GilbertElliott(sc.channel.bursty, D, self.seed)
         self.scheduler = None
         self.samples_per_tick = None
         if chan.constrained:
@@ -314,7 +319,7 @@ class Engine:
             slots = chan.slots(longest, 3, beats)
             self.scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts)
         # every drone that asks gets a good sample: no stale plans, no deadline to miss
-        self.everyone = self.scheduler is None and self.loss == 0
+        self.everyone = self.scheduler is None and not self.lossy
         if self.fused:
             from .fused import run_fused
 
@@ -378,7 +383,7 @@ class Engine:
                      "energy": energy, "tx_airtime": tx_time, "rx_airtime": rx_time,
                      "deadline_misses": m.count.copy(), "miss_delay": m.delay.copy(),
                      "max_miss_delay": m.longest.copy(), "early_wakes": self.early_wakes.copy(),
-                     "lost_frames": traffic["lost_frames"]}
+                     "lost_frames": traffic["lost_frames"], **self.ledger.burst_columns()}
         channel = {
             "constrained": chan.constrained, "budget_bytes": chan.budget, "byte_time": chan.byte_time,
             "air_bytes": chan.air_total, "overhead_bytes": chan.overhead, "utilisation": chan.utilisation,
@@ -388,11 +393,12 @@ class Engine:
             "delay_quantiles": {q: chan.delay_quantile(q) for q in (0.5, 0.95, 0.99)},
             "miss_delays": m.delays(),
             "lost_bytes": self.ledger.lost_bytes,
+            "loss_bursts": self.ledger.bursts.summary(),
         }
         per_axis = {
             "excursions": st.excursions, "time_outside": st.time_outside,
             "worst_excess": st.worst_excess, "max_gauge": st.max_gauge,
-            "control_effort": st.effort, "clipped_steps": st.beyond,
+            "control_effort": st.effort, "beyond_dmax_steps": st.beyond,
             "entered_S_star": st.entered.copy(),
         }
         rec = self.recorder

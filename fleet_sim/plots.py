@@ -333,7 +333,8 @@ def save_figure(fig, path, **kwargs):
     """Write a figure to ``path`` (a file name, ``Path`` or binary file object).
 
     The format follows the suffix (PNG for ``.png``); the report style, :data:`DPI`
-    and a tight bounding box are applied unless ``kwargs`` (passed on to
+    and, for a figure without a constrained layout (one made by the caller), a tight
+    bounding box are applied unless ``kwargs`` (passed on to
     :meth:`~matplotlib.figure.Figure.savefig`) say otherwise.
 
     Returns
@@ -345,7 +346,12 @@ def save_figure(fig, path, **kwargs):
 
     if isinstance(path, str):
         path = Path(path)
-    options = {"dpi": DPI, "bbox_inches": "tight", "pad_inches": 0.1, **kwargs}
+    from matplotlib.layout_engine import ConstrainedLayoutEngine
+
+    # A constrained layout already keeps every label inside the figure; a tight
+    # bounding box would draw the figure a second time to find the same edges.
+    laid_out = isinstance(fig.get_layout_engine(), ConstrainedLayoutEngine)
+    options = {"dpi": DPI, "bbox_inches": None if laid_out else "tight", "pad_inches": 0.1, **kwargs}
     with rc_context(STYLE):
         fig.savefig(path, **options)
     return path
@@ -783,7 +789,8 @@ def plot_trajectory(result, drone: int = 0, *, axes=None, ax=None, fig=None) -> 
                 xs = np.where(mask[:, None], x, np.nan)
                 a.plot(xs[:, 0], xs[:, 1], color=color, lw=1.1, label=label, zorder=5)
             a.plot(*x[0], "o", color="black", ms=4, label="start", zorder=6)
-            half = np.maximum(ss.window.half, np.max(np.abs(x), axis=0) * 1.08)
+            reach = np.minimum(np.max(np.abs(np.where(np.isfinite(x), x, 0.0)), axis=0), 1e300)  # a diverged axis
+            half = np.maximum(ss.window.half, reach * 1.08)
             a.set_xlim(-half[0], half[0])
             a.set_ylim(-half[1], half[1])
             a.set_title(title)
@@ -857,9 +864,12 @@ def _draw_phase_strip(ax, phases, design: Design, marks: bool, labels: bool) -> 
 
 
 def _shade_on(ax, phases) -> None:
-    for on, a, b in phases:
-        if on and b > a:
-            ax.axvspan(a, b, color=ON_COLOR, alpha=0.12, lw=0, zorder=0)
+    """Shade the on-phases over the panel's full height, as one collection (one artist
+    for hundreds of phases: quick to draw)."""
+    spans = [(a, b - a) for on, a, b in phases if on and b > a]
+    if spans:
+        ax.broken_barh(spans, (0, 1), transform=ax.get_xaxis_transform(), facecolors=ON_COLOR, alpha=0.12,
+                       lw=0, zorder=0)
 
 
 def plot_timeseries(timeseries, designs, *, drones=None, axes=None, t_range=None, marks: bool | None = None,
@@ -1060,7 +1070,7 @@ def plot_timeline(result, *, max_drones: int = 40, ax=None, fig=None) -> Figure:
 
 
 def plot_gauge(result, *, ax=None, fig=None) -> Figure:
-    """Distribution of ``||x||/alpha`` (the ``W``-gauge) over all axis-steps after
+    """Distribution of ``||x||/alpha`` (the ``W``-gauge) of every axis at every sample tick after
     entering ``S*``; ``1`` is the boundary of ``W``.
 
     Parameters
@@ -1085,14 +1095,14 @@ def plot_gauge(result, *, ax=None, fig=None) -> Figure:
             note(panel, "no axis entered S*: no samples to show")
             return fig
         widths = np.diff(edges)
-        panel.bar(edges[:-1], counts[:-1] / total, width=widths, align="edge",
-                  color=COLORS["S"], alpha=0.8, label="share of axis-steps")
+        panel.stairs(counts[:-1] / total, edges, fill=True, color=COLORS["S"], alpha=0.8,
+                     label="share of axis samples")  # one artist for all bins: quick to draw
         if counts[-1] > 0:
             panel.bar(edges[-1], counts[-1] / total, width=widths[-1], align="edge", color=ON_COLOR,
                       label=f">= {edges[-1]:g}")
         panel.axvline(1.0, color="black", lw=1.2, ls="--", label=r"$\partial W$")
         panel.set_xlabel(r"$\|x\|/\alpha$  (W-gauge: 1 on the boundary of W)")
-        panel.set_ylabel("share of axis-steps")
+        panel.set_ylabel("share of axis samples (one per axis and tick)")
         panel.set_xlim(0, edges[-1] + widths[-1])
         panel.legend(frameon=False)
         _grid(panel)
@@ -1384,56 +1394,81 @@ def _grid_key_axis(ax, key: str, values: np.ndarray) -> None:
 
 
 def plot_sizing(table, *, ax=None, fig=None) -> Figure:
-    """Minimum bitrate (bit/s) against fleet size, one colour per policy (solid, dots),
-    with that policy's necessary bound dashed (down triangles) and its worst-case bound
-    dotted (up triangles).
+    """The answer of ``fleet-sim size``, one colour per policy (solid, dots), with that
+    policy's necessary bound dashed (down triangles), its worst-case bound dotted (up
+    triangles) and the range of the per-seed answers shaded.
 
-    ``table`` is the sizing table of ``fleet-sim size`` (columns ``drones``, ``policy``,
-    ``min_bitrate``, ``necessary_bps``, ``worst_case_bps``; bit/s). A policy without a
-    found bitrate keeps its bounds. Log-log axes when the fleet sizes or the bitrates
-    span a factor of 4 or more, linear otherwise. ``ax`` / ``fig``: where to draw
-    (default a new figure). Returns the :class:`~matplotlib.figure.Figure`.
+    ``table`` is the sizing table of ``fleet-sim size``: with ``--drones`` the minimum
+    bitrate (bit/s) against fleet size (columns ``drones``, ``policy``, ``min_bitrate``,
+    ``necessary_bps``, ``worst_case_bps``), with ``--bitrate`` the largest fleet (drones)
+    against bitrate (``bitrate``, ``policy``, ``max_drones``, ``necessary_drones``,
+    ``worst_case_drones``); ``seed_band_lo``, ``seed_band_hi`` (optional) give the band.
+    A policy without an answer keeps its bounds. Log-log axes when either axis spans a
+    factor of 4 or more, linear otherwise. ``ax`` / ``fig``: where to draw (default a
+    new figure). Returns the :class:`~matplotlib.figure.Figure`.
     """
     from matplotlib.ticker import EngFormatter, FuncFormatter, NullFormatter
 
+    inverse = "max_drones" in table
+    x_col, y_cols = (("bitrate", ("max_drones", "necessary_drones", "worst_case_drones")) if inverse else
+                     ("drones", ("min_bitrate", "necessary_bps", "worst_case_bps")))
     eng = EngFormatter(unit="bit/s")
     _mantissa = lambda v: round(v / 10 ** np.floor(np.log10(v))) if v > 0 else 0  # noqa: E731
 
-    values = np.concatenate([np.asarray(table[c], float) for c in ("min_bitrate", "necessary_bps",
-                                                                    "worst_case_bps")])
+    values = np.concatenate([np.asarray(table[c], float) for c in y_cols])
     values = values[np.isfinite(values) & (values > 0)]
-    drones = np.unique(np.asarray(table["drones"], float))
+    xs = np.unique(np.asarray(table[x_col], float))
     span = lambda v: v.max() / v.min() if v.size and v.min() > 0 else 1.0  # noqa: E731
-    log = span(drones) >= 4 or span(values) >= 4
+    log = span(xs) >= 4 or span(values) >= 4
+    bits = xs if inverse else values
     with _style():
         fig, (panel,) = _panels(1, ax, fig, width=6.4, height=4.2)
-        panel.set_title("smallest bitrate with no deadline miss and no safety violation")
+        panel.set_title("largest fleet with no deadline miss and no safety violation" if inverse else
+                        "smallest bitrate with no deadline miss and no safety violation")
         if values.size == 0:
-            note(panel, "no bitrate found and no bound: nothing to show")
+            note(panel, "no answer found and no bound: nothing to show")
             return fig
+        what = "largest fleet" if inverse else "minimum bitrate"
         for i, (policy, part) in enumerate(table.groupby("policy", sort=False)):
-            part = part.sort_values("drones")
+            part = part.sort_values(x_col)
             colour = f"C{i}"
-            panel.plot(part["drones"], part["min_bitrate"], "o-", color=colour, lw=1.6,
-                       label=f"{policy}: minimum bitrate")
-            panel.plot(part["drones"], part["necessary_bps"], "v--", color=colour, lw=1.0, ms=5, mfc="none",
+            x = np.asarray(part[x_col], float)
+            answer = np.asarray(part[y_cols[0]], float)
+            if inverse:
+                answer = np.where(np.asarray(part["found"], bool), answer, np.nan)
+            panel.plot(x, answer, "o-", color=colour, lw=1.6, label=f"{policy}: {what}")
+            panel.plot(x, part[y_cols[1]], "v--", color=colour, lw=1.0, ms=5, mfc="none",
                        label=f"{policy}: necessary (average)")
-            panel.plot(part["drones"], part["worst_case_bps"], "^:", color=colour, lw=1.2, ms=5, mfc="none",
+            panel.plot(x, part[y_cols[2]], "^:", color=colour, lw=1.2, ms=5, mfc="none",
                        label=f"{policy}: worst case (design)")
+            if {"seed_band_lo", "seed_band_hi"} <= set(part.columns):
+                lo, hi = np.asarray(part["seed_band_lo"], float), np.asarray(part["seed_band_hi"], float)
+                if np.isfinite(lo).any():
+                    if x.size > 1:
+                        panel.fill_between(x, lo, hi, color=colour, alpha=0.18, lw=0, label=f"{policy}: per-seed range")
+                    else:
+                        panel.errorbar(x, (lo + hi) / 2, yerr=(hi - lo) / 2, fmt="none", color=colour, alpha=0.5,
+                                       capsize=6, lw=6, label=f"{policy}: per-seed range")
         if log:
             panel.set_xscale("log")
             panel.set_yscale("log")
         else:
             panel.set_ylim(bottom=0)
-        panel.set_xticks(drones, [f"{d:g}" for d in drones])
+        if inverse:  # bitrates at the points run, whole drones
+            panel.set_xticks(xs, [eng(b) for b in xs])
+            panel.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            panel.yaxis.set_minor_formatter(FuncFormatter(
+                lambda v, _: f"{v:g}" if log and span(values) < 100 and _mantissa(v) in (2, 5) else ""))
+        else:
+            panel.set_xticks(xs, [f"{d:g}" for d in xs])
+            panel.yaxis.set_major_formatter(eng)
+            panel.yaxis.set_minor_formatter(FuncFormatter(
+                lambda v, _: eng(v) if log and span(bits) < 100 and _mantissa(v) in (2, 5) else ""))
         panel.xaxis.set_minor_formatter(NullFormatter())
-        if drones.size == 1:
-            panel.set_xlim(drones[0] / 1.5, drones[0] * 1.5)
-        panel.yaxis.set_major_formatter(eng)
-        panel.yaxis.set_minor_formatter(FuncFormatter(
-            lambda v, _: eng(v) if log and span(values) < 100 and _mantissa(v) in (2, 5) else ""))
-        panel.set_xlabel("fleet size (drones)")
-        panel.set_ylabel("air bitrate")
+        if xs.size == 1:
+            panel.set_xlim(xs[0] / 1.5, xs[0] * 1.5)
+        panel.set_xlabel("air bitrate" if inverse else "fleet size (drones)")
+        panel.set_ylabel("fleet size (drones)" if inverse else "air bitrate")
         panel.grid(True, which="both", color="#b0b0b0", lw=0.5, alpha=0.5)
         panel.legend(frameon=False, fontsize="small")
     return fig

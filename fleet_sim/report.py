@@ -2,7 +2,28 @@
 
 from __future__ import annotations
 
-__all__ = ["run_report", "markdown_table"]
+__all__ = ["run_report", "markdown_table", "beyond_dmax_notes", "loss_paragraph", "percent", "timeseries_view",
+           "TIMESERIES_PHASES"]
+
+from .loss import loss_sentence
+
+TIMESERIES_PHASES = 12
+"""On/off phases of its first axis that ``timeseries.png`` shows of the first recorded drone."""
+
+
+def timeseries_view(result) -> tuple[int, float] | None:
+    """What ``timeseries.png`` shows: the first recorded drone and the end (s) of the
+    window from ``t = 0`` that holds the first :data:`TIMESERIES_PHASES` on/off phases of
+    its first axis (the whole run if it has fewer); ``None`` when nothing was recorded."""
+    from .metrics import recorded_drones
+
+    drones = recorded_drones(result)
+    if not drones:
+        return None
+    iv = result.intervals
+    ends = iv["end"].to_numpy()[((iv["drone"] == drones[0]) & (iv["axis"] == result.axis_names[0])).to_numpy()]
+    end = float(ends[TIMESERIES_PHASES - 1]) if ends.size >= TIMESERIES_PHASES else float(result.totals["duration"])
+    return drones[0], end
 
 
 def markdown_table(header: list[str], rows: list[list]) -> str:
@@ -34,6 +55,8 @@ def run_report(result, s: dict) -> str:
         "",
         verdict,
         "",
+        *_beyond_dmax_paragraph(s),
+        *loss_paragraph(sc, s),
         "## Summary",
         "",
         markdown_table(["quantity", "value"], [
@@ -49,17 +72,18 @@ def run_report(result, s: dict) -> str:
             ["control effort, integral of |u| dt", s["control_effort"]],
             ["deadline misses", s["deadline_misses"]],
             ["max ||x||/alpha after entering S*", s["max_gauge"]],
-            ["share of steps where wind exceeded dmax (clipped)", s["wind_clipped_fraction"]],
+            [f"axis-steps where the wind's |d| exceeded dmax (beyond_dmax = {s['beyond_dmax'] or '-'})",
+             percent(s["beyond_dmax_share"])],
         ]),
         "",
         "## Axis designs and measured phases",
         "",
         markdown_table(
             ["axis", "t_max (s)", "t_off* (s)", "t_max used", "t_off used", "mean on (s)", "mean off (s)",
-             "min off (s)", "violations", "max gauge", "wind clipped"],
+             "min off (s)", "violations", "max gauge", "beyond dmax"],
             [[n, a["t_max"], a["t_off_ideal"], a["t_max_used"], a["t_off_used"], a["mean_on_time_s"],
               a["mean_off_time_s"], a["min_off_time_s"], a["violations"], a["max_gauge"],
-              a["wind_clipped_fraction"]] for n, a in s["axes"].items()]),
+              percent(a["beyond_dmax_share"])] for n, a in s["axes"].items()]),
         "",
         "`t_max`, `t_off*` are the paper's ideal values (eqs. 12, 14); the used values carry the margins "
         "for sampled feedback (sample period, latency, arrival tolerance).",
@@ -70,6 +94,7 @@ def run_report(result, s: dict) -> str:
         "",
         "![trajectory](trajectory.png)",
         "",
+        *_timeseries_lines(result),
         "Feedback link on/off per drone:",
         "",
         "![timeline](timeline.png)",
@@ -89,11 +114,96 @@ def run_report(result, s: dict) -> str:
     return _finish(parts, s)
 
 
+def _timeseries_lines(result) -> list[str]:
+    """The report's lines on ``timeseries.png`` (none when no drone was recorded)."""
+    view = timeseries_view(result)
+    if view is None:
+        return []
+    drone, end = view
+    whole = end >= result.totals["duration"]
+    window = "over the whole run" if whole else f"over its first {end:.3g} s ({TIMESERIES_PHASES} phases of its " \
+                                                 f"axis {result.axis_names[0]})"
+    return [f"State and input of drone {drone} against time {window}, feedback phases shaded, each off-phase "
+            "bracketed by the t_off used and each on-phase after one by the t_max used (the paper's figures of "
+            "the state over time; the whole run of the recorded drones: `fleet_sim.run(...).timeseries()`):",
+            "", "![timeseries](timeseries.png)", ""]
+
+
 def _tables_note(result, s: dict) -> str:
     name = s.get("intervals_file", "intervals.csv")
     how = (" (Parquet: a large run; read it with `pandas.read_parquet`)" if name.endswith(".parquet") else "")
     return (f"Tables: `{name}` holds every on/off phase ({len(result.intervals)} in all){how}; `axes.csv` and "
             "`drones.csv` the per-axis and per-drone figures; `summary.json` the summary.")
+
+
+def percent(share: float) -> str:
+    """A share (0..1) as a percentage for people: "23.6 %", "0.21 %", "0 %"."""
+    value = 100.0 * share
+    if value == 0:
+        return "0 %"
+    return f"{value:.1f} %" if value >= 10 else f"{value:.2g} %"
+
+
+def beyond_dmax_notes(s: dict) -> list[str]:
+    """Plain sentences on the theory's assumption ``|d| <= dmax`` in the run summarised by
+    ``s`` (the ``summary.json`` dict): per axis whose wind exceeded ``dmax``, how often and
+    what it means (applied: the guarantee does not cover those steps; clipped: the run
+    checks the theory, not this wind). Empty when the wind cannot exceed ``dmax``
+    (none, worst-case)."""
+    mode = s["beyond_dmax"]
+    if mode is None:
+        return []
+    notes = []
+    for name, a in s["axes"].items():
+        share = a["beyond_dmax_share"]
+        if a["beyond_dmax_steps"] == 0:
+            continue
+        head = f"wind exceeded dmax on {percent(share)} of the steps of axis {name}"
+        if mode == "clip":
+            notes.append(f"{head} and was clipped to dmax there (beyond_dmax = clip): the run checks "
+                         "the theory, not this wind")
+        else:
+            v = a["violations"]
+            after = (f"{v} safety violation{'s' if v != 1 else ''} followed" if v
+                     else "no safety violation followed in this run")
+            notes.append(f"{head}: the guarantee does not cover those steps; {after}")
+    if not notes:
+        notes.append("the wind's |d| stayed within dmax on every step of every axis: the theory's "
+                     "assumption held")
+    return notes
+
+
+def _beyond_dmax_paragraph(s: dict) -> list[str]:
+    """The notes of :func:`beyond_dmax_notes` as a paragraph, led by a plain verdict."""
+    notes = beyond_dmax_notes(s)
+    if not notes:
+        return []
+    if s["beyond_dmax_steps"] == 0:
+        lead = "**Wind within dmax**:"
+    elif s["beyond_dmax"] == "clip":
+        lead = "**Wind clipped to dmax**:"
+    else:
+        lead = "**The theory's assumption |d| <= dmax failed**:"
+    return [f"{lead} " + "; ".join(notes) + ".", ""]
+
+
+def loss_paragraph(sc, s: dict) -> list[str]:
+    """Frame loss of a lossy run: the model, and the bursts of lost samples against the
+    ``lost_frames`` slack of the design (empty without loss)."""
+    if not sc.channel.lossy:
+        return []
+    b = s["loss_bursts"]
+    L = b["slack"]
+    if b["count"]:
+        hist = ", ".join(f"{n}: {c}" for n, c in b["histogram"].items())
+        bursts = (f"{b['count']} burst(s) of consecutive lost samples, mean {b['mean']:.3g} and longest "
+                  f"{b['longest']} sample(s); **{b['longer_than_slack']} ({percent(b['share_longer_than_slack'])}) "
+                  f"longer than the {L} lost frame(s) the margins allow for**, each a deadline miss for a drone "
+                  f"sampled at every tick (bursts by length: {hist}).")
+    else:
+        bursts = "no sample was lost."
+    return [f"**Frame loss**: {loss_sentence(sc.channel)}; {s['lost_frames']} frame(s) lost, {bursts} "
+            "Per drone: `loss_bursts`, `longest_loss_burst`, `loss_bursts_beyond_slack` in `drones.csv`.", ""]
 
 
 def _energy_note(sc, s: dict) -> str:
@@ -128,7 +238,7 @@ def _channel_section(result, s: dict) -> list[str]:
         f"{sc.channel.bitrate:g} bit/s half-duplex, `{s['scheduler']}` scheduler, "
         f"{sc.channel.packet_overhead} bytes of overhead per radio packet"
         + (f" (frames packed into packets of up to {sc.channel.max_packet} bytes)" if sc.channel.packing else "")
-        + f", frame loss {sc.channel.loss:g}.",
+        + f"; {loss_sentence(sc.channel)}.",
         "",
         verdict,
         "",

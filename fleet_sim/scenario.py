@@ -7,10 +7,9 @@ unknown keys are refused. See the README for the full list of keys.
 from __future__ import annotations
 
 import copy
-import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
@@ -18,7 +17,13 @@ from policies.model import AxisModel, ModelError
 from policies.sets import Design, Sampling
 
 from .errors import InputError
-from .tables import Table, as_array
+from .files import read_toml
+from .geo import DEFAULT_HOME, check_home
+from .tables import Table, as_array, plain
+from .timing import Timing, resolve_timing, tick_steps
+
+if TYPE_CHECKING:
+    from .loss import BurstyLoss
 
 __all__ = [
     "AxisSpec",
@@ -28,10 +33,14 @@ __all__ = [
     "PolicySpec",
     "EnergySpec",
     "Scenario",
+    "Source",
     "load_scenario",
+    "override",
     "parse_scenario",
     "read_toml",
     "set_dotted",
+    "source_of",
+    "dotted_keywords",
     "COMPONENTS",
     "POLICIES",
     "WIND_KINDS",
@@ -43,6 +52,14 @@ COMPONENTS = ("north", "east", "down", "none")
 POLICIES = ("intermittent", "continuous", "periodic", "event-triggered")
 SCHEDULERS = ("edf", "round-robin", "tdma", "fifo")
 WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
+MIN_DT = 1e-9
+"""Shortest simulation step (s)."""
+MAX_AXES = 64
+"""Most axis models of a scenario."""
+MAX_DRONES = 2 ** 31
+"""Most drones of a fleet."""
+MAX_STEPS = float(2 ** 53)
+"""Most steps of a run (step indices stay exact in floating point)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,12 +94,15 @@ class FleetSpec:
 
     ``initial_state`` maps an axis name to an array of shape (drones, n), or to
     the string ``"random"`` (uniform inside that axis's ``S*``, drawn from the
-    scenario seed).
+    scenario seed). ``home`` is ``(lat_deg, lon_deg, alt_m)`` (WGS-84 degrees, m above
+    mean sea level), where a live MAVLink stream puts the fleet on a ground station's
+    map (:class:`fleet_sim.mavlink.LiveStream`); it has no effect on the simulation.
     """
 
     drones: int
     axes: tuple[str, ...]
     initial_state: Mapping[str, Any]
+    home: tuple[float, float, float] = DEFAULT_HOME
 
 
 @dataclass(frozen=True)
@@ -93,16 +113,16 @@ class ChannelSpec:
     ----------
     sample_rate : float
         Feedback samples per second while a drone's link is on (Hz); the sample
-        ticks are one fleet-wide grid of period ``Ts = 1 / sample_rate``.
+        ticks are one fleet-wide grid of period ``Ts = 1 / sample_rate``, a whole
+        number of steps ``dt`` (see :class:`~fleet_sim.timing.Timing`).
     latency : float
         One-way latency of a frame (s), at most half a sample period: telemetry
-        up and the command down fit in one period, and a command acts at the
-        next sample tick (the design's margins count a full period for it).
+        up and the command down fit in one period (when a command acts:
+        :attr:`Scenario.timing`).
     bitrate : float or None
         Air bitrate (bit/s); ``None`` for an unconstrained channel (every drone
         that wants a sample gets one at every tick). With a bitrate, the frames of
-        one tick must fit in ``(Ts - 2 latency) * bitrate`` bits of airtime, and a
-        command always acts at the next tick.
+        one tick must fit in ``(Ts - 2 latency) * bitrate`` bits of airtime.
     packet_overhead : int
         Airtime bytes added to every radio packet (preamble, sync word, packet
         header and CRC). 12 is an assumed value for a SiK-class FSK radio; set it
@@ -115,7 +135,10 @@ class ChannelSpec:
         packet per frame.
     loss : float
         Probability that a telemetry frame or a command frame answering it is
-        lost (independent draws from the scenario seed).
+        lost (independent draws from the scenario seed); 0 with ``bursty``.
+    bursty : BurstyLoss or None
+        ``[channel.loss]`` as a table: a Gilbert-Elliott chain per drone link, one
+        step per sample tick (:mod:`fleet_sim.loss`); ``None`` for the scalar ``loss``.
     signing : bool
         Sign every MAVLink 2 frame (13 bytes more each).
     """
@@ -128,10 +151,16 @@ class ChannelSpec:
     max_packet: int = 250
     packing: bool = True
     loss: float = 0.0
+    bursty: BurstyLoss | None = None
 
     @property
     def constrained(self) -> bool:
         return self.bitrate is not None
+
+    @property
+    def lossy(self) -> bool:
+        """Frames can be lost (either loss model)."""
+        return self.loss > 0 or self.bursty is not None
 
 
 @dataclass(frozen=True)
@@ -208,7 +237,11 @@ class EnergySpec:
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """A validated scenario. ``source`` keeps the parsed TOML for records."""
+    """A validated scenario. ``source`` keeps the parsed TOML for records.
+
+    Change one with :meth:`replace`, which validates the new data and designs its axes
+    again (``dataclasses.replace`` would keep the designs of the old channel and policy).
+    """
 
     name: str
     duration: float
@@ -223,44 +256,129 @@ class Scenario:
     energy: EnergySpec
     file: str | None = None
     source: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    timing: Timing | None = None
+    """The resolved clock (sample tick, command delay, the design's sampling)."""
 
     @property
     def steps(self) -> int:
         return int(round(self.duration / self.dt))
 
+    def replace(self, overrides: Mapping[str, Any] | None = None, /, **keywords: Any) -> "Scenario":
+        """A new scenario: this one's data with ``overrides`` set, validated and designed again.
+
+        Nothing of this scenario is reused: the designs (``t_max``, ``t_off`` and their
+        margins) depend on the channel and the policy, so they are computed for the new
+        data (a design already computed in this process for the same axis model and
+        sampling is taken from the cache).
+
+        Parameters
+        ----------
+        overrides : mapping of str to value, optional
+            Dotted scenario keys and their values, e.g. ``{"channel.bitrate": 1e6}``.
+        **keywords
+            The same, with ``__`` standing for the dot (a keyword cannot hold one):
+            ``channel__bitrate=1e6`` is ``"channel.bitrate"``, ``duration=5.0`` is
+            ``"duration"``. Keys with ``__`` in a name need the mapping.
+
+        Returns
+        -------
+        Scenario
+
+        Raises
+        ------
+        InputError
+            Naming the file (if the scenario came from one) and the key of a bad value.
+
+        Examples
+        --------
+        >>> faster = scenario.replace(channel__sample_rate=100)       # doctest: +SKIP
+        >>> shared = scenario.replace({"channel.bitrate": 2e6, "fleet.drones": 30})  # doctest: +SKIP
+        """
+        return source_of(self).load({**(overrides or {}), **dotted_keywords(keywords)})
+
+
+def dotted_keywords(keywords: Mapping[str, Any]) -> dict:
+    """Keyword overrides with ``__`` for the dot (``channel__bitrate``) as dotted keys."""
+    return {key.replace("__", "."): value for key, value in keywords.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class Source:
+    """A scenario as data, before validation: what loads it again, in this process or in a
+    worker of a study (it pickles; nothing of it refers to a file that must still be there).
+
+    Attributes
+    ----------
+    data : mapping
+        The parsed scenario (what a scenario file holds after its overrides).
+    file : str or None
+        The file it came from, for messages and the default name; ``None`` for data.
+    """
+
+    data: Mapping[str, Any]
+    file: str | None = None
+
+    def load(self, overrides: Mapping[str, Any] | None = None) -> Scenario:
+        """The scenario with ``overrides`` (dotted keys -> values) set, validated."""
+        return parse_scenario(override(self.data, overrides, file=self.file), file=self.file)
+
+    @property
+    def label(self) -> str:
+        """A short name for reports: the file's name, else the scenario's name."""
+        if self.file is not None:
+            return Path(self.file).name
+        name = self.data.get("name")
+        return name if isinstance(name, str) else "scenario"
+
+
+def source_of(scenario) -> Source:
+    """The :class:`Source` of a scenario file (a path), a :class:`Scenario`, parsed data
+    (a mapping) or a :class:`Source`.
+
+    A Scenario's source is its data after its overrides (``Scenario.source``), so a
+    scenario loaded with overrides and the same file with those overrides written in give
+    equal data, and the run store (:mod:`fleet_sim.store`) the same fingerprints.
+    """
+    if isinstance(scenario, Source):
+        return scenario
+    if isinstance(scenario, Scenario):
+        return Source(scenario.source, scenario.file)
+    if isinstance(scenario, Mapping):
+        return Source(plain(scenario))
+    if isinstance(scenario, (str, Path)):
+        return Source(read_toml(scenario), str(scenario))
+    raise TypeError(f"a scenario is a file path, a Scenario, a mapping of its data or a Source; "
+                    f"got {type(scenario).__name__}")
+
 
 # ----------------------------------------------------------------------------
-def read_toml(path: str | Path) -> dict:
-    """Parse a TOML file; a syntax error or a missing file is an :class:`InputError`."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError("no such file", file=str(path)) from None
-    except IsADirectoryError:
-        raise InputError("is a directory, not a scenario file", file=str(path)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"not valid TOML: {exc}", file=str(path)) from None
+def load_scenario(path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read, override (dotted keys -> values) and validate a scenario.
+
+    ``path`` is a scenario file, or anything :func:`source_of` takes (a
+    :class:`Scenario`, parsed data, a :class:`Source`)."""
+    return source_of(path).load(overrides)
 
 
-def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
-    """Read, override (dotted keys -> values) and validate a scenario file."""
-    data = read_toml(path)
+def override(data: Mapping[str, Any], overrides: Mapping[str, Any] | None, *, file: str | None = None) -> dict:
+    """A deep copy of the parsed scenario ``data`` with ``overrides`` (dotted keys -> values) set
+    (numpy values as plain lists and numbers, as a TOML file holds them)."""
+    data = copy.deepcopy(dict(data))
     for key, value in (overrides or {}).items():
-        set_dotted(data, key, value, file=str(path))
-    return parse_scenario(data, file=str(path))
+        set_dotted(data, key, value, file=file)
+    return data
 
 
 def set_dotted(data: dict, key: str, value: Any, *, file: str | None = None) -> None:
     """Set ``data["a"]["b"] = value`` for ``key = "a.b"`` (creating tables)."""
     parts = key.split(".")
     node = data
-    for i, part in enumerate(parts[:-1]):
-        node = node.setdefault(part, {})
+    for i, part in enumerate(parts):
         if not isinstance(node, dict):
-            raise InputError(f"cannot set {key}: {'.'.join(parts[:i + 1])} is not a table", file=file, key=key)
-    node[parts[-1]] = copy.deepcopy(value)
+            raise InputError(f"cannot set {key}: {'.'.join(parts[:i])} is not a table", file=file, key=key)
+        if i < len(parts) - 1:
+            node = node.setdefault(part, {})
+    node[parts[-1]] = plain(value)
 
 
 def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scenario:
@@ -268,24 +386,26 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     top = Table(data, "", file)
     name = top.string("name", Path(file).stem if file else "scenario")
     duration = top.number("duration", unit="s", positive=True)
-    dt = top.number("dt", unit="s", positive=True)
+    dt = top.number("dt", unit="s", positive=True, minimum=MIN_DT)
     if dt > duration:
         raise top.error("dt", f"must not exceed duration ({duration:g} s), got {dt:g}")
+    if duration / dt > MAX_STEPS:
+        raise top.error("duration", f"{duration:g} s in steps of dt = {dt:g} s are {duration / dt:.3g} steps, "
+                                    f"more than a run can count ({MAX_STEPS:.3g})")
     seed = top.integer("seed", 0, minimum=0)
 
     channel = _channel(top.sub("channel", {}), dt)
     policy = _policy(top.sub("policy", {}))
-    period = 1.0 / channel.sample_rate
-    sampling = Sampling(
-        period=period,
-        # a command acts at the sample tick after the one it answers (see the engine)
-        latency=0.5 * period if channel.latency > 0 or channel.constrained else 0.0,
-        arrival_tolerance=policy.arrival_tolerance,
-        lost_frames=policy.lost_frames,
-    )
+    timing = resolve_timing(channel.sample_rate, dt, latency=channel.latency, constrained=channel.constrained,
+                            lost_frames=policy.lost_frames, arrival_tolerance=policy.arrival_tolerance,
+                            file=file)
+    sampling = timing.sampling
     axes_table = top.sub("axes")
     if not axes_table.names():
         raise axes_table.error(None, "needs at least one axis model, e.g. [axes.x]")
+    if len(axes_table.names()) > MAX_AXES:
+        raise axes_table.error(None, f"holds {len(axes_table.names())} axis models, more than a scenario may "
+                                     f"({MAX_AXES}; each is designed offline)")
     axes = {n: _axis(axes_table.sub(n), n, sampling) for n in axes_table.names()}
     fleet = _fleet(top.sub("fleet"), axes)
     wind = _wind(top.sub("wind", {}), dt, file)
@@ -303,6 +423,10 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     top.finish()
     if policy.kind == "periodic" and (policy.on_time is None or policy.off_time is None):
         raise InputError("policy 'periodic' needs on_time and off_time (s)", file=file, key="policy.on_time")
+    for key in ("on_time", "off_time"):
+        value = getattr(policy, key)
+        if value is not None and value < dt:
+            raise InputError(f"must be at least one step dt = {dt:g} s, got {value:g}", file=file, key=f"policy.{key}")
     if wind.get("model") == "worst-case" and policy.kind not in ("intermittent", "continuous"):
         raise InputError(
             "the worst-case wind is the adversary of the min-max feedback; use it with the "
@@ -310,25 +434,29 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
             file=file, key="wind.model",
         )
     return Scenario(name, duration, dt, seed, axes, fleet, wind, channel, scheduler, policy, energy,
-                    file, dict(data))
+                    file, dict(data), timing=timing)
 
 
 def _channel(t: Table, dt: float) -> ChannelSpec:
     sample_rate = t.number("sample_rate", 50.0, unit="Hz", positive=True)
-    if 1.0 / sample_rate < dt * (1 - 1e-9):
-        raise t.error("sample_rate", f"sample period 1/{sample_rate:g} s is shorter than dt = {dt:g} s")
+    period = tick_steps(sample_rate, dt, file=t.file) * dt  # the sample period, in whole steps
     latency = t.number("latency", 0.0, unit="s", minimum=0)
-    if 2 * latency > (1.0 / sample_rate) * (1 + 1e-9):
+    if 2 * latency > period * (1 + 1e-9):
         raise t.error("latency", f"the round trip 2 x {latency:g} s must fit in one sample period "
                                  f"1/{sample_rate:g} s (a command acts at the next sample tick); "
                                  "lower the sample rate or the latency")
     bitrate = t.number("bitrate", None, unit="bit/s", positive=True) if "bitrate" in t else None
-    period = round(1.0 / (sample_rate * dt)) * dt  # the engine's tick: whole steps
     if bitrate is not None and 2 * latency >= period * (1 - 1e-9):
         raise t.error("latency", f"with a bitrate the round trip 2 x {latency:g} s must leave airtime in the "
                                  f"sample period ({period:g} s in whole steps of dt); lower the latency")
     signing = t.boolean("signing", False)
-    loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
+    bursty = None
+    if isinstance(t.data.get("loss"), Mapping):  # [channel.loss]: a Gilbert-Elliott chain per drone link
+        from .loss import parse_bursty
+
+        bursty, loss = parse_bursty(t.sub("loss")), 0.0
+    else:
+        loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
     if loss >= 1.0:
         raise t.error("loss", "must be < 1 (every frame lost leaves no feedback)")
     radio = {}
@@ -341,8 +469,8 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
     if "max_packet" in t and not radio["packing"]:
         raise t.error("max_packet", "only matters with packing = true (one packet per frame otherwise)")
     radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
-    t.finish()
-    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, **radio)
+    t.finish(known=("bitrate",))
+    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, bursty=bursty, **radio)
 
 
 def _scheduler(t: Table) -> SchedulerSpec:
@@ -355,7 +483,7 @@ def _scheduler(t: Table) -> SchedulerSpec:
         spec = SchedulerSpec(kind, early, lookahead)
     else:
         spec = SchedulerSpec(kind, early_wake=False)
-    t.finish(f"for scheduler '{kind}'")
+    t.finish(f"for scheduler '{kind}'", known=("lookahead",) if kind == "edf" else ())
     return spec
 
 
@@ -381,23 +509,86 @@ def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
         raise t.error("A", f"axes of order n = 2 are supported (state [position, velocity] or the paper's "
                            f"2-state form); this one has n = {n}: order 3 and more is not available yet")
     B = t.array("B", shape=(n,)) if A.shape[0] == A.shape[1] else t.array("B")
-    region = {k: t.raw(k) for k in ("alpha", "scales", "limits") if k in t}
+    region = _region(t, n)
     try:
-        model = AxisModel.build(A, B, t.raw("umax"), t.raw("dmax"), **region)
+        model = AxisModel.build(A, B, t.number("umax"), t.number("dmax"), **region)
     except ModelError as exc:
-        raise t.error(exc.key, exc.message) from None
+        raise t.error(_region_key(exc.key, region), exc.message) from None
     component = t.choice("component", COMPONENTS, "none")
     default_drag = max(-float(A[-1, -1]), 0.0)
     drag = t.number("drag", default_drag, unit="1/s", minimum=0)
-    t.finish()
+    t.finish(known=REGION_KEYS)
+    return AxisSpec(name, model, component, drag, _axis_design(t, model, sampling, region))
+
+
+REGION_KEYS = ("alpha", "scales", "limits")
+"""The keys of an axis's safe region ``W`` (exactly one of them)."""
+
+
+def _region(t: Table, n: int) -> dict:
+    """The safe-region keys given in the axis table ``t``, as numbers (``alpha``) or
+    lists of ``n`` numbers (``scales``, ``limits``; one number stands for all)."""
+    region = {}
+    for key in REGION_KEYS:
+        if key not in t:
+            continue
+        if key == "alpha" or not isinstance(t.data[key], list):
+            region[key] = t.number(key, unit="state units")
+        else:
+            region[key] = t.array(key, shape=(n,), unit="state units")
+    return region
+
+
+def _region_key(key: str | None, region: dict) -> str | None:
+    """The safe-region key the user wrote, for an error the model reports on ``alpha``."""
+    if key in REGION_KEYS and key not in region and len(region) == 1:
+        return next(iter(region))
+    return key
+
+
+def _axis_design(t: Table, model: AxisModel, sampling: Sampling, region: dict) -> Design:
+    """The design of the axis table ``t``; an :class:`InputError` on the key to blame."""
     try:
-        axis_design = _design(model, sampling)
+        return _design(model, sampling)
     except ModelError as exc:
-        key = exc.key
-        if key == "sample_rate":
-            raise InputError(exc.message, file=t.file, key="channel.sample_rate") from None
-        raise t.error(key, exc.message) from None
-    return AxisSpec(name, model, component, drag, axis_design)
+        if exc.key != "sample_rate":
+            raise t.error(_region_key(exc.key, region), exc.message) from None
+        failure: Exception = exc
+    except (ValueError, ArithmeticError, TypeError) as exc:  # the numerics of the design gave up
+        failure = exc
+    blame = _margin_to_blame(model, sampling)
+    if blame == "lost_frames":
+        raise InputError(f"{sampling.lost_frames} consecutive lost frames are more than the margins can allow "
+                         f"for: a plan would run open-loop for {sampling.horizon:g} s and the state could leave "
+                         "W (the design works with lost_frames = 0); lower it or raise channel.sample_rate",
+                         file=t.file, key="policy.lost_frames")
+    if blame == "arrival_tolerance":
+        raise InputError(f"an arrival ball of radius {sampling.arrival_tolerance:g} does not fit inside S* "
+                         f"of axis {t.path.split('.')[-1]!r} with the sampling margins (the design works "
+                         "without it); lower it", file=t.file, key="policy.arrival_tolerance")
+    if isinstance(failure, ModelError):
+        raise InputError(failure.message, file=t.file, key="channel.sample_rate") from None
+    raise t.error(None, f"the offline design cannot be computed for this axis model ({failure}); check A, B, "
+                        "umax, dmax and the safe region") from None
+
+
+def _margin_to_blame(model: AxisModel, sampling: Sampling) -> str | None:
+    """``"lost_frames"`` or ``"arrival_tolerance"`` when the design of ``model`` works
+    without that margin setting but not with it; ``None`` when the sampling itself fails."""
+    if sampling.lost_frames == 0 and sampling.arrival_tolerance == 0:
+        return None
+    if not _designs(model, replace(sampling, lost_frames=0, arrival_tolerance=0)):
+        return None
+    return "lost_frames" if _designs(model, replace(sampling, lost_frames=0)) else "arrival_tolerance"
+
+
+def _designs(model: AxisModel, sampling: Sampling) -> bool:
+    """True when the design of ``model`` under ``sampling`` can be computed."""
+    try:
+        _design(model, sampling)
+    except (ValueError, ArithmeticError, TypeError):  # ModelError is a ValueError
+        return False
+    return True
 
 
 _DESIGNS: dict = {}
@@ -422,6 +613,8 @@ def _design(model: AxisModel, sampling: Sampling) -> Design:
 
 def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
     drones = t.integer("drones", minimum=1)
+    if drones > MAX_DRONES:
+        raise t.error("drones", f"must be at most {MAX_DRONES} (a fleet the engine can index), got {drones}")
     names = t.raw("axes", list(axes))
     if not isinstance(names, list) or not names or not all(isinstance(a, str) for a in names):
         raise t.error("axes", f"must be a non-empty list of axis names from [axes]: {', '.join(axes)}")
@@ -442,16 +635,23 @@ def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
             continue
         fail = lambda msg, a=a: init_t.error(a, msg)  # noqa: E731
         arr = as_array(value, None, fail, "state units")
-        if arr.shape == (n,):
-            arr = np.broadcast_to(arr, (drones, n)).copy()
+        if arr.shape == (n,):  # one state for every drone: a read-only view, nothing allocated per drone
+            arr = np.broadcast_to(arr, (drones, n))
         elif arr.shape != (drones, n):
             raise fail(f'must be a list of {n} numbers, a list of {drones} such lists, "origin" or '
                        f'"random"; got shape {arr.shape}')
         arr.setflags(write=False)
         initial[a] = arr
     init_t.finish()
+    home = DEFAULT_HOME
+    if "home" in t:
+        home = t.vector("home", 3, unit="degrees, degrees, m", labels="[lat_deg, lon_deg, alt_m]")
+        try:
+            home = check_home(home)
+        except ValueError as exc:
+            raise t.error("home", str(exc)) from None
     t.finish()
-    return FleetSpec(drones, tuple(names), initial)
+    return FleetSpec(drones, tuple(names), initial, home)
 
 
 def _wind(t: Table, dt: float, file: str | None) -> dict:
@@ -461,6 +661,9 @@ def _wind(t: Table, dt: float, file: str | None) -> dict:
     model = table.get("model", "none")
     t.raw("model", "none")
     if model == "worst-case":
+        if "beyond_dmax" in t:  # it would have no effect: refuse, never ignore
+            raise t.error("beyond_dmax", "has no effect with wind model 'worst-case' (the adversary's "
+                                         "|d| is dmax, never beyond): remove it")
         t.finish("for wind model 'worst-case' (it takes no parameters)")
         return {"model": "worst-case"}
     try:

@@ -7,6 +7,8 @@ so a typo is an error, never a silently ignored setting.
 
 from __future__ import annotations
 
+import copy
+import difflib
 import math
 from collections.abc import Mapping
 from numbers import Integral, Real
@@ -16,7 +18,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Table", "MISSING"]
+__all__ = ["Table", "MISSING", "as_array", "plain"]
 
 MISSING = object()
 """Default meaning "this key is required"."""
@@ -82,13 +84,21 @@ class Table:
         """Keys of this table (for tables keyed by user-chosen names)."""
         return list(self.data)
 
-    def finish(self, hint: str = "") -> None:
-        """Refuse every key that no getter asked for."""
+    def finish(self, hint: str = "", known: tuple[str, ...] = ()) -> None:
+        """Refuse every key that no getter asked for.
+
+        ``known`` names the keys valid here that no getter asked for because they
+        are optional and absent; the message lists them with the others and
+        proposes the closest one to a misspelt key.
+        """
         unknown = [k for k in self.data if k not in self._seen]
         if unknown:
-            known = ", ".join(sorted(self._seen)) or "none"
+            keys = sorted(self._seen | set(known))
+            close = difflib.get_close_matches(str(unknown[0]), keys, n=1, cutoff=0.6)
+            guess = f"did you mean {close[0]!r}? " if close else ""
             raise self.error(
-                unknown[0], f"unknown key{(' ' + hint) if hint else ''}; known keys here: {known}"
+                unknown[0], f"unknown key{(' ' + hint) if hint else ''}; {guess}known keys here: "
+                            f"{', '.join(keys) or 'none'}"
             )
 
     # -- getters ---------------------------------------------------------------
@@ -216,3 +226,15 @@ def as_array(value: Any, shape, fail, unit: str = "") -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise bad("got a non-finite value")
     return arr
+
+
+def plain(value: Any) -> Any:
+    """A copy of ``value`` as TOML data holds it: tables as dicts with string keys, tuples
+    as lists, numpy arrays and numbers as Python lists and numbers."""
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return copy.deepcopy(value)

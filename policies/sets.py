@@ -523,6 +523,9 @@ def max_over_directions(
 # ----------------------------------------------------------------------------
 # Design
 # ----------------------------------------------------------------------------
+MEMBER_TOL = float(np.sqrt(np.finfo(float).eps))
+"""Relative tolerance of the ``S*`` membership test ``t*(x) <= t_max_used``."""
+
 @dataclass(frozen=True)
 class Sampling:
     """How the feedback is implemented, for the robust margins.
@@ -550,6 +553,14 @@ class Sampling:
         """Longest open-loop stretch of a plan (s): from the sample it was made from
         until the next command acts, ``(1 + lost_frames) period + 2 latency``."""
         return (1 + self.lost_frames) * self.period + 2.0 * self.latency
+
+    @property
+    def arrival_horizon(self) -> float:
+        """Longest open-loop stretch of the final plan of an on-phase (s): from the sample it
+        was made from until its planned arrival, ``period + 2 latency``. A plan is final only
+        when it arrives within one period of acting, and it is made from a fresh sample, so
+        lost frames do not lengthen it (``docs/theory.md`` Step 5)."""
+        return self.period + 2.0 * self.latency
 
     @property
     def reaction(self) -> float:
@@ -585,7 +596,7 @@ class Design:
         floating point). Equal to ``t_max`` for ideal feedback otherwise.
     t_off : float or None
         The off-time actually used (s): from anywhere in the arrival set
-        ``E = 2 A_D(horizon) ⊕ ball(arrival_tolerance)`` the state stays inside
+        ``E = 2 A_D(arrival_horizon) ⊕ ball(arrival_tolerance)`` the state stays inside
         ``S*_used`` for ``t_off + reaction``. ``None`` if never needed.
     t_contact, eta_contact :
         Length ``t_off + reaction`` (s) of the worst off-phase, from the link
@@ -644,7 +655,10 @@ class Design:
         from .time_optimal import MinMaxFeedback
 
         fb = feedback or MinMaxFeedback(self.model)
-        return fb.min_time(x) <= self.t_max_used * (1 + 1e-9)  # t* is sqrt-conditioned on ∂S*
+        # A state on ∂S* carries rounding of order eps; t*, only square-root continuous
+        # across the switching curve, turns that into errors of order sqrt(eps) (seen: 1.3e-9
+        # with two close unstable modes and a tiny W).
+        return fb.min_time(x) <= self.t_max_used * (1 + MEMBER_TOL)
 
     def worst_off_disturbance(self, s: np.ndarray) -> np.ndarray:
         """The tight off-phase disturbance ``d(s) = dmax sign(eta' e^{A (t_c - s)} B)``.
@@ -829,9 +843,13 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
 
     eps = sampling.arrival_tolerance
 
+    # E = 2 A_D(arrival_horizon) ⊕ ball(eps): the final plan of an on-phase runs at most
+    # period + 2 latency open loop, whatever the lost frames.
+    arrival = _Combine("+", AD(sampling.arrival_horizon, bound=2 * model.dmax), _Combine("*", _Norm(), k=eps))
+
     def arrival_lift(s: float) -> _Node:
-        # Support of e^{A s} E at eta, E = 2 A_D(horizon) ⊕ ball(eps): h_E(e^{A's} eta).
-        return _Turned(_Combine("+", deviation, _Combine("*", _Norm(), k=eps)), model, s)
+        # Support of e^{A s} E at eta: h_E(e^{A's} eta).
+        return _Turned(arrival, model, s)
 
     def robust_margin(s: float, refine: bool = True, starts=None) -> float:
         return off_margin(t_max_used, s, arrival_lift, refine, starts)[0]
@@ -903,8 +921,9 @@ def _expAT(model: AxisModel, s: float, eta: np.ndarray) -> np.ndarray:
 
 
 def _arrival_radius(model: AxisModel, sampling: Sampling) -> float:
-    if sampling.horizon == 0:
+    if sampling.arrival_horizon == 0:
         return sampling.arrival_tolerance
     r, _ = max_over_directions(
-        _Combine("/", _Support(model, sampling.horizon, forward=True, bound=2 * model.dmax), _Norm()), model.n)
+        _Combine("/", _Support(model, sampling.arrival_horizon, forward=True, bound=2 * model.dmax), _Norm()),
+        model.n)
     return r + sampling.arrival_tolerance
