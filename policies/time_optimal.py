@@ -324,7 +324,8 @@ class PlanTable:
         """:meth:`plan` and the status per state: ``_kernels_n.OUTSIDE`` (0, outside
         ``X_0``), ``PLANNED`` (1) or ``FAR`` (2, in ``X_0``, plan not computable)."""
         model = np.ascontiguousarray(model, dtype=np.int64)
-        x = np.asarray(x, dtype=np.float64).reshape(model.shape[0], -1)
+        x = np.asarray(x, dtype=np.float64)
+        x = x.reshape(model.shape[0], x.shape[-1])  # (k, n_max); k may be 0
         if self.n_max == 2:
             sign, t_switch, t_go = self._plan_2(model, x)
             return Plan(sign, t_switch, t_go), np.where(np.isinf(t_go) & (sign == 0), 0, 1)

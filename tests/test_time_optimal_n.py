@@ -401,6 +401,9 @@ def test_plan_table_mixes_orders():
         pad = p.switches[rows, n - 1:]
         finite = np.isfinite(q.t_go) & (q.sign != 0)
         np.testing.assert_array_equal(pad[finite], np.broadcast_to(q.t_go[finite, None], pad[finite].shape))
+    empty = table.plan(np.zeros(0, dtype=np.int64), np.zeros((0, 4)))  # a tick with nothing to plan
+    assert empty.sign.shape == empty.t_go.shape == (0,) and empty.switches.shape == (0, 3)
+    assert fbs[1].plan(np.zeros((0, 3))).switches.shape == (0, 2)
 
 
 def test_threaded_plans_equal_one_thread():
