@@ -123,7 +123,10 @@ def abs_exp_rows(C, r, t, J, Z, slope):
     slots) and ``g_m'`` there into ``slope`` (M, n - 1). ``t`` in s (``inf`` needs
     ``r > 0``), rates ``r`` (n,) distinct, any order. Between zeros every piece is
     integrated in closed form; the sign of ``g`` alternates at each zero (only sign
-    changes are zeros here) and is taken inside the first piece.
+    changes are zeros here) and is taken in the middle of the longest piece, away from
+    every zero. (Taken next to ``tau = 0`` it could be rounding's: ``g(0) = eta'B`` is
+    exactly 0 for some directions, but ``sum c_i`` is then of the order of ``eps`` and
+    may make a zero at ``1e-17``.)
     """
     n = r.shape[0]
     order = np.argsort(r)
@@ -139,12 +142,24 @@ def abs_exp_rows(C, r, t, J, Z, slope):
         for j in range(n - 1):
             Z[m, j] = found[j] if j < count else math.nan
             slope[m, j] = math.nan
-        first_end = found[0] if count > 0 else t
-        probe = 0.5 * first_end if math.isfinite(first_end) else 1.0
-        g0 = 0.0
-        for i in range(n):
-            g0 += C[m, i] * math.exp(-r[i] * probe)
-        sign = 1.0 if g0 > 0.0 else (-1.0 if g0 < 0.0 else 0.0)
+        longest, width, a = 0, -1.0, 0.0  # the longest piece: the infinite one if t = inf
+        for p in range(count + 1):
+            b = found[p] if p < count else t
+            if b - a > width:
+                longest, width = p, b - a
+            a = b
+        g = 0.0
+        if math.isfinite(width):
+            probe = (found[longest - 1] if longest > 0 else 0.0) + 0.5 * width
+            for i in range(n):
+                g += C[m, i] * math.exp(-r[i] * probe)
+        else:  # the last piece, to infinity: the sign of the slowest term present
+            for i in range(n):
+                if g == 0.0:
+                    g = c[i]
+        sign = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+        if longest % 2 == 1:  # the sign on the first piece
+            sign = -sign
         for i in range(n):
             J[m, i] = 0.0
         a = 0.0

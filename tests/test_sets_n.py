@@ -116,6 +116,24 @@ def test_support_hessian_is_the_derivative_of_the_boundary_point(s, seed, rel, f
     np.testing.assert_allclose(H[0], fd, rtol=1e-5, atol=1e-5 * np.max(np.abs(fd)))
 
 
+def test_supports_in_directions_normal_to_B_match_quadrature():
+    """eta'B = 0: the switching function starts at 0, and in floating point its coefficients sum to
+    about eps, a zero made by rounding 1e-17 s after 0. h_R and h_A_D still match quadrature of
+    |eta' e^{-A tau} B| and |eta' e^{A tau} B| (regression: the sign read next to 0 flipped every
+    piece, h_R came out negative)."""
+    m = AxisModel.build([[0.0, 1.0, 0.0], [0.0, -0.4, 1.0], [0.0, 0.0, -8.0]], [0.0, 0.0, 8.0], 4.0, 1.0,
+                        scales=[1.0, 1.5, 4.0])
+    theta = np.linspace(0.0, 2.0 * np.pi, 37)
+    eta = np.stack([np.cos(theta), np.sin(theta), np.zeros_like(theta)], axis=-1)
+    assert np.all(eta @ m.B == 0)
+    for t in (0.1, 1.0):
+        for k in range(0, 37, 4):
+            for sign, bound, h in ((-1.0, m.v_max, support_R), (1.0, m.dmax, support_AD)):
+                ref = bound * quad(lambda s: abs(eta[k] @ expm(sign * m.A * s) @ m.B), 0.0, t, epsabs=0,
+                                   epsrel=1e-11, limit=200)[0]
+                assert float(h(m, eta[k], t)) == pytest.approx(ref, rel=1e-8, abs=1e-14)
+
+
 def test_two_zeros_closer_than_any_grid_are_both_found():
     """A switching function of four exponentials with zeros 1e-7 s apart at 0.4 s (and one at 1.1 s):
     root isolation finds all three (a 1025-point grid over [0, 2] s, 2e-3 s a cell, sees only the far
@@ -221,14 +239,14 @@ def test_hurwitz_axis_needs_feedback_iff_A_D_infinity_leaves_W(s, factor):
 
 def robust_excess(model, d, sampling, instants: int = 7) -> float:
     """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta)
-    (E = 2 A_D(horizon) ⊕ ball(arrival_tolerance)), by the independent search at a few instants."""
+    (E = 2 A_D(arrival_horizon) ⊕ ball(arrival_tolerance)), by the independent search at a few instants."""
     worst = -np.inf
     for s in np.linspace(0.0, d.t_off + sampling.reaction, instants):
         Es = expm(model.A * s)
 
         def excess(eta):
             turned = eta @ Es
-            h_E = support_AD(model, turned, sampling.horizon, bound=2 * model.dmax)
+            h_E = support_AD(model, turned, sampling.arrival_horizon, bound=2 * model.dmax)
             h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
             return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
 
