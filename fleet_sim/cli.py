@@ -26,12 +26,17 @@ def _design(args) -> int:
         check_out_file(args.plot, "--plot")
     scenario = load_scenario(args.scenario)
     wind = _wind_statistics(scenario)
+    from .commands import mode_costs
+
+    costs = mode_costs(scenario)
     result = {"scenario": scenario.name,
               "wind": {"model": scenario.wind.get("model", "none"), "beyond_dmax": beyond_dmax(scenario.wind),
                        "covering_level": COVER_LEVEL},
               "axes": {name: {**spec.design.summary(), "p_beyond_dmax": wind[name][0],
-                              "dmax_covering_wind": wind[name][1]}
-                       for name, spec in scenario.axes.items()}}
+                              "dmax_covering_wind": wind[name][1],
+                              **({"linear": spec.linear.summary()} if spec.linear is not None else {})}
+                       for name, spec in scenario.axes.items()},
+              "commands": {"used": scenario.channel.commands, "modes": costs}}
     measured = _measure(scenario, args.scenario) if args.measure else None
     if measured is not None:
         for name, entry in measured.items():
@@ -40,6 +45,9 @@ def _design(args) -> int:
         print(json.dumps(result, indent=2))
     else:
         print(_design_table(scenario, wind))
+        print(_commands_table(scenario, costs))
+        if scenario.policy.kind == "continuous-linear":
+            print(_linear_table(scenario))
         if measured is not None:
             print()
             print(_measure_table(scenario, measured))
@@ -130,6 +138,41 @@ def _wind_statistics(scenario) -> dict[str, tuple[float | None, float | None]]:
     config = wind_config(scenario.wind, dt=scenario.dt)
     return {name: axis_disturbance(config, spec.component, spec.drag, spec.model.dmax)
             for name, spec in scenario.axes.items()}
+
+
+def _commands_table(scenario, costs) -> str:
+    """What each ``[channel] commands`` mode costs: frames and bits per sample, off-time."""
+    rows = [("commands", "cmd frames/sample", "bits/sample", "t_off used s", "duty", "")]
+    for mode, c in costs.items():
+        rows.append((mode, f"<= {c['command_frames_per_sample']}", f"<= {c['bits_per_sample']:.0f}",
+                     "-" if c["t_off_used"] is None else f"{c['t_off_used']:.4f}",
+                     "-" if c["duty"] is None else f"{c['duty']:.3f}",
+                     ("refused" if c["refused"] else "") + (" (used)" if mode == scenario.channel.commands else "")))
+    lines = [""] + _columns(rows)
+    overhead = ", one radio packet each" if scenario.channel.constrained else ""
+    lines.append(f"bits/sample: the longest telemetry frame and the command frames{overhead}; t_off used: the "
+                 "shortest over the axes")
+    for mode, c in costs.items():
+        if c["refused"]:
+            lines.append(f"{mode} refused: {c['refused']}")
+    return "\n".join(lines)
+
+
+def _linear_table(scenario) -> str:
+    """The saturated linear baseline per axis: gain, closed-loop poles, invariant set."""
+    rows = [("axis", "gain K", "|poles| per period", "invariant set", "")]
+    for name, spec in scenario.axes.items():
+        lin = spec.linear
+        if lin is None:
+            continue
+        size = (lin.level / lin.level_in_W) ** 0.5
+        rows.append((name, " ".join(f"{k:.4g}" for k in lin.K), " ".join(f"{abs(p):.4f}" for p in lin.poles),
+                     f"x'Px <= {lin.level:.4g}", f"{size:.3f} of the largest inside W"))
+    lines = [""] + _columns(rows)
+    lines.append("continuous-linear: u = sat(-K x, umax) held over each period; K from the discrete LQR on the "
+                 "ZOH axis (Q = diag(1/w_i^2), w_i the half-extents of W; R = 1/umax^2); violations count from "
+                 "entering the invariant set")
+    return "\n".join(lines)
 
 
 def _design_table(scenario, wind) -> str:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .sizing import (CONFIDENCE, MAX_ROUNDS, MAX_STEPS, REFERENCE_BITRATE, WIDEN, SizeRequest,
+from .sizing import (BASELINES, CONFIDENCE, MAX_ROUNDS, MAX_STEPS, REFERENCE_BITRATE, WIDEN, SizeRequest,
                      format_bitrate)
 from .scenario import source_of
 from .store import Tally
@@ -23,15 +23,16 @@ def _held_out(r) -> str:
     return f" ({passed})" if r["confirmed"] else f" (not confirmed: {passed})"
 
 
-def _ratios(part: pd.DataFrame, what: str) -> list[str]:
-    return [f"{r['policy']}: {what(r['ratio_to_continuous'])}" for _, r in part.iterrows()
-            if r["policy"] != "continuous" and "ratio_to_continuous" in r
-            and math.isfinite(r["ratio_to_continuous"])]
+def _ratios(part: pd.DataFrame, what) -> list[str]:
+    """Each policy's answer against each continuous baseline in the table (``what(value, baseline)``)."""
+    baselines = [b for b, _ in BASELINES]
+    return [f"{r['policy']}: {what(r[column], baseline)}" for _, r in part.iterrows() for baseline, column in BASELINES
+            if r["policy"] not in baselines and column in r and math.isfinite(r[column])]
 
 
 def _sentence(part: pd.DataFrame, head: str, answer, missing, ratio) -> str:
     """``head`` and each row's ``answer(r)`` (``missing(r)`` where none was found), in policy
-    order, with the ratios to continuous feedback (``ratio(value)``)."""
+    order, with the ratios to the continuous baselines (``ratio(value, baseline)``)."""
     said = []
     for i, (_, r) in enumerate(part.iterrows()):
         feedback = " feedback" if i == 0 else ""
@@ -46,7 +47,7 @@ def fleet_sentence(part: pd.DataFrame) -> str:
     n = int(part["drones"].iloc[0])
     return _sentence(part, f"{n} drone{'s' if n != 1 else ''} need{'s' if n == 1 else ''} ",
                      lambda r: format_bitrate(r["min_bitrate"]), lambda r: "no bitrate found",
-                     lambda v: f"{100 * v:.0f} % of continuous")
+                     lambda v, b: f"{100 * v:.0f} % of {b}")
 
 
 def bitrate_sentence(part: pd.DataFrame) -> str:
@@ -56,7 +57,7 @@ def bitrate_sentence(part: pd.DataFrame) -> str:
         return f"{n} drone{'s' if n != 1 else ''}"
 
     return _sentence(part, f"{format_bitrate(part['bitrate'].iloc[0])} carries ", fleet,
-                     lambda r: "no fleet (not even 1 drone)", lambda v: f"{v:.2f}x the fleet of continuous")
+                     lambda r: "no fleet (not even 1 drone)", lambda v, b: f"{v:.2f}x the fleet of {b}")
 
 
 def _sentences(sizing: pd.DataFrame) -> list[str]:
@@ -78,11 +79,10 @@ def _table_rows(sizing: pd.DataFrame) -> tuple[list[str], list[list]]:
         header = ["bitrate", "policy", "max drones", "necessary fleet", "worst-case fleet"]
     else:
         header = ["drones", "policy", "min bitrate", "necessary", "worst case"]
-    header += ["duty", "design duty", "bits/sample", "fleets run" if inverse else "bitrates run",
+    header += ["duty", "design duty", "bits/sample", "cmd frames/sample", "fleets run" if inverse else "bitrates run",
                "per-seed range", "held-out passed", f"held-out misses/drone-h [{100 * CONFIDENCE:g} %]"]
-    has_ratio = "ratio_to_continuous" in sizing
-    if has_ratio:
-        header.append("of continuous")
+    ratios = [(b, c) for b, c in BASELINES if c in sizing]
+    header += [f"of {b}" for b, _ in ratios]
     rows = []
     for _, r in sizing.iterrows():
         if inverse:
@@ -96,10 +96,10 @@ def _table_rows(sizing: pd.DataFrame) -> tuple[list[str], list[list]]:
                     if math.isfinite(r["seed_band_lo"]) else "-")
         held = (f"{int(r['holdout_passed'])}/{int(r['holdout'])}" if isinstance(r["holdout_seeds"], str)
                 and r["holdout_seeds"] else "-")
-        row += [float(r["duty"]), float(r["worst_case_duty"]), float(r["bits_per_sample"]), int(r["evaluations"]),
-                band, held, _rate(r)]
-        if has_ratio:
-            ratio = r["ratio_to_continuous"]
+        row += [float(r["duty"]), float(r["worst_case_duty"]), float(r["bits_per_sample"]),
+                float(r["command_frames_per_sample"]), int(r["evaluations"]), band, held, _rate(r)]
+        for _, column in ratios:
+            ratio = r[column]
             row.append(("-" if not math.isfinite(ratio) else f"{ratio:.2f}x" if inverse else f"{100 * ratio:.0f} %"))
         rows.append(row)
     return header, rows

@@ -239,7 +239,8 @@ def test_hurwitz_axis_needs_feedback_iff_A_D_infinity_leaves_W(s, factor):
 
 def robust_excess(model, d, sampling, instants: int = 7) -> float:
     """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta)
-    (E = 2 A_D(arrival_horizon) ⊕ ball(arrival_tolerance)), by the independent search at a few instants."""
+    (E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s) for
+    deferred arrivals only), by the independent search at a few instants."""
     worst = -np.inf
     for s in np.linspace(0.0, d.t_off + sampling.reaction, instants):
         Es = expm(model.A * s)
@@ -247,6 +248,8 @@ def robust_excess(model, d, sampling, instants: int = 7) -> float:
         def excess(eta):
             turned = eta @ Es
             h_E = support_AD(model, turned, sampling.arrival_horizon, bound=2 * model.dmax)
+            if sampling.deferred:
+                h_E = h_E + support_AD(model, turned, sampling.period, bound=2 * model.umax)
             h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
             return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
 
@@ -255,12 +258,14 @@ def robust_excess(model, d, sampling, instants: int = 7) -> float:
 
 
 @pytest.mark.parametrize("sampling", [Sampling(period=2e-3), Sampling(period=1e-3, latency=5e-4,
-                                                                          arrival_tolerance=1e-3, lost_frames=1)],
-                         ids=["period", "all-margins"])
+                                                                          arrival_tolerance=1e-3, lost_frames=1),
+                                      Sampling(period=5e-4, latency=2e-4, lost_frames=1, deferred=True)],
+                         ids=["period", "all-margins", "deferred"])
 def test_sampled_design_of_the_quadrotor_axis(sampling):
     """The quadrotor axis with margins: t_max_used <= t_max, t_off_used <= t_off*, the robust guarantee
     (from the arrival set E the state stays in S*used for t_off + reaction) holds by the independent
-    search, and S*used ⊕ 2 A_D(horizon) stays in W and touches it."""
+    search, and S*used ⊕ 2 A_D(horizon) (⊕ C((1 + lost_frames) period) when deferred) stays in W and
+    touches it."""
     m = quadrotor_axis()
     ideal = design(m)
     d = design(m, sampling)
@@ -270,8 +275,11 @@ def test_sampled_design_of_the_quadrotor_axis(sampling):
     assert robust_excess(m, d, sampling) <= 1e-9 * size
     W = m.region
 
+    span = (1 + sampling.lost_frames) * sampling.period if sampling.deferred else 0.0
+
     def spread(t):
-        return lambda e: (support_R(m, e, t) + support_AD(m, e, sampling.horizon, bound=2 * m.dmax)) / W.support(e)
+        return lambda e: (support_R(m, e, t) + support_AD(m, e, sampling.horizon, bound=2 * m.dmax)
+                          + support_AD(m, e, span, bound=2 * m.umax)) / W.support(e)
 
     assert sphere_max_reference(spread(d.t_max_used), 3)[0] == pytest.approx(1.0, abs=1e-8)
     assert sphere_max_reference(spread(1.01 * d.t_max_used), 3, count=4000)[0] > 1.0
