@@ -14,11 +14,16 @@ so the support functions
 
 are integrals of ``|sum_i c_i e^{-r_i tau}|`` (``r = lam`` or ``r = -lam``). Between
 the zeros of the switching function (at most ``n - 1``; in closed form for
-``n = 2``) every piece integrates exactly, so no quadrature is involved.
+``n = 2``, isolated exactly for larger ``n``: :mod:`policies._expsum`) every piece
+integrates exactly, so no quadrature is involved. The gradient of a support function
+in ``eta`` is its boundary point and its Hessian is a sum over the zeros, both in
+closed form too.
 
 Containment of convex symmetric sets, ``P ⊆ Q``, holds iff ``h_P <= h_Q`` on the
-unit sphere; the worst direction is found by a dense search refined with a
-bounded scalar optimiser (``n = 2``) or a local optimiser on the sphere.
+unit sphere; the worst direction is found by a dense search refined around its
+peaks: for ``n = 2`` a grid of angles zoomed in, for ``n = 3, 4`` a cover of the
+sphere with a known covering radius and Newton's method on the sphere
+(:func:`max_over_directions`), whose accuracy the design reports.
 """
 
 from __future__ import annotations
@@ -579,10 +584,16 @@ class Sampling:
         ``span = (1 + lost_frames) period`` after its command acts; at the end of an
         on-phase (``arrival``) the last plan arrives within one period of acting and its
         arrival takes effect at the next tick, ``span = period``. 0 when not deferred."""
-        if not self.deferred or self.period == 0:
+        span = self.control_span(arrival)
+        if span == 0:
             return np.zeros(np.shape(eta)[:-1])
-        span = self.period if arrival else (1 + self.lost_frames) * self.period
         return support_AD(model, eta, span, bound=2 * model.umax)
+
+    def control_span(self, arrival: bool = False) -> float:
+        """The ``span`` (s) of :meth:`control_deviation`; 0 when not deferred."""
+        if not self.deferred or self.period == 0:
+            return 0.0
+        return self.period if arrival else (1 + self.lost_frames) * self.period
 
     @property
     def ideal(self) -> bool:
@@ -845,7 +856,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
 
     # ---- margins for a sampled implementation
     horizon = sampling.horizon
-    deviation = _deviation_node(model, sampling, horizon)  # 2 A_D(horizon) ⊕ C: how far a plan can drift
+    deviation = _deviation_set(model, sampling)  # how far a plan can drift between samples
 
     if worst_ratio(deviation) >= 0:
         raise ModelError(
@@ -860,12 +871,13 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
 
     eps = sampling.arrival_tolerance
 
-    arrival = _arrival_node(model, sampling)  # the final plan's open-loop span
+    # E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(eps): the final plan of an on-phase runs
+    # at most period + 2 latency open loop, whatever the lost frames.
+    arrival = _Combine("+", _arrival_set(model, sampling), _Combine("*", _Norm(), k=eps))
 
     def arrival_lift(s: float) -> _Node:
-        # Support of e^{A s} E at eta, E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(eps): h_E(e^{A's} eta).
-        # The final plan of an on-phase runs at most period + 2 latency open loop, whatever the lost frames.
-        return _Turned(_Combine("+", arrival, _Combine("*", _Norm(), k=eps)), model, s)
+        # Support of e^{A s} E at eta: h_E(e^{A's} eta).
+        return _Turned(arrival, model, s)
 
     def robust_margin(s: float, refine: bool = True, starts=None) -> float:
         return off_margin(t_max_used, s, arrival_lift, refine, starts)[0]
@@ -936,27 +948,31 @@ def _expAT(model: AxisModel, s: float, eta: np.ndarray) -> np.ndarray:
     return (np.exp(model.lam * s) * (np.asarray(eta) @ model.P)) @ model.P_inv
 
 
-def _deviation_node(model: AxisModel, sampling: Sampling, span: float) -> _Node:
-    """Support of ``2 A_D(span) ⊕ C``: a plan's drift over ``span`` (s), with the deviation
-    of deferred switches and arrivals (:meth:`Sampling.control_deviation`)."""
-    node = _Support(model, span, forward=True, bound=2 * model.dmax)
-    if sampling.deferred and sampling.period > 0:
-        node = _Combine("+", node, _Support(model, (1 + sampling.lost_frames) * sampling.period, forward=True,
-                                            bound=2 * model.umax))
-    return node
+def _with_control(node: _Node, model: AxisModel, sampling: Sampling, arrival: bool) -> _Node:
+    """``node ⊕ C(span)`` for deferred switches and arrivals (:meth:`Sampling.control_deviation`)."""
+    span = sampling.control_span(arrival)
+    if span == 0:
+        return node
+    return _Combine("+", node, _Support(model, span, forward=True, bound=2 * model.umax))
 
 
-def _arrival_node(model: AxisModel, sampling: Sampling) -> _Node:
+def _deviation_set(model: AxisModel, sampling: Sampling) -> _Node:
+    """Support of ``2 A_D(horizon) ⊕ C((1 + lost_frames) period)``: how far a plan can drift
+    between samples during an on-phase (``C`` only for deferred switches)."""
+    return _with_control(_Support(model, sampling.horizon, forward=True, bound=2 * model.dmax), model, sampling,
+                         arrival=False)
+
+
+def _arrival_set(model: AxisModel, sampling: Sampling) -> _Node:
     """Support of ``2 A_D(arrival_horizon) ⊕ C(period)``, where an on-phase ends (``C`` only
     for deferred arrivals, docs/theory.md Steps 5 and 5.12), without the ball."""
-    node = _Support(model, sampling.arrival_horizon, forward=True, bound=2 * model.dmax)
-    if sampling.deferred and sampling.period > 0:
-        node = _Combine("+", node, _Support(model, sampling.period, forward=True, bound=2 * model.umax))
-    return node
+    return _with_control(_Support(model, sampling.arrival_horizon, forward=True, bound=2 * model.dmax), model,
+                         sampling, arrival=True)
 
 
 def _arrival_radius(model: AxisModel, sampling: Sampling) -> float:
     if sampling.arrival_horizon == 0:
         return sampling.arrival_tolerance
-    r, _ = max_over_directions(_Combine("/", _arrival_node(model, sampling), _Norm()), model.n)
+    r, _ = max_over_directions(
+        _Combine("/", _arrival_set(model, sampling), _Norm()), model.n)
     return r + sampling.arrival_tolerance

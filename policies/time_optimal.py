@@ -295,11 +295,28 @@ class PlanTable:
             self._lam[m, :n] = f.model.lam
 
     def plan(self, model: np.ndarray, x: np.ndarray, start: Plan | None = None) -> Plan:
-        """Plans from states ``x`` (k, n_max) of models ``model`` (k,), flat arrays (k,).
+        """Plans from states ``x`` of models ``model``, flat arrays (k,).
 
-        A state of an order-n model uses ``x[:, :n]``; ``switches`` has shape
-        (k, n_max - 1). ``start``: flat plans (k,) to start from (see
-        :meth:`MinMaxFeedback.plan`).
+        Parameters
+        ----------
+        model : ndarray of int, shape (k,)
+            Index of each state's axis model in this table.
+        x : ndarray, shape (k, n_max)
+            States in the axes' units; a state of an order-n model uses ``x[:, :n]``
+            (the rest is ignored: zero-pad).
+        start : Plan, optional
+            Flat plans (k,) to start Newton from, e.g. ``previous.advance(dt)`` for the
+            same rows one sample of ``dt`` s later (see :meth:`MinMaxFeedback.plan`).
+
+        Returns
+        -------
+        Plan
+            ``sign`` (k,) in {-1, 0, +1}; ``switches`` (k, n_max - 1), s after the
+            sample, ascending, padded with ``t_go``; ``t_switch = switches[:, 0]``;
+            ``t_go`` (k,) s, ``inf`` outside ``X_0``. The control ``tau`` s after the
+            sample is ``umax * sign * (-1)^(number of switches <= tau)`` while
+            ``tau < t_go``, then 0 (:meth:`Plan.control_sign`); the worst-case
+            disturbance against it is ``-dmax`` times the same sign.
         """
         return self.plan_status(model, x, start)[0]
 
@@ -307,7 +324,8 @@ class PlanTable:
         """:meth:`plan` and the status per state: ``_kernels_n.OUTSIDE`` (0, outside
         ``X_0``), ``PLANNED`` (1) or ``FAR`` (2, in ``X_0``, plan not computable)."""
         model = np.ascontiguousarray(model, dtype=np.int64)
-        x = np.asarray(x, dtype=np.float64).reshape(model.shape[0], -1)
+        x = np.asarray(x, dtype=np.float64)
+        x = x.reshape(model.shape[0], x.shape[-1])  # (k, n_max); k may be 0
         if self.n_max == 2:
             sign, t_switch, t_go = self._plan_2(model, x)
             return Plan(sign, t_switch, t_go), np.where(np.isinf(t_go) & (sign == 0), 0, 1)
