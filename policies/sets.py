@@ -227,20 +227,33 @@ class _Support(_Node):
         return value, grad, np.einsum("...z,...zi,...zj->...ij", weight, V, V)
 
 
-class _Turned(_Node):
+class _Linear(_Node):
+    """``F(eta @ K)``: a node seen through a linear map of the directions."""
+
+    def __init__(self, node: _Node, K: np.ndarray):
+        self.node, self.K = node, K
+
+    def _map(self, eta):
+        return np.asarray(eta) @ self.K
+
+    def __call__(self, eta):
+        return self.node(self._map(eta))
+
+    def derivs(self, eta, hess):
+        value, g, H = self.node.derivs(self._map(eta), hess)
+        K = self.K
+        return value, g @ K.T, None if H is None else np.einsum("ab,...bc,dc->...ad", K, H, K)
+
+
+class _Turned(_Linear):
     """``F(e^{A's} eta)``: a node seen through the off-phase's flow (``s`` in s)."""
 
     def __init__(self, node: _Node, model: AxisModel, s: float):
-        self.node, self.model, self.s = node, model, s
-        self.K = (model.P * np.exp(model.lam * s)) @ model.P_inv  # e^{A's} eta = eta @ K
+        super().__init__(node, (model.P * np.exp(model.lam * s)) @ model.P_inv)  # e^{A's} eta = eta @ K
+        self.model, self.s = model, s
 
-    def __call__(self, eta):
-        return self.node(_expAT(self.model, self.s, eta))
-
-    def derivs(self, eta, hess):
-        value, g, H = self.node.derivs(_expAT(self.model, self.s, eta), hess)
-        K = self.K
-        return value, g @ K.T, None if H is None else np.einsum("ab,...bc,dc->...ad", K, H, K)
+    def _map(self, eta):
+        return _expAT(self.model, self.s, eta)
 
 
 class _Norm(_Node):
@@ -770,12 +783,18 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     region = model.region
     n = model.n
     dirs = region.directions()
+    frame = _W_frame(region) if n > 2 else None
 
-    def search(F: _Node, refine=True, directions=None, starts=None):
+    def search(F: _Node, refine=True, directions=None, starts=None, in_W=False):
         """``(max_eta F, eta, info)``; ``info`` (accuracy of the maximum) for n >= 3 only,
-        which also refines from ``starts`` (earlier maxima of a nearby ``F``)."""
+        which also refines from ``starts`` (earlier maxima of a nearby ``F``). An objective
+        relative to ``W`` (``in_W``) is searched over ``mu = eta * scales`` (:func:`_W_frame`)."""
         if n == 2 or directions is not None:
             return (*max_over_directions(F, n, directions, refine), None)
+        if in_W and frame is not None:
+            value, mu, info = _sphere_max(_Linear(F, frame), n, refine)
+            eta = mu @ frame
+            return value, eta / np.linalg.norm(eta), info
         return _sphere_max(F, n, refine, starts)
 
     def R(t):
@@ -789,17 +808,17 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         return _ratio(support if extra is None else _Combine("+", support, extra), region)
 
     def worst_ratio(support: _Node, extra: _Node | None = None) -> float:
-        return search(ratio(support, extra), directions=dirs)[0]
+        return search(ratio(support, extra), directions=dirs, in_W=True)[0]
 
     scale = _time_scale(model)
     limit = _t_limit(model)
     accuracy = {} if n > 2 else {"directions": "720 angles, each peak zoomed to 1e-12 rad"}
 
-    def note(name: str, F_of_t: Callable[[float], _Node], t: float, directions=None):
+    def note(name: str, F_of_t: Callable[[float], _Node], t: float, directions=None, in_W=False):
         """Record how accurately ``t`` (a root of ``max_eta F_of_t(t)``) is known (n >= 3)."""
         if n == 2:
             return
-        value, eta, info = search(F_of_t(t), directions=directions)
+        value, eta, info = search(F_of_t(t), directions=directions, in_W=in_W)
         entry = {"max": value}
         if info is not None:
             # d/dt of the maximum = d/dt of F at the maximiser (envelope theorem), by a difference.
@@ -821,7 +840,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_max = _first_crossing(lambda t: worst_ratio(R(t)), 0.0, scale, limit)
     if t_max is None:
         raise ModelError(f"no finite t_max below {limit:g} s: W is too large for this model", "alpha")
-    note("t_max", lambda t: ratio(R(t)), t_max, dirs)
+    note("t_max", lambda t: ratio(R(t)), t_max, dirs, in_W=True)
     # An unstable mode bounds X_0; S* = R(t) approaches its edge like e^{-lam_u t}. Beyond
     # lam_u t = 25 a state on ∂S* can hardly be told from one outside X_0 in floating
     # point, so the S* actually used stops there. The shrink is below 1e-10 only in the
@@ -866,7 +885,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         )
     t_max_used = _first_crossing(lambda t: worst_ratio(R(t), deviation), 0.0, t_max, limit)
     if t_max_used <= t_cap:
-        note("t_max_used", lambda t: ratio(R(t), deviation), t_max_used, dirs)
+        note("t_max_used", lambda t: ratio(R(t), deviation), t_max_used, dirs, in_W=True)
     t_max_used = min(t_max_used, t_cap)
 
     eps = sampling.arrival_tolerance
@@ -925,6 +944,22 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     eta_contact = off_margin(t_reach, t_contact)[1]
     return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max_used, t_off,
                   t_contact, eta_contact, _arrival_radius(model, sampling), t_reach, accuracy)
+
+
+def _W_frame(region) -> np.ndarray | None:
+    """``K`` with ``eta = mu @ K`` (``K = diag(min(scales) / scales)``): the directions in
+    which a weighted ball ``W`` is a ball, up to size; ``None`` for a ball or a region
+    without scales.
+
+    An objective relative to ``W``, such as ``h_R(t) / h_W``, is searched over these
+    ``mu``. Over ``eta`` itself a ``W`` much longer along one state than along another
+    (scales 1e5 apart) holds its maximum in a band of directions (``eta`` almost normal to
+    the long state) far narrower than the cells of the cover, which then misses it.
+    """
+    scales = getattr(region, "scales", None)
+    if scales is None or np.all(scales == scales[0]):
+        return None
+    return np.diag(np.min(scales) / scales)
 
 
 def _reach(gap: Callable[[float], float], t_max_used: float) -> float:
