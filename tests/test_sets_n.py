@@ -24,7 +24,7 @@ from conftest import (
     sphere_max_reference,
     systems_n,
 )
-from policies.model import AxisModel
+from policies.model import AxisModel, ModelError
 from policies.sets import (
     Sampling,
     _Support,
@@ -184,6 +184,58 @@ def test_R_t_max_is_inside_W_and_touches_it(s):
     acc = d.summary()["accuracy"]["t_max"]
     assert abs(acc["max"]) <= max(acc.get("value_error", 0.0), 1e-12)
     assert acc["t_error"] <= 1e-9 * d.t_max
+
+
+def max_gauge_of_R(model, t: float) -> float:
+    """max over x in R(t) of the W-gauge of x, independently of the design's search: the gauge of the
+    bang-bang boundary points x(eta) (boundary_point_R), maximised by the reference search over
+    directions eta uniform on the sphere and over eta = mu / scales (mu uniform: as many samples
+    near the directions normal to a long axis of W as near any other)."""
+    W = model.region
+    scales = getattr(W, "scales", np.ones(model.n))
+
+    def gauge(e):
+        return W.gauge(boundary_point_R(model, e, t))
+
+    return max(sphere_max_reference(gauge, model.n, starts=3)[0],
+               sphere_max_reference(lambda mu: gauge(mu / scales), model.n, starts=3)[0])
+
+
+@pytest.mark.parametrize("long", [1e5, 1e8])
+def test_R_t_max_stays_in_a_long_W(long):
+    """The quadrotor axis with actuator lag (scenarios/quadrotor-actuator-lag.toml) with an acceleration
+    scale of 1e5 or 1e8 m/s^2 (W all but a cylinder along the acceleration): every state of R(t_max) has
+    W-gauge <= 1 + 1e-9 and one has gauge 1 (to 1e-8), by max_gauge_of_R. Regression: searched over
+    unscaled directions, the maximum of h_R / h_W sat in a band (|eta_a| ~ 1e-5) narrower than the
+    cover's cells: t_max came out 0.232 s (scale 1e5), with a state of R(t_max) at gauge 8.1."""
+    m = AxisModel.build([[0.0, 1.0, 0.0], [0.0, -0.3, 1.0], [0.0, 0.0, -20.0]], [0.0, 0.0, 20.0], 5.0, 1.7,
+                        scales=[1.5, 2.0, long])
+    d = design(m)
+    worst = max_gauge_of_R(m, d.t_max)
+    assert worst <= 1.0 + 1e-9
+    assert worst == pytest.approx(1.0, abs=1e-8)
+    assert max_gauge_of_R(m, 1.01 * d.t_max) > 1.0
+
+
+@settings(max_examples=examples(8), deadline=None)
+@given(orders.flatmap(lambda n: st.tuples(systems_n(n, kinds=("stable", "zero-stable", "mixed"),
+                                                    regions=("weighted-ball",)),
+                                          st.integers(0, n - 1), st.floats(2.0, 8.0))))
+def test_R_t_max_is_inside_a_long_W_and_touches_it(case):
+    """Order 3 and 4 with one scale of the weighted ball W stretched by 10^2 to 10^8: by max_gauge_of_R
+    every state of R(t_max) lies in W (gauge <= 1 + 1e-9) and one is on its boundary (to 1e-8)."""
+    s, axis, digits = case
+    scales = np.array(s.region["scales"])
+    scales[axis] *= 10.0 ** digits
+    m = AxisModel.build(s.A, s.B, s.umax, s.dmax, scales=scales.tolist())
+    try:
+        d = design(m)
+    except ModelError as err:  # R(t) may grow along the long axis alone for longer than the design looks
+        assert err.key == "alpha"
+        assume(False)
+    worst = max_gauge_of_R(m, d.t_max)
+    assert worst <= 1.0 + 1e-9
+    assert worst == pytest.approx(1.0, abs=1e-8)
 
 
 @settings(max_examples=examples(10), deadline=None)
