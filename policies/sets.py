@@ -658,7 +658,9 @@ class Design:
         ``peaks_refined``, ``value_error`` (estimated error of the refined maximum:
         Newton's predicted gain and the spread of refinements that met) and
         ``t_error`` (s: ``value_error`` over the maximum's rate of change in time).
-        A box ``W`` is tested on its faces' normals, exactly (``exact_directions``).
+        A box ``W`` is tested on its faces' normals, exactly (``exact_directions``); for a
+        weighted ball the cover behind ``t_max`` and ``t_max_used`` is one of the directions
+        ``eta * scales`` (:func:`_W_frame`).
         For n = 2 only the method.
     """
 
