@@ -313,7 +313,9 @@ class Engine:
             # next to a tick's share of the heartbeats
             beats = math.ceil((D + 1) * self.Ts) * (L["HEARTBEAT"] + sc.channel.packet_overhead)
             slots = chan.slots(longest, 3, beats)
-            self.scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts)
+            on_time = 0.5 * max(sc.axes[a].design.t_max_used for a in self.names)  # a prior: how long a drone is on
+            self.scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts, Ts=self.Ts,
+                                            slack=1 + sc.policy.lost_frames, on_time=on_time)
         # every drone that asks gets a good sample: no stale plans, no deadline to miss
         self.everyone = self.scheduler is None and self.loss == 0
         if self.fused:

@@ -43,7 +43,7 @@ COMPONENTS = ("north", "east", "down", "none")
 """Direction of an axis in the local NED frame ("none": not driven by wind, e.g. yaw)."""
 
 POLICIES = ("intermittent", "continuous", "periodic", "event-triggered")
-SCHEDULERS = ("edf", "round-robin", "tdma", "fifo")
+SCHEDULERS = ("edf", "stagger", "round-robin", "tdma", "fifo")
 WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
 MIN_DT = 1e-9
 """Shortest simulation step (s)."""

@@ -106,7 +106,7 @@ def test_overloaded_channel_keeps_serving_and_counts_late_samples():
     assert s["queue_delay_s"]["p95"] > 0.1 and s["utilisation_mean"] > 0.85
 
 
-@pytest.mark.parametrize("kind", ["edf", "tdma", "round-robin", "fifo"])
+@pytest.mark.parametrize("kind", ["edf", "stagger", "tdma", "round-robin", "fifo"])
 def test_every_scheduler_respects_the_capacity(kind):
     """Under overload no tick carries more than its airtime (apart from a backlog of
     frames that answer no sample, which blocks new grants)."""
