@@ -75,6 +75,8 @@ class Channel:
         self.overhead = 0.0  # packet-overhead bytes in all
         self.air_total = 0.0
         self.utilisation = np.zeros(ticks, dtype=np.float32)
+        self.drones_on = np.zeros(ticks, dtype=np.int32)  # per tick: drones whose link is on
+        self.granted = np.zeros(ticks, dtype=np.int32)  # per tick: samples granted
         self.backlog_ticks = 0
         self.delay_hist = np.zeros(QUEUE_DELAY_BINS, dtype=np.int64)
         self.delay_max = 0.0
@@ -207,6 +209,13 @@ class Channel:
         run ends: they count in the airtime, not in the utilisation record)."""
         self.open_tick()
         self.close_tick(np.zeros(0, dtype=np.int64), np.zeros(self.D), np.zeros(0, dtype=bool))
+
+    def count_tick(self, drones_on: int, granted: int) -> None:
+        """Occupancy of the current tick: drones whose link is on (after the early
+        wake-ups) and samples granted."""
+        if self._tick < self.drones_on.size:
+            self.drones_on[self._tick] = drones_on
+            self.granted[self._tick] = granted
 
     # --------------------------------------------------------------- delays
     def add_delays(self, delays: np.ndarray) -> None:

@@ -389,7 +389,7 @@ class Engine:
             "delay_hist": chan.delay_hist, "delay_mean": chan.delay_sum / chan.delay_count
             if chan.delay_count else None, "delay_max": chan.delay_max if chan.delay_count else None,
             "delay_quantiles": {q: chan.delay_quantile(q) for q in (0.5, 0.95, 0.99)},
-            "miss_delays": m.delays(),
+            "miss_delays": m.delays(), "drones_on": chan.drones_on, "granted": chan.granted,
             "lost_bytes": self.ledger.lost_bytes,
         }
         per_axis = {

@@ -163,6 +163,8 @@ def summary(result) -> dict:
         "utilisation_peak": float(util.max()) if constrained and util.size else None,
         "backlog_ticks": int(ch["backlog_ticks"]),
         "samples_per_tick": ch["samples_per_tick"],
+        **_occupancy("drones_on", ch.get("drones_on") if constrained else None),
+        **_occupancy("samples_granted", ch.get("granted") if constrained else None),
         "queue_delay_s": {"mean": ch["delay_mean"], "p50": q[0.5], "p95": q[0.95], "p99": q[0.99],
                           "max": ch["delay_max"]},
         "bytes": total_bytes,
@@ -185,6 +187,16 @@ def summary(result) -> dict:
         "beyond_dmax_share": float(pa["beyond_dmax_steps"].sum() / (steps * pa["beyond_dmax_steps"].size)),
         "axes": axis_entries,
     }
+
+
+def _occupancy(name: str, counts) -> dict:
+    """``NAME_mean``, ``NAME_p99`` and ``NAME_peak`` of per-tick counts (the p99 a count:
+    99 % of the ticks have at most that many); None without counts."""
+    if counts is None or not len(counts):
+        return {f"{name}_mean": None, f"{name}_p99": None, f"{name}_peak": None}
+    return {f"{name}_mean": float(np.mean(counts)),
+            f"{name}_p99": int(np.quantile(counts, 0.99, method="inverted_cdf")),
+            f"{name}_peak": int(np.max(counts))}
 
 
 def _mean(s) -> float | None:

@@ -193,6 +193,7 @@ def schedule(run, clock: Clock) -> Grants:
         due = due_of(st.link_start[granted], st.last_ok[granted], run.Ts)  # early ones: due now
         offsets = chan.uplink_offsets(granted, tel_len)
         chan.add_delays(t0 - due + offsets)
+        chan.count_tick(int(np.count_nonzero(st.link_on)), granted.size)
     if run.loss > 0 and granted.size:
         tel_ok = run.rng_channel.random(granted.size) >= run.loss
         cmd_ok = run.rng_channel.random(granted.size) >= run.loss

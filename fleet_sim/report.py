@@ -192,7 +192,9 @@ def _channel_section(result, s: dict) -> list[str]:
                                                f"{100 * s['utilisation_peak']:.1f} %"],
             ["ticks with a backlog", s["backlog_ticks"]],
             ["queueing delay mean / p95 / max (s)", f"{_g(q['mean'])} / {_g(q['p95'])} / {_g(q['max'])}"],
-            ["drones switched on early (edf)", s["early_wakes"]],
+            ["drones on per tick, mean / p99 / peak", _occupancy(s, "drones_on")],
+            ["samples granted per tick, mean / p99 / peak", _occupancy(s, "samples_granted")],
+            ["drones switched on early", s["early_wakes"]],
             ["lost frames", s["lost_frames"]],
         ]),
         "",
@@ -203,6 +205,11 @@ def _channel_section(result, s: dict) -> list[str]:
         "![channel](channel.png)",
         "",
     ]
+
+
+def _occupancy(s: dict, name: str) -> str:
+    """``mean / p99 / peak`` of a per-tick count of the summary ``s``."""
+    return f"{s[name + '_mean']:.3g} / {s[name + '_p99']} / {s[name + '_peak']}"
 
 
 def _g(v) -> str:

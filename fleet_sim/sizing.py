@@ -89,11 +89,15 @@ MAX_SEEDS = 10_000
 """Most seeds per bitrate."""
 FLOOR_BPS = 1000.0
 """bit/s: start of the bracket when the reference runs carry no traffic at all."""
+OCCUPANCY = ["drones_on_mean", "drones_on_p99", "drones_on_peak", "samples_granted_mean", "samples_granted_p99",
+             "samples_granted_peak", "early_wakes"]
+"""Per-tick occupancy figures of a run (``summary.json``), in ``sizing_runs.csv`` and, at the
+minimum bitrate, in ``sizing.csv``."""
 SIZING_COLUMNS = ["drones", "policy", "min_bitrate", "found", "necessary_bps", "worst_case_bps", "duty",
                   "worst_case_duty", "bits_per_sample", "reference_air_load_bps", "lo_bps", "evaluations",
-                  "runs", "seeds", "note"]
+                  "runs", "seeds", "ratio_to_necessary", *OCCUPANCY, "note"]
 RUN_COLUMNS = ["drones", "policy", "bitrate", "seed", "role", "deadline_misses", "safety_violations",
-               "link_duty", "air_load_bps", "samples", "pass"]
+               "link_duty", "air_load_bps", "samples", *OCCUPANCY, "pass"]
 
 
 # ----------------------------------------------------------------------------
@@ -223,6 +227,7 @@ def _execute(path: str, key: RunKey, overrides: dict) -> dict:
         "seed": key.seed, "deadline_misses": s["deadline_misses"], "safety_violations": s["safety_violations"],
         "link_duty": s["link_duty"], "air_load_bps": s["air_load_bps"], "air_bits": 8.0 * s["air_bytes"],
         "samples": int(s["messages_by_type"].get("LOCAL_POSITION_NED", 0)), "duration_s": s["duration_s"],
+        **{k: s[k] for k in OCCUPANCY},
         "pass": s["deadline_misses"] == 0 and s["safety_violations"] == 0,
     }
 
@@ -478,7 +483,7 @@ def run_size(request: SizeRequest, out, workers: int | None = None, cluster: str
     with RunStore(out / "runs", _execute, workers=local, cluster=cluster) as store, \
             progress_bar(progress, "size") as store.bar:
         figures, history = _lockstep(searches, seeds, _Runs(request, base, store), variants)
-    sizing = _sizing_table(searches, figures, request)
+    sizing = _sizing_table(searches, figures, request, history)
     runs = _runs_table(history, request)
     sizing.to_csv(out / "sizing.csv", index=False)
     runs.to_csv(out / "sizing_runs.csv", index=False)
@@ -517,17 +522,33 @@ def _lockstep(searches: list[Search], seeds: list[int], store: _Runs, variants: 
     return figures, history
 
 
-def _sizing_table(searches: list[Search], figures: dict, request: SizeRequest) -> pd.DataFrame:
+def _occupancy_at(rows: list[dict]) -> dict:
+    """The occupancy figures of the runs ``rows`` (the seeds at one bitrate): means and
+    early wakes averaged over the seeds, p99 and peaks the largest (NaN from records that
+    lack them)."""
+    out = {}
+    for key in OCCUPANCY:
+        values = [r.get(key) for r in rows]
+        values = [math.nan if v is None else float(v) for v in values] or [math.nan]
+        worst = key.endswith(("_p99", "_peak"))
+        out[key] = max(values) if worst else sum(values) / len(values)
+    return out
+
+
+def _sizing_table(searches: list[Search], figures: dict, request: SizeRequest, history: list[dict]) -> pd.DataFrame:
     rows = []
     for s in searches:
         f = figures[s.drones, s.policy]
+        at_min = [r for r in history if r["drones"] == s.drones and r["policy"] == s.policy
+                  and r["bitrate"] == s.min_bitrate]
         rows.append({
             "drones": s.drones, "policy": s.policy, "min_bitrate": s.min_bitrate,
             "found": bool(math.isfinite(s.min_bitrate)), "necessary_bps": s.necessary,
             "worst_case_bps": s.worst_case, "duty": f["duty"], "worst_case_duty": f["worst_case_duty"],
             "bits_per_sample": f["bits_per_sample"], "reference_air_load_bps": f["reference_air_load_bps"],
             "lo_bps": s.lo_bps, "evaluations": len(s.passed), "runs": (1 + len(s.passed)) * request.seeds,
-            "seeds": request.seeds, "note": _note(s),
+            "seeds": request.seeds, "ratio_to_necessary": s.min_bitrate / s.necessary if s.necessary > 0
+            else math.nan, **_occupancy_at(at_min), "note": _note(s),
         })
     table = pd.DataFrame(rows, columns=SIZING_COLUMNS)
     if "continuous" in request.policies:
@@ -548,7 +569,7 @@ def _note(s: Search) -> str:
 def _runs_table(history: list[dict], request: SizeRequest) -> pd.DataFrame:
     """Every run, sorted by fleet size, policy (in request order), bitrate and seed."""
     order = {p: i for i, p in enumerate(request.policies)}
-    table = pd.DataFrame([{c: r[c] for c in RUN_COLUMNS} for r in history], columns=RUN_COLUMNS)
+    table = pd.DataFrame([{c: r.get(c) for c in RUN_COLUMNS} for r in history], columns=RUN_COLUMNS)
     table["_p"] = table["policy"].map(order)
     table = table.sort_values(["drones", "_p", "bitrate", "seed"], kind="stable").drop(columns="_p")
     return table.reset_index(drop=True)
@@ -591,21 +612,38 @@ def _sentences(sizing: pd.DataFrame) -> list[str]:
 
 def _table_rows(sizing: pd.DataFrame) -> tuple[list[str], list[list]]:
     """Header and rows of the report's table (bitrates with k/M prefixes)."""
-    header = ["drones", "policy", "min bitrate", "necessary", "worst case", "duty", "design duty",
-              "bits/sample", "bitrates run"]
+    header = ["drones", "policy", "min bitrate", "necessary", "of necessary", "worst case", "duty", "design duty",
+              "bits/sample", "drones on mean / p99 / peak", "early wakes", "bitrates run"]
     has_ratio = "ratio_to_continuous" in sizing
     if has_ratio:
         header.append("of continuous")
     rows = []
     for _, r in sizing.iterrows():
         row = [int(r["drones"]), r["policy"], format_bitrate(r["min_bitrate"]) if r["found"] else "not found",
-               format_bitrate(r["necessary_bps"]), format_bitrate(r["worst_case_bps"]), float(r["duty"]),
-               float(r["worst_case_duty"]), float(r["bits_per_sample"]), int(r["evaluations"])]
+               format_bitrate(r["necessary_bps"]), _times(r["ratio_to_necessary"]),
+               format_bitrate(r["worst_case_bps"]), float(r["duty"]), float(r["worst_case_duty"]),
+               float(r["bits_per_sample"]), _occupancy_cell(r), _number(r["early_wakes"]), int(r["evaluations"])]
         if has_ratio:
             ratio = r["ratio_to_continuous"]
             row.append(f"{100 * ratio:.0f} %" if math.isfinite(ratio) else "-")
         rows.append(row)
     return header, rows
+
+
+def _times(ratio: float) -> str:
+    """``1.35x``; ``-`` for NaN."""
+    return f"{ratio:.3g}x" if math.isfinite(ratio) else "-"
+
+
+def _number(value: float) -> str:
+    return f"{value:.4g}" if math.isfinite(value) else "-"
+
+
+def _occupancy_cell(r) -> str:
+    """Drones on per tick at the minimum bitrate: ``mean / p99 / peak``."""
+    if not math.isfinite(r["drones_on_mean"]):
+        return "-"
+    return f"{r['drones_on_mean']:.3g} / {r['drones_on_p99']:.0f} / {r['drones_on_peak']:.0f}"
 
 
 def _method_lines(request: SizeRequest) -> list[str]:
@@ -631,6 +669,10 @@ def _method_lines(request: SizeRequest) -> list[str]:
          "bitrate seen to pass in every run. The search assumes that feasibility is monotone in the bitrate; "
          "it is not strictly (another bitrate shifts the scheduler's choices, and with them the "
          "times at which the links switch on): `sizing_runs.csv` lists every run."),
+        "",
+        ("* **Occupancy** at the minimum bitrate (over its runs): drones whose link is on per tick (mean, "
+         "the 99th percentile and the peak, largest over the seeds), samples granted per tick likewise, and "
+         "the drones the scheduler switched on early (mean per run)."),
         "",
         "Data: `sizing.csv` (this table), `sizing_runs.csv` (every run), `runs/` (one file per run).", "",
     ]

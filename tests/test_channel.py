@@ -261,3 +261,18 @@ def test_bad_channel_settings(change, key, fragment):
     with pytest.raises(InputError) as err:
         load_scenario(SHARED, change)
     assert err.value.key == key and fragment in err.value.message
+
+
+def test_occupancy_in_the_summary():
+    """Per tick: drones on (after the early wake-ups) and samples granted, as mean, p99
+    and peak; a sample only for a drone that is on, so never more samples than drones
+    on; null on an unconstrained channel."""
+    eng = Engine(shared(duration=2.0, channel__bitrate=1.2e6))
+    s = summary(eng.run())
+    on, granted = eng.chan.drones_on, eng.chan.granted
+    assert on.size == granted.size == 100 and (granted <= on).all()
+    assert s["drones_on_mean"] == pytest.approx(on.mean()) and s["drones_on_peak"] == on.max() == 30
+    assert s["samples_granted_peak"] == granted.max() and s["samples_granted_mean"] == pytest.approx(granted.mean())
+    assert np.count_nonzero(on > s["drones_on_p99"]) <= 1 and np.count_nonzero(on >= s["drones_on_p99"]) >= 1
+    free = summary(Engine(load_scenario(ROOT / "scenarios" / "fleet-10.toml", {"duration": 1.0})).run())
+    assert free["drones_on_mean"] is None and free["samples_granted_p99"] is None

@@ -65,6 +65,25 @@ def test_intermittent_needs_at_most_80_percent_of_continuous(sized):
     assert inter.duty < inter.worst_case_duty < 1.0  # measured below the design's worst case
 
 
+def test_occupancy_at_the_minimum(sized):
+    """sizing.csv gives the occupancy of the runs at the minimum bitrate and its ratio to
+    the necessary average; sizing_runs.csv the occupancy of every run."""
+    from fleet_sim.sizing import OCCUPANCY
+
+    table = pd.read_csv(sized / "sizing.csv")
+    runs = pd.read_csv(sized / "sizing_runs.csv")
+    for _, row in table.iterrows():
+        at_min = runs[(runs.policy == row.policy) & (runs.bitrate == row.min_bitrate)]
+        assert len(at_min) == row.seeds
+        assert row.drones_on_peak == at_min.drones_on_peak.max() <= row.drones
+        assert row.drones_on_mean == pytest.approx(at_min.drones_on_mean.mean())
+        assert row.samples_granted_p99 <= row.drones_on_p99 <= row.drones_on_peak
+        assert row.ratio_to_necessary == pytest.approx(row.min_bitrate / row.necessary_bps)
+    assert runs[OCCUPANCY].notna().all().all()
+    assert (runs[runs.policy == "continuous"].early_wakes == 0).all()  # nobody is ever off
+    assert "drones on mean / p99 / peak" in (sized / "report.md").read_text()
+
+
 def test_outputs_follow_the_contract(sized):
     """sizing.csv has the contract columns, one row per (drones, policy); the other outputs exist."""
     table = pd.read_csv(sized / "sizing.csv")
