@@ -151,9 +151,11 @@ class SchedulerSpec:
     Attributes
     ----------
     kind : str
-        One of :data:`SCHEDULERS`.
+        One of :data:`SCHEDULERS`; ``stagger`` by default.
     early_wake : bool
-        ``edf``: when capacity is free and the demand forecast over the next
+        Whether drones are switched on early: always with ``stagger``, never with
+        ``tdma``, ``round-robin`` and ``fifo``. ``edf`` (key ``early_wake``, default
+        true): when capacity is free and the demand forecast over the next
         ``lookahead`` seconds exceeds the channel, drones whose off-phase has not
         expired yet are switched on early (safe: they are inside ``S*``).
     lookahead : float or None
@@ -162,7 +164,7 @@ class SchedulerSpec:
         on a burst that is about to come, not on cutting off-phases short.
     """
 
-    kind: str = "edf"
+    kind: str = "stagger"
     early_wake: bool = True
     lookahead: float | None = None
 
@@ -354,15 +356,15 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
 
 
 def _scheduler(t: Table) -> SchedulerSpec:
-    kind = t.choice("kind", SCHEDULERS, "edf")
+    kind = t.choice("kind", SCHEDULERS, SchedulerSpec.kind)
     if kind == "edf":
         early = t.boolean("early_wake", True)
         if "lookahead" in t and not early:
             raise t.error("lookahead", "only matters with early_wake = true")
         lookahead = t.number("lookahead", None, unit="s", positive=True) if "lookahead" in t else None
         spec = SchedulerSpec(kind, early, lookahead)
-    else:
-        spec = SchedulerSpec(kind, early_wake=False)
+    else:  # stagger always plans early wake-ups; the others never wake a drone early
+        spec = SchedulerSpec(kind, early_wake=kind == "stagger")
     t.finish(f"for scheduler '{kind}'", known=("lookahead",) if kind == "edf" else ())
     return spec
 

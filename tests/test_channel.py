@@ -249,7 +249,9 @@ def test_only_drones_with_an_axis_on_are_sampled():
 
 @pytest.mark.parametrize("change, key, fragment", [
     ({"scheduler.kind": "tdma", "scheduler.lookahead": 0.1}, "scheduler.lookahead", "unknown key"),
-    ({"scheduler.early_wake": False, "scheduler.lookahead": 0.1}, "scheduler.lookahead", "early_wake = true"),
+    ({"scheduler.kind": "edf", "scheduler.early_wake": False, "scheduler.lookahead": 0.1}, "scheduler.lookahead",
+     "early_wake = true"),
+    ({"scheduler.early_wake": True}, "scheduler.early_wake", "unknown key"),  # stagger always wakes early
     ({"channel.packing": False, "channel.max_packet": 100}, "channel.max_packet", "packing = true"),
     ({"channel.sample_rate": 250, "channel.latency": 0.002}, "channel.latency", "whole steps"),
     ({"channel.sample_rate": 220, "channel.latency": 0.00225}, "channel.sample_rate", "nearest valid rates"),
@@ -261,6 +263,79 @@ def test_bad_channel_settings(change, key, fragment):
     with pytest.raises(InputError) as err:
         load_scenario(SHARED, change)
     assert err.value.key == key and fragment in err.value.message
+
+
+# ----------------------------------------------------------------------------
+# The staggering scheduler
+# ----------------------------------------------------------------------------
+KEPT_LIKE = {"duration": 4.0, "fleet.drones": 20, "axes.north.dmax": 1.0, "axes.east.dmax": 1.0,
+             "wind": {"model": "uniform", "bound": 3.0, "hold": 0.1}, "policy.lost_frames": 0, "seed": 12}
+"""20 of the example's drones at 50 Hz in uniform wind within dmax (drag 0.3 x 3 m/s < 1.0 m/s^2),
+no slack: every drone that is on needs a sample at every tick."""
+
+
+def test_stagger_levels_the_drones_on_where_edf_misses():
+    """At 1 Mbit/s (about 1.4 times the fleet's necessary average) the drones' phases,
+    all begun together, stay bunched under edf and its bursts miss deadlines; the
+    staggering scheduler wakes drones early into free ticks, fewer drones are on at
+    once and hardly any sample is late. No safety violation either way."""
+    edf = summary(Engine(load_scenario(SHARED, {**KEPT_LIKE, "channel.bitrate": 1e6, "scheduler.kind": "edf"})).run())
+    stagger = summary(Engine(load_scenario(SHARED, {**KEPT_LIKE, "channel.bitrate": 1e6})).run())
+    assert stagger["scheduler"] == "stagger"
+    assert edf["deadline_misses"] > 20 * max(stagger["deadline_misses"], 1)
+    assert stagger["early_wakes"] > 0 and stagger["drones_on_p99"] < edf["drones_on_p99"]
+    assert stagger["link_duty"] < 1.1 * edf["link_duty"]  # waking early costs little time on
+    assert edf["safety_violations"] == stagger["safety_violations"] == 0
+
+
+def test_stagger_serves_deadlines_first_and_wakes_only_running_off_phases(monkeypatch):
+    """Through a run on a tight channel, at every tick: the grant fits; the drones that
+    ask are served earliest deadline first, and one whose deadline is now goes without a
+    sample only when it would not fit and nobody was woken early; the drones woken early
+    had their link off and their off-phase running. The same run gives the same numbers."""
+    from fleet_sim.scheduler import Stagger
+
+    grant = Stagger.grant
+    ticks = {"checked": 0, "early": 0}
+
+    def checked(self, req, fit):
+        granted = grant(self, req, fit)
+        assert fit(granted) == granted.size
+        asking = np.flatnonzero(req.want)
+        order = asking[np.lexsort((asking, req.deadline[asking]))]
+        served = granted[req.want[granted]]
+        assert np.array_equal(served, order[: served.size])
+        early = granted[~req.want[granted]]
+        assert (np.isfinite(req.wake_at[early]) & (req.wake_at[early] > req.t)).all()
+        due = np.setdiff1d(asking[req.deadline[asking] <= req.t + 1e-9], served)
+        if due.size:
+            assert not early.size and fit(np.append(served, due[0])) == served.size
+        ticks["checked"] += 1
+        ticks["early"] += early.size
+        return granted
+
+    monkeypatch.setattr(Stagger, "grant", checked)
+    sc = load_scenario(SHARED, {**KEPT_LIKE, "channel.bitrate": 9e5, "duration": 2.0})
+    first = summary(Engine(sc).run())
+    assert ticks["checked"] == 100 and ticks["early"] == first["early_wakes"] > 0
+    again = summary(Engine(sc).run())
+    assert first == again
+
+
+def test_stagger_is_the_default_on_a_constrained_channel():
+    from fleet_sim.scenario import parse_scenario
+
+    data = dict(shared().source)
+    data.pop("scheduler")
+    spec = parse_scenario(data, file="no-scheduler").scheduler
+    assert spec.kind == "stagger" and spec.early_wake
+
+
+def test_stagger_wakes_nobody_early_on_a_roomy_channel():
+    """With room for every drone in every tick there is no burst to spread: no early
+    wake-up, so the reference runs of ``size`` measure the policy's own duty."""
+    s = summary(Engine(load_scenario(SHARED, {**KEPT_LIKE, "channel.bitrate": 1e12})).run())
+    assert s["early_wakes"] == 0 and s["deadline_misses"] == 0
 
 
 def test_occupancy_in_the_summary():

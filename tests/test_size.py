@@ -58,7 +58,8 @@ def test_intermittent_needs_at_most_80_percent_of_continuous(sized):
           f"{format_bitrate(cont.necessary_bps)}); ratio {inter.ratio_to_continuous:.3f}")
     assert inter.found and cont.found
     assert inter.min_bitrate <= 0.8 * cont.min_bitrate
-    assert inter.necessary_bps <= inter.min_bitrate <= cont.min_bitrate
+    # bitrates run are rounded to 6 digits, and the first bisection is the necessary bound itself
+    assert stable_bitrate(inter.necessary_bps) <= inter.min_bitrate <= cont.min_bitrate
     assert inter.ratio_to_continuous == pytest.approx(inter.min_bitrate / cont.min_bitrate)
     assert cont.ratio_to_continuous == 1.0
     assert cont.duty == 1.0 and cont.worst_case_duty == 1.0
