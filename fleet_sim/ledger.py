@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from . import mavlink
+from .loss import BurstLog
 
 __all__ = ["Ledger", "FrameLog", "TYPES", "heartbeats_in", "heartbeat_times"]
 
@@ -62,9 +63,12 @@ class Ledger:
         Receives every frame for the tlog or a live stream.
     hb_phase : ndarray (drones + 1,)
         Heartbeat phase of each system (s past the second; 0: the ground station).
+    slack : int
+        The design's ``lost_frames``: :attr:`bursts` counts the bursts of lost samples
+        longer than it apart.
     """
 
-    def __init__(self, drones: int, channel, frame_len: dict, log=None, hb_phase=None):
+    def __init__(self, drones: int, channel, frame_len: dict, log=None, hb_phase=None, slack: int = 0):
         self.D = drones
         self.channel = channel
         self.len = frame_len
@@ -78,6 +82,7 @@ class Ledger:
         self.lost_bytes = 0  # bytes of the lost frames (they took airtime)
         self.samples = np.zeros(drones, dtype=np.int64)  # samples granted (telemetry sent)
         self.gcs_heartbeats = 0
+        self.bursts = BurstLog(drones, slack)  # runs of consecutive lost samples
 
     # ------------------------------------------------------------------ frames
     def heartbeats(self, t0: float, t1: float) -> None:
@@ -103,6 +108,8 @@ class Ledger:
         self.count_link_switches(np.bincount(drones, minlength=self.D))
         self.channel.reserve(up=(drones, self.len["COMMAND_ACK"]), down=(drones, self.len["COMMAND_LONG"]),
                              next_tick=True)
+        if not on:  # a burst of lost samples ends with the link-on phase
+            self.bursts.end(drones)
         if self.log is not None:
             (self.log.link_on if on else self.log.link_off)(drones, times)
 
@@ -118,6 +125,8 @@ class Ledger:
         if not granted.size:
             return
         self.samples[granted] += 1
+        ok = tel_ok & cmd_ok
+        self.bursts.samples(granted[~ok], granted[ok])
         delivered = granted[tel_ok]
         answered = granted[tel_ok & cmd_ok]
         self.frames[TELEMETRY, delivered] += 1
@@ -168,6 +177,7 @@ class Ledger:
         """The run ended: the channel accounts the frames reserved past its last tick,
         and the frame log writes what it holds."""
         self.channel.finish()
+        self.bursts.end(np.arange(self.D))
         if self.log is not None:
             self.log.flush()
 
@@ -186,14 +196,21 @@ class Ledger:
         return {"samples": self.samples.copy(), "messages": self.frames.sum(0), "bytes": self.bytes.sum(0),
                 "lost_frames": self.lost.sum(0)}
 
+    def burst_columns(self) -> dict[str, np.ndarray]:
+        """Per drone: bursts of lost samples, the longest (samples), those longer than the slack."""
+        b = self.bursts
+        return {"loss_bursts": b.count.copy(), "longest_loss_burst": b.longest.copy(),
+                "loss_bursts_beyond_slack": b.beyond.copy()}
+
 
 class FrameLog:
     """The frames of a run for the tlog, encoded in time order.
 
     Frames are queued as (time, how to encode) and encoded when written, so each
-    system's sequence numbers advance in the order its frames go on air. Frames
-    stamped at or after the end of the run (commands sent as it stops) are not
-    written: the run's record ends there.
+    system's sequence numbers advance in the order its frames go on air. The plan
+    commands of the last samples may be stamped up to one sample period after the
+    end of the run (with a latency or a bitrate); they are written, and counted,
+    like every other frame (README, "Outputs of fleet-sim run").
 
     Parameters
     ----------
@@ -202,15 +219,12 @@ class FrameLog:
         ``write(t_s, frame)``.
     engine : Engine
         For the plans' axes (drone, NED field, ``umax``), the sample rate and latency.
-    end : float
-        End of the run (s).
     """
 
-    def __init__(self, mav, tlog, engine, end: float = math.inf):
+    def __init__(self, mav, tlog, engine):
         self.e = engine
         self.mav = mav
         self.tlog = tlog
-        self.end = end
         self.pending: list[tuple[float, int, object]] = []
         self._order = 0
 
@@ -279,8 +293,7 @@ class FrameLog:
             self._add(t, lambda d=d, t=t: [self.mav.heartbeat(d, t)])
 
     def flush(self, until: float = math.inf) -> None:
-        """Encode and write, in time order, the frames stamped before ``until`` (s) and
-        before the end of the run.
+        """Encode and write, in time order, the frames stamped before ``until`` (s).
 
         A tick can still add frames up to one sample period in the past (a link
         that switched on between ticks), so the engine flushes up to the previous
@@ -291,9 +304,41 @@ class FrameLog:
         for t, _, encode in self.pending:
             if t >= until:
                 break
-            frames = encode()
-            if t < self.end:
-                for frame in frames:
-                    self.tlog.write(t, frame)
+            for frame in encode():
+                self.tlog.write(t, frame)
             n += 1
         del self.pending[:n]
+
+
+class FrameBuffer:
+    """A frame sink that keeps the frames written to it until they are taken: how a live
+    stream gets each tick's channel frames (an engine observer takes them after the tick).
+
+    It receives exactly what a tlog would (:class:`FrameLog` writes to it), and adds
+    nothing to the run's counts: frames are counted by the :class:`Ledger` whether or not
+    anything is written.
+    """
+
+    def __init__(self):
+        self._frames: list[tuple[float, bytes]] = []
+
+    def write(self, t_s: float, frame: bytes) -> None:
+        """Keep ``frame`` (bytes), stamped ``t_s`` (s of simulation time)."""
+        self._frames.append((t_s, frame))
+
+    def take(self) -> list[tuple[float, bytes]]:
+        """The frames written since the last call, in time order, as ``(t_s, bytes)``."""
+        frames, self._frames = self._frames, []
+        return frames
+
+
+class FrameSinks:
+    """Several frame sinks as one (a tlog and a live stream's :class:`FrameBuffer`): each
+    frame is written to every sink, in the order given."""
+
+    def __init__(self, sinks):
+        self.sinks = tuple(sinks)
+
+    def write(self, t_s: float, frame: bytes) -> None:
+        for sink in self.sinks:
+            sink.write(t_s, frame)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
@@ -18,8 +18,12 @@ from policies.sets import Design, Sampling
 
 from .errors import InputError
 from .files import read_toml
-from .tables import Table, as_array
+from .geo import DEFAULT_HOME, check_home
+from .tables import Table, as_array, plain
 from .timing import Timing, resolve_timing, tick_steps
+
+if TYPE_CHECKING:
+    from .loss import BurstyLoss
 
 __all__ = [
     "AxisSpec",
@@ -29,11 +33,14 @@ __all__ = [
     "PolicySpec",
     "EnergySpec",
     "Scenario",
+    "Source",
     "load_scenario",
     "override",
     "parse_scenario",
     "read_toml",
     "set_dotted",
+    "source_of",
+    "dotted_keywords",
     "COMPONENTS",
     "POLICIES",
     "WIND_KINDS",
@@ -87,12 +94,15 @@ class FleetSpec:
 
     ``initial_state`` maps an axis name to an array of shape (drones, n), or to
     the string ``"random"`` (uniform inside that axis's ``S*``, drawn from the
-    scenario seed).
+    scenario seed). ``home`` is ``(lat_deg, lon_deg, alt_m)`` (WGS-84 degrees, m above
+    mean sea level), where a live MAVLink stream puts the fleet on a ground station's
+    map (:class:`fleet_sim.mavlink.LiveStream`); it has no effect on the simulation.
     """
 
     drones: int
     axes: tuple[str, ...]
     initial_state: Mapping[str, Any]
+    home: tuple[float, float, float] = DEFAULT_HOME
 
 
 @dataclass(frozen=True)
@@ -125,7 +135,10 @@ class ChannelSpec:
         packet per frame.
     loss : float
         Probability that a telemetry frame or a command frame answering it is
-        lost (independent draws from the scenario seed).
+        lost (independent draws from the scenario seed); 0 with ``bursty``.
+    bursty : BurstyLoss or None
+        ``[channel.loss]`` as a table: a Gilbert-Elliott chain per drone link, one
+        step per sample tick (:mod:`fleet_sim.loss`); ``None`` for the scalar ``loss``.
     signing : bool
         Sign every MAVLink 2 frame (13 bytes more each).
     """
@@ -138,10 +151,16 @@ class ChannelSpec:
     max_packet: int = 250
     packing: bool = True
     loss: float = 0.0
+    bursty: BurstyLoss | None = None
 
     @property
     def constrained(self) -> bool:
         return self.bitrate is not None
+
+    @property
+    def lossy(self) -> bool:
+        """Frames can be lost (either loss model)."""
+        return self.loss > 0 or self.bursty is not None
 
 
 @dataclass(frozen=True)
@@ -220,7 +239,11 @@ class EnergySpec:
 
 @dataclass(frozen=True, eq=False)
 class Scenario:
-    """A validated scenario. ``source`` keeps the parsed TOML for records."""
+    """A validated scenario. ``source`` keeps the parsed TOML for records.
+
+    Change one with :meth:`replace`, which validates the new data and designs its axes
+    again (``dataclasses.replace`` would keep the designs of the old channel and policy).
+    """
 
     name: str
     duration: float
@@ -242,15 +265,106 @@ class Scenario:
     def steps(self) -> int:
         return int(round(self.duration / self.dt))
 
+    def replace(self, overrides: Mapping[str, Any] | None = None, /, **keywords: Any) -> "Scenario":
+        """A new scenario: this one's data with ``overrides`` set, validated and designed again.
+
+        Nothing of this scenario is reused: the designs (``t_max``, ``t_off`` and their
+        margins) depend on the channel and the policy, so they are computed for the new
+        data (a design already computed in this process for the same axis model and
+        sampling is taken from the cache).
+
+        Parameters
+        ----------
+        overrides : mapping of str to value, optional
+            Dotted scenario keys and their values, e.g. ``{"channel.bitrate": 1e6}``.
+        **keywords
+            The same, with ``__`` standing for the dot (a keyword cannot hold one):
+            ``channel__bitrate=1e6`` is ``"channel.bitrate"``, ``duration=5.0`` is
+            ``"duration"``. Keys with ``__`` in a name need the mapping.
+
+        Returns
+        -------
+        Scenario
+
+        Raises
+        ------
+        InputError
+            Naming the file (if the scenario came from one) and the key of a bad value.
+
+        Examples
+        --------
+        >>> faster = scenario.replace(channel__sample_rate=100)       # doctest: +SKIP
+        >>> shared = scenario.replace({"channel.bitrate": 2e6, "fleet.drones": 30})  # doctest: +SKIP
+        """
+        return source_of(self).load({**(overrides or {}), **dotted_keywords(keywords)})
+
+
+def dotted_keywords(keywords: Mapping[str, Any]) -> dict:
+    """Keyword overrides with ``__`` for the dot (``channel__bitrate``) as dotted keys."""
+    return {key.replace("__", "."): value for key, value in keywords.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class Source:
+    """A scenario as data, before validation: what loads it again, in this process or in a
+    worker of a study (it pickles; nothing of it refers to a file that must still be there).
+
+    Attributes
+    ----------
+    data : mapping
+        The parsed scenario (what a scenario file holds after its overrides).
+    file : str or None
+        The file it came from, for messages and the default name; ``None`` for data.
+    """
+
+    data: Mapping[str, Any]
+    file: str | None = None
+
+    def load(self, overrides: Mapping[str, Any] | None = None) -> Scenario:
+        """The scenario with ``overrides`` (dotted keys -> values) set, validated."""
+        return parse_scenario(override(self.data, overrides, file=self.file), file=self.file)
+
+    @property
+    def label(self) -> str:
+        """A short name for reports: the file's name, else the scenario's name."""
+        if self.file is not None:
+            return Path(self.file).name
+        name = self.data.get("name")
+        return name if isinstance(name, str) else "scenario"
+
+
+def source_of(scenario) -> Source:
+    """The :class:`Source` of a scenario file (a path), a :class:`Scenario`, parsed data
+    (a mapping) or a :class:`Source`.
+
+    A Scenario's source is its data after its overrides (``Scenario.source``), so a
+    scenario loaded with overrides and the same file with those overrides written in give
+    equal data, and the run store (:mod:`fleet_sim.store`) the same fingerprints.
+    """
+    if isinstance(scenario, Source):
+        return scenario
+    if isinstance(scenario, Scenario):
+        return Source(scenario.source, scenario.file)
+    if isinstance(scenario, Mapping):
+        return Source(plain(scenario))
+    if isinstance(scenario, (str, Path)):
+        return Source(read_toml(scenario), str(scenario))
+    raise TypeError(f"a scenario is a file path, a Scenario, a mapping of its data or a Source; "
+                    f"got {type(scenario).__name__}")
+
 
 # ----------------------------------------------------------------------------
-def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
-    """Read, override (dotted keys -> values) and validate a scenario file."""
-    return parse_scenario(override(read_toml(path), overrides, file=str(path)), file=str(path))
+def load_scenario(path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read, override (dotted keys -> values) and validate a scenario.
+
+    ``path`` is a scenario file, or anything :func:`source_of` takes (a
+    :class:`Scenario`, parsed data, a :class:`Source`)."""
+    return source_of(path).load(overrides)
 
 
 def override(data: Mapping[str, Any], overrides: Mapping[str, Any] | None, *, file: str | None = None) -> dict:
-    """A deep copy of the parsed scenario ``data`` with ``overrides`` (dotted keys -> values) set."""
+    """A deep copy of the parsed scenario ``data`` with ``overrides`` (dotted keys -> values) set
+    (numpy values as plain lists and numbers, as a TOML file holds them)."""
     data = copy.deepcopy(dict(data))
     for key, value in (overrides or {}).items():
         set_dotted(data, key, value, file=file)
@@ -266,7 +380,7 @@ def set_dotted(data: dict, key: str, value: Any, *, file: str | None = None) -> 
             raise InputError(f"cannot set {key}: {'.'.join(parts[:i])} is not a table", file=file, key=key)
         if i < len(parts) - 1:
             node = node.setdefault(part, {})
-    node[parts[-1]] = copy.deepcopy(value)
+    node[parts[-1]] = plain(value)
 
 
 def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scenario:
@@ -338,7 +452,13 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
         raise t.error("latency", f"with a bitrate the round trip 2 x {latency:g} s must leave airtime in the "
                                  f"sample period ({period:g} s in whole steps of dt); lower the latency")
     signing = t.boolean("signing", False)
-    loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
+    bursty = None
+    if isinstance(t.data.get("loss"), Mapping):  # [channel.loss]: a Gilbert-Elliott chain per drone link
+        from .loss import parse_bursty
+
+        bursty, loss = parse_bursty(t.sub("loss")), 0.0
+    else:
+        loss = t.number("loss", 0.0, minimum=0, maximum=1.0)
     if loss >= 1.0:
         raise t.error("loss", "must be < 1 (every frame lost leaves no feedback)")
     radio = {}
@@ -352,7 +472,7 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
         raise t.error("max_packet", "only matters with packing = true (one packet per frame otherwise)")
     radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
     t.finish(known=("bitrate",))
-    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, **radio)
+    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, bursty=bursty, **radio)
 
 
 def _scheduler(t: Table) -> SchedulerSpec:
@@ -525,8 +645,15 @@ def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
         arr.setflags(write=False)
         initial[a] = arr
     init_t.finish()
+    home = DEFAULT_HOME
+    if "home" in t:
+        home = t.vector("home", 3, unit="degrees, degrees, m", labels="[lat_deg, lon_deg, alt_m]")
+        try:
+            home = check_home(home)
+        except ValueError as exc:
+            raise t.error("home", str(exc)) from None
     t.finish()
-    return FleetSpec(drones, tuple(names), initial)
+    return FleetSpec(drones, tuple(names), initial, home)
 
 
 def _wind(t: Table, dt: float, file: str | None) -> dict:
