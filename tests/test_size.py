@@ -491,7 +491,7 @@ def test_largest_fleet_passes_and_one_more_drone_failed(fleets):
     runs = pd.read_csv(fleets / "sizing_runs.csv")
     row = table.loc[300e3]
     assert row.found and row.max_drones >= 1 and row.confirmed
-    mine = runs[(runs.bitrate == 300e3) & (runs.role == "search")]
+    mine = runs[runs.bitrate == 300e3]  # a held-out run that failed joined the search with its seed
     assert mine[mine.drones == row.max_drones]["pass"].all()
     assert row.hi_drones == row.max_drones + 1 and not mine[mine.drones == row.hi_drones]["pass"].all()
     assert row.worst_case_drones <= row.necessary_drones and row.reference_drones == load_scenario(SCENARIO).fleet.drones
