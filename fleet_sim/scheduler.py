@@ -17,27 +17,30 @@ grant never exceeds the channel's capacity.
   always safe: during its off-phase an axis stays inside ``S*``, from where the
   min-max feedback brings it home within ``t_max``.
 * ``stagger`` (the default) - earliest deadline first, and early wake-ups *planned* so
-  that the drones on at once stay under what a tick carries. Without slack every
-  drone that is on needs a sample at every tick, so the peak of the drones on sets
-  the bitrate, not their average; drones whose off-phases end together (a fleet
-  that started together, or phases that drifted into step) come on together. The
-  ground station knows when every off-phase ends (it set the timers) and when every
-  running plan arrives, so it forecasts, tick by tick over about two cycles, how
-  many drones will be on: those on now until their plans arrive, the others from
-  the end of their off-phase for the mean on-phase, then round their cycles (mean
-  on-phase, mean off-phase, both learnt from the phases seen). It also learns what a
-  tick carries: the samples that fit, which fall with the drones on at the tick
-  before (their plan commands) and with the links switched on and off (COMMAND_LONG
-  and its ACK), by least squares over the ticks seen, and the spread around that
-  fit. Where the forecast load exceeds what a tick carries (less three standard
-  deviations), a drone on in an overloaded tick is woken now if that lowers the
-  excess summed over the forecast, unless a later tick does nearly as well and has
-  room left for it (at most a tenth of a tick's samples are woken in one tick): as
-  late as possible, since a tick earlier is a tick more on. After an early on-phase
-  the off-time starts again, so the drone's next on-phase moves away from the crowd
-  too. The drones that ask are always served first, in deadline
-  order, and early wake-ups take only what is left; on a channel with room for
-  every drone nobody is woken early.
+  that the drones on at once stay under what a tick carries. Without slack every drone
+  that is on needs a sample at every tick, so the peak of the drones on sets the
+  bitrate, not their average; drones whose off-phases end together (a fleet that
+  started together, or phases that drifted into step) come on together. The ground
+  station knows when every off-phase ends (it set the timers) and when every running
+  plan arrives, so it forecasts, tick by tick over about two cycles, how many drones
+  will be on: those on now for as long as drones stayed on with their plans that far
+  from arriving (learnt from the on-phases seen: a plan is made again at every sample,
+  and a drone's other axes can come on before it arrives, so drones stay on longer
+  than their plans say), the others from the end of their off-phase for the mean
+  on-phase, then round their cycles (mean on-phase, mean off-phase, both learnt from
+  the phases seen). It also learns what a tick carries: the samples that fit, which
+  fall with the drones on at the tick before (their plan commands) and with the links
+  switched on and off (COMMAND_LONG and its ACK), by least squares over the ticks
+  seen, and the spread around that fit. Where the forecast load exceeds what a tick
+  carries (less three standard deviations), a drone on in an overloaded tick is woken
+  now if that lowers the excess summed over the forecast by more than the on-time it
+  adds (its off-phase cut short brings its later on-phases sooner), unless a later
+  tick does nearly as well and has room left for it (at most a tenth of a tick's
+  samples are woken in one tick): as late as possible, since a tick earlier is a tick
+  more on. After an early on-phase the off-time starts again, so the drone's next
+  on-phase moves away from the crowd too. The drones that ask are always served first,
+  in deadline order, and early wake-ups take only what is left; on a channel with room
+  for every drone nobody is woken early.
 * ``tdma`` - a fixed slot per drone: ``slots`` drones per tick, drone ``d`` owns
   tick ``d // slots`` of every frame of ``ceil(D / slots)`` ticks; an unused slot
   stays empty. ``slots`` is sized so that a tick holds them with the commands their
@@ -173,6 +176,10 @@ class Stagger:
     EARLY_SHARE = 0.1
     """Most early wake-ups in one tick, as a share of the samples an empty tick carries
     (their link switches and first plans land together in the next tick)."""
+    SHIFT_COST = 1.0
+    """Samples a tick of off-phase cut short costs, per sample a tick on takes: the drone
+    comes round sooner, ``L / (L + T)`` of a tick more on over its future (``L``, ``T``
+    the mean on- and off-phase), weighed against the excess the wake-up lowers."""
     SLACK = 0.05
     """A wake-up waits for a later tick that lowers the excess at least ``1 - SLACK`` as
     much as waking now."""
@@ -204,6 +211,12 @@ class Stagger:
         self._ztz = np.zeros((2, 2))  # spread around the fit: squared residuals ~ [1, drones on]
         self._ztr = np.zeros(2)
         self._reps = 1
+        # ticks a drone stays on ~ [1, ticks until its plans arrive, ticks on so far]: per drone
+        # the sums over its on-phase's ticks (f f^T, f tick), pooled when it goes off
+        self._rec_ff = np.zeros((drones, 3, 3))
+        self._rec_fk = np.zeros((drones, 3))
+        self._stay = self.PRIOR_TICKS * np.diag([1.0, 100.0, 100.0])  # prior: x + 1
+        self._stay_y = self._stay @ np.array([1.0, 1.0, 0.0])
         # priors as PRIOR_TICKS ticks of typical counts: half the fleet on, a tenth switching
         typical = np.array([1.0, drones / 2, *[max(1.0, drones / 10)] * (len(self.COSTS) - 1)])
         self._ridge = self.PRIOR_TICKS * np.diag(typical) ** 2
@@ -222,6 +235,15 @@ class Stagger:
             return float(natural)
         return float((natural * self.PRIOR_WEIGHT + self._sum[1]) / (self.PRIOR_WEIGHT + self._count[1]))
 
+    def stay_ticks(self, x: np.ndarray, age: np.ndarray) -> np.ndarray:
+        """Expected ticks on, this one included, of drones whose plans arrive in ``x``
+        ticks and that have been on ``age`` ticks: linear in both, fitted by least
+        squares to the on-phases seen (each tick of an on-phase with a plan is a point),
+        from the prior ``x + 1``. The plans' arrival alone says too little: a plan is made
+        again at every sample, and the drone's other axes can come on before it arrives."""
+        c = np.linalg.solve(self._stay, self._stay_y)
+        return np.maximum(1, np.round(c[0] + c[1] * x + c[2] * age)).astype(np.int64)
+
     def off_ticks(self) -> float:
         """Mean ticks a drone stays off between two on-phases (NaN before any was seen)."""
         return self._off_sum / self._off_count if self._off_count else math.nan
@@ -233,6 +255,8 @@ class Stagger:
         if self._tick is None or req.tick != self._tick + 1 or want.size != self.D:  # not the next tick
             self._on = want.copy()
             self._start[:] = -1
+            self._rec_ff[:] = 0.0
+            self._rec_fk[:] = 0.0
             self._last[:] = 0
             self._tick = req.tick
             return 0, 0
@@ -244,6 +268,12 @@ class Stagger:
             self._sum += (length[~early].sum(), length[early].sum())
             self._count += (np.count_nonzero(~early), np.count_nonzero(early))
         self._start[ended] = -1
+        if ended.any():  # every tick k of their on-phases: they stayed on (this tick - k) ticks
+            ff = self._rec_ff[ended].sum(axis=0)
+            self._stay += ff
+            self._stay_y += req.tick * ff[:, 0] - self._rec_fk[ended].sum(axis=0)
+            self._rec_ff[ended] = 0.0
+            self._rec_fk[ended] = 0.0
         began = want & ~self._on
         self._start[began] = req.tick
         self._early[began] = False
@@ -286,9 +316,29 @@ class Stagger:
     def grant(self, req: Requests, fit: Fit) -> np.ndarray:
         starts, stops = self._observe(req)
         model = self._load_model(req, fit, stops)
+        self._record(req)
         granted, early = self._grant(req, fit, model)
         self._last = np.array([np.count_nonzero(self._on), starts, early, stops], dtype=float)
         return granted
+
+    def _until_plans(self, req: Requests, on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Of the drones ``on``: which run plans (on since a tick before, their arrival
+        ahead), and the ticks until those arrive."""
+        if req.busy_until is None:
+            return np.zeros(on.size, dtype=bool), np.zeros(on.size, dtype=np.int64)
+        bu = np.where(self._start[on] >= 0, req.busy_until[on], -np.inf)
+        planned = (self._start[on] < req.tick) & (bu > req.t)
+        x = np.where(planned, np.ceil((np.where(planned, bu, req.t) - req.t) / self.Ts - 1e-9), 0)
+        return planned, x.astype(np.int64)
+
+    def _record(self, req: Requests) -> None:
+        """Add this tick to the on-phases' records (:meth:`stay_ticks`)."""
+        on = np.flatnonzero(req.want & (self._start >= 0))
+        planned, x = self._until_plans(req, on)
+        d = on[planned]
+        f = np.stack([np.ones(d.size), x[planned], req.tick - self._start[d]], axis=1).astype(float)
+        self._rec_ff[d] += f[:, :, None] * f[:, None, :]
+        self._rec_fk[d] += f * req.tick
 
     def _grant(self, req: Requests, fit: Fit, model) -> tuple[np.ndarray, int]:
         waiting = np.flatnonzero(req.want)
@@ -314,16 +364,17 @@ class Stagger:
         """Drones of ``off`` to wake now, in order.
 
         The forecast, tick by tick over about two cycles: the drones on now stay on
-        until their plans arrive (and a tick to settle; the mean on-phase where no plan
-        says), the others come on at the end of their off-phase; then each drone goes
+        for :meth:`stay_ticks` (the mean on-phase where no plan says), the others come
+        on at the end of their off-phase; then each drone goes
         round its cycle, the mean on-phase and the mean off-phase; each link switched on
         or off adds its cost to the tick after it (a stop to its own tick too). Where
         the load of the forecast (:class:`_LoadModel`) exceeds what a tick carries, the
         drones on in an overloaded tick are candidates. Waking one at tick ``s`` moves
         its whole cycle: an early on-phase (of the mean length after early wakes), then
         the off-time starts again. Each candidate has the latest tick that lowers the
-        excess summed over the forecast nearly as much as its best one (:data:`SLACK`):
-        as late as possible, since a tick earlier is a tick more on. A candidate is
+        excess summed over the forecast, less the cost of the off-time it cuts short
+        (:data:`SHIFT_COST`), nearly as much as its best one (:data:`SLACK`): as late
+        as possible, since a tick earlier is a tick more on. A candidate is
         woken now when that tick is now, or when the ticks up to it have no room left
         for it (:data:`EARLY_SHARE` wake-ups a tick, those due earlier first). One at a
         time, the forecast updated after each.
@@ -334,10 +385,8 @@ class Stagger:
         E = max(1, int(round(self.on_ticks(early=True))))  # after an early one
         age = np.where(self._start[on] >= 0, req.tick - self._start[on], 0)
         rest = np.maximum(1, L - age)
-        if req.busy_until is not None:
-            bu = np.where(age >= 1, req.busy_until[on], -np.inf)
-            planned = bu > t
-            rest[planned] = np.ceil((bu[planned] - t) / Ts - 1e-9).astype(np.int64) + 1
+        planned, x = self._until_plans(req, on)
+        rest[planned] = self.stay_ticks(x[planned], age[planned])
         wake = np.maximum(1, np.ceil((req.wake_at[off] - t) / Ts - 1e-9).astype(np.int64))  # first tick on
         T = max(1, int(round(self.off_ticks()))) if self._off_count else int(wake.max())
         H = int(max(rest.max(initial=0), wake.max())) + 2 * (L + T) + 2
@@ -361,8 +410,9 @@ class Stagger:
             now = model.objective(n, pts)
             moved_n = n + n_e[None] - n_off[cand][:, None]  # (candidate, tick woken, tick)
             moved_pts = pts + pts_e[None] - pts_off[cand][:, None]
-            net = now - model.objective(moved_n, moved_pts)
-            net = np.where(shifts[None, :] < wake[cand][:, None], net, -np.inf)
+            ahead = wake[cand][:, None] - shifts[None, :]  # ticks of off-phase cut short
+            net = now - model.objective(moved_n, moved_pts) - self.SHIFT_COST * model.a * ahead * L / (L + T)
+            net = np.where(ahead > 0, net, -np.inf)
             best = net.max(axis=1)
             good = best > 1e-9
             cand, net, best = cand[good], net[good], best[good]
@@ -444,10 +494,6 @@ class _LoadModel:
         self.a = per_sample + costs[0]
         self.spread = spread
 
-    ON_COST = 0.01
-    """Weight of a drone-tick on in :meth:`objective`: of two plans with the same
-    excess, the one with fewer ticks on."""
-
     def load(self, n: np.ndarray, pts: np.ndarray) -> np.ndarray:
         """Load (samples) of ticks with ``n`` drones on and switching costs ``pts``."""
         n = np.maximum(n, 0.0)
@@ -458,9 +504,8 @@ class _LoadModel:
         return np.maximum(self.load(n, pts) - self.empty, 0.0)
 
     def objective(self, n: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """What the planner lowers: the excess summed over the ticks (last axis), and a
-        little for every drone-tick on."""
-        return self.excess(n, pts).sum(-1) + self.ON_COST * self.a * n.sum(-1)
+        """What the planner lowers: the excess summed over the ticks (last axis)."""
+        return self.excess(n, pts).sum(-1)
 
 
 class TDMA:

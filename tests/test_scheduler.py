@@ -6,6 +6,7 @@ import itertools
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -168,12 +169,14 @@ def fleets(draw):
     return (D, ints(1, 6, D), ints(1, 8, D), ints(1, 8, D), ints(0, D + 1, ticks), draw(st.integers(1, 2)))
 
 
-def go_round(kind: str, fleet, checks=None):
-    """Run ``fleet`` (from :func:`fleets`) tick by tick under ``kind``; returns every grant,
-    the drones on at each tick and the deadline misses. ``checks(req, granted, cap)`` sees
-    each tick."""
+def go_round(kind: str, fleet, checks=None, sched=None, stays=0):
+    """Run ``fleet`` (from :func:`fleets`) tick by tick under ``kind`` (or the scheduler
+    ``sched``); returns every grant, the drones on at each tick and the deadline misses.
+    ``checks(req, granted, cap)`` sees each tick. The drones' plans arrive ``stays`` ticks
+    before they go off."""
     D, on_len, off_len, first_off, capacity, slack = fleet
-    sched = make(kind, D) if kind != "stagger-slack" else Stagger(D, 1.0, slack=slack, on_time=3.0)
+    if sched is None:
+        sched = make(kind, D) if kind != "stagger-slack" else Stagger(D, 1.0, slack=slack, on_time=3.0)
     on = np.zeros(D, dtype=bool)
     began = np.zeros(D)  # tick the on-phase began
     link_start = np.full(D, -np.inf)
@@ -186,7 +189,7 @@ def go_round(kind: str, fleet, checks=None):
         deadline = np.where(on, np.floor(np.maximum(link_start, last_ok) + slack + 1e-9), np.inf)
         due = np.where(on, np.maximum(np.ceil(link_start - 1e-9), last_ok + 1), np.inf)
         req = Requests(float(t), t, on.copy(), deadline, due, np.where(on, np.inf, off_until),
-                       np.where(on, began + np.array(on_len), -np.inf))
+                       np.where(on, began + np.array(on_len) - stays, -np.inf))
         granted = sched.grant(req, lambda order: min(len(order), cap))
         if checks is not None:
             checks(req, granted, cap)
@@ -240,6 +243,22 @@ def test_stagger_spreads_a_synchronised_fleet():
     assert max(on_stagger) <= 8 and late_stagger == 0
     assert sum(len(g) for g in grants[:8]) > 0  # woken before their off-phases ended
     assert np.std(on_stagger[20:]) < 0.5 * np.std(on_edf[20:])
+
+
+@pytest.mark.parametrize("stays", [0, 3])
+def test_stagger_learns_how_long_a_drone_stays_on(stays):
+    """Drones whose plans arrive ``stays`` ticks before their links go off (on-phases of
+    6-11 ticks, off-phases of 3): after a few cycles the forecast keeps a drone on for
+    the ticks until its plans arrive and ``stays`` more, whatever its age, where the
+    prior said one more."""
+    on_len = [6, 7, 8, 9, 10, 11, 6, 9]
+    fleet = (8, on_len, [3] * 8, list(range(1, 9)), [8] * 80, 1)
+    sched = Stagger(8, 1.0, on_time=8.0)
+    assert (sched.stay_ticks(np.arange(1, 6), np.zeros(5)) == np.arange(2, 7)).all()  # the prior: x + 1
+    go_round("stagger", fleet, sched=sched, stays=stays)
+    for age in (1, 3):
+        x = np.arange(1, 6)
+        np.testing.assert_array_equal(sched.stay_ticks(x, np.full(5, age)), x + stays)
 
 
 @settings(max_examples=examples(200), deadline=None)
