@@ -79,7 +79,7 @@ def test_replace_validates_and_designs_again(small):
     assert faster.source == fresh.source
     assert small.axes["north"].design.t_off == before and small.channel.sample_rate == 50
     both = small.replace({"channel.bitrate": 1e6}, fleet__drones=3)
-    assert both.channel.bitrate == 1e6 and both.fleet.drones == 3 and both.scheduler.kind == "edf"
+    assert both.channel.bitrate == 1e6 and both.fleet.drones == 3 and both.scheduler.kind == "stagger"
     with pytest.raises(InputError) as err:
         small.replace(channel__sample_rate=180.0)  # off the step grid of dt = 0.002 s
     assert err.value.key == "channel.sample_rate" and err.value.file == str(FLEET)
