@@ -107,6 +107,8 @@ __all__ = [
 ]
 
 DEFAULT_POLICIES = ("intermittent", "continuous")
+BASELINES = (("continuous", "ratio_to_continuous"), ("continuous-linear", "ratio_to_continuous_linear"))
+"""The continuous baselines and the column of each policy's answer relative to theirs."""
 DEFAULT_HOLDOUT = 10
 """Held-out seeds that must pass the answer (``--holdout``)."""
 MAX_ROUNDS = 4
@@ -136,11 +138,11 @@ OCCUPANCY = ["drones_on_mean", "drones_on_p99", "drones_on_peak", "samples_grant
 """Per-tick occupancy figures of a run (``summary.json``), in ``sizing_runs.csv`` and, over the
 runs of the answer, in ``sizing.csv``."""
 SIZING_COLUMNS = ["drones", "policy", "min_bitrate", "found", "necessary_bps", "worst_case_bps", "duty",
-                  "worst_case_duty", "bits_per_sample", "reference_air_load_bps", "lo_bps", "evaluations",
-                  "runs", "seeds", "ratio_to_necessary", *OCCUPANCY, *HOLDOUT_COLUMNS, "note"]
+                  "worst_case_duty", "bits_per_sample", "command_frames_per_sample", "reference_air_load_bps", "lo_bps",
+                  "evaluations", "runs", "seeds", "ratio_to_necessary", *OCCUPANCY, *HOLDOUT_COLUMNS, "note"]
 FLEET_COLUMNS = ["bitrate", "policy", "max_drones", "found", "necessary_drones", "worst_case_drones", "duty",
-                 "worst_case_duty", "bits_per_sample", "reference_drones", "hi_drones", "evaluations", "runs",
-                 "seeds", *OCCUPANCY, *HOLDOUT_COLUMNS, "note"]
+                 "worst_case_duty", "bits_per_sample", "command_frames_per_sample", "reference_drones", "hi_drones",
+                 "evaluations", "runs", "seeds", *OCCUPANCY, *HOLDOUT_COLUMNS, "note"]
 RUN_COLUMNS = ["drones", "policy", "bitrate", "seed", "role", "deadline_misses", "safety_violations",
                "link_duty", "air_load_bps", "samples", "loss_bursts_beyond_slack", *OCCUPANCY, "pass",
                "runs_at_point", "passed_at_point"]
@@ -379,6 +381,7 @@ def _execute(source: Source, key: RunKey, overrides: dict) -> dict:
         "link_duty": s["link_duty"], "air_load_bps": s["air_load_bps"], "air_bits": 8.0 * s["air_bytes"],
         "samples": int(s["messages_by_type"].get("LOCAL_POSITION_NED", 0)), "duration_s": s["duration_s"],
         "loss_bursts_beyond_slack": s["loss_bursts"]["longer_than_slack"], **{k: s[k] for k in OCCUPANCY},
+        "commands": int(s["messages_by_type"].get("SET_POSITION_TARGET_LOCAL_NED", 0)),
     }
     row["pass"] = run_passed(row)
     return row
@@ -860,6 +863,7 @@ def _reference_figures(rows: list[dict], scenario, target: float | None = None) 
     fig = {
         "duty": sum(r["link_duty"] for r in rows) / len(rows),
         "bits_per_sample": air_bits / samples if samples else math.nan,
+        "command_frames_per_sample": sum(r.get("commands", math.nan) for r in rows) / samples if samples else math.nan,
         "reference_air_load_bps": sum(r["air_load_bps"] for r in rows) / len(rows),
         "worst_case_duty": worst_case_duty(scenario),
         "ok": verdict(rows, target),
@@ -1041,6 +1045,7 @@ def _common_columns(study: Study, runs: pd.DataFrame, inverse: bool, f: dict) ->
     lo, hi = _seed_band(study, runs, inverse)
     s = study.search
     return {"duty": f["duty"], "worst_case_duty": f["worst_case_duty"], "bits_per_sample": f["bits_per_sample"],
+            "command_frames_per_sample": f["command_frames_per_sample"],
             "evaluations": len(s.evaluated), "seeds": len(study.seeds), **study.holdout_figures(),
             "seed_band_lo": lo, "seed_band_hi": hi, "note": _note(study)}
 
@@ -1059,9 +1064,10 @@ def _sizing_table(studies: list[Study], figures: dict, request: SizeRequest, run
             **_occupancy_at(mine[mine.bitrate == s.min_bitrate]), **_common_columns(study, runs, False, f),
         })
     table = pd.DataFrame(rows, columns=SIZING_COLUMNS)
-    if "continuous" in request.policies:
-        cont = table[table.policy == "continuous"].set_index("drones")["min_bitrate"]
-        table["ratio_to_continuous"] = table["min_bitrate"] / table["drones"].map(cont)
+    for baseline, column in BASELINES:
+        if baseline in request.policies:
+            ref = table[table.policy == baseline].set_index("drones")["min_bitrate"]
+            table[column] = table["min_bitrate"] / table["drones"].map(ref)
     return table
 
 
@@ -1080,9 +1086,10 @@ def _fleet_table(studies: list[Study], figures: dict, request: SizeRequest, base
             **_common_columns(study, runs, True, f),
         })
     table = pd.DataFrame(rows, columns=FLEET_COLUMNS)
-    if "continuous" in request.policies:
-        cont = table[table.policy == "continuous"].set_index("bitrate")["max_drones"]
-        table["ratio_to_continuous"] = table["max_drones"] / table["bitrate"].map(cont).replace(0, math.nan)
+    for baseline, column in BASELINES:
+        if baseline in request.policies:
+            ref = table[table.policy == baseline].set_index("bitrate")["max_drones"]
+            table[column] = table["max_drones"] / table["bitrate"].map(ref).replace(0, math.nan)
     return table
 
 
