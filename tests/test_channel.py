@@ -279,12 +279,12 @@ no slack: every drone that is on needs a sample at every tick."""
 
 
 def test_stagger_levels_the_drones_on_where_edf_misses():
-    """At 1 Mbit/s (about 1.4 times the fleet's necessary average) the drones' phases,
+    """At 800 kbit/s (about twice the fleet's air load) the drones' phases,
     all begun together, stay bunched under edf and its bursts miss deadlines; the
     staggering scheduler wakes drones early into free ticks, fewer drones are on at
     once and hardly any sample is late. No safety violation either way."""
-    edf = summary(Engine(load_scenario(SHARED, {**KEPT_LIKE, "channel.bitrate": 1e6, "scheduler.kind": "edf"})).run())
-    stagger = summary(Engine(load_scenario(SHARED, {**KEPT_LIKE, "channel.bitrate": 1e6})).run())
+    edf = summary(Engine(load_scenario(SHARED, {**KEPT_LIKE, "channel.bitrate": 8e5, "scheduler.kind": "edf"})).run())
+    stagger = summary(Engine(load_scenario(SHARED, {**KEPT_LIKE, "channel.bitrate": 8e5})).run())
     assert stagger["scheduler"] == "stagger"
     assert edf["deadline_misses"] > 20 * max(stagger["deadline_misses"], 1)
     assert stagger["early_wakes"] > 0 and stagger["drones_on_p99"] < edf["drones_on_p99"]
