@@ -9,8 +9,8 @@ Three ways for plans to reach the drones (:data:`fleet_sim.scenario.COMMANDS`):
                 sample tick; the design adds the deviation this causes (docs/theory.md
                 section 5.12), which costs off-time.
 ``exact``       the command answering each sample and one more at every plan switch and
-                arrival between samples: up to ``1 + 2 S`` command frames per sample for a
-                drone of ``S`` axes.
+                arrival between samples: up to ``1 + n_1 + ... + n_S`` command frames per
+                sample for a drone of ``S`` axes of orders ``n_i`` (``1 + 2 S`` for 2-state axes).
 
 :func:`mode_costs` gives, per mode, the design's bound on the command frames and the
 bits of one sample (telemetry at its longest, the command frames, one radio packet per
@@ -40,13 +40,13 @@ def mode_costs(scenario) -> dict:
     """
     from .scenario import COMMANDS, override, parse_scenario
 
-    S = len(scenario.fleet.axes)
+    arcs = sum(scenario.axes[a].model.n for a in scenario.fleet.axes)  # n - 1 switches and an arrival per axis
     ch = scenario.channel
     sig = mavlink.SIGNATURE_LEN if ch.signing else 0
     linear = scenario.policy.kind == "continuous-linear"
     out = {}
     for mode in COMMANDS:
-        frames = 1 + 2 * S if mode == "exact" and not linear else 1
+        frames = 1 + arcs if mode == "exact" and not linear else 1
         nbytes = mavlink.TELEMETRY_MAX_LEN + sig + frames * (mavlink.COMMAND_LEN + sig)
         if ch.constrained:
             nbytes += (1 + frames) * ch.packet_overhead

@@ -37,7 +37,11 @@ Then every observer sees the tick (:class:`TickView`). Every frame passes throug
 the :class:`~fleet_sim.ledger.Ledger` once. On an unconstrained channel without
 frame loss or a frame log, the drones are independent: :mod:`fleet_sim.fused` runs
 the same phases tick by tick for blocks of ticks in one compiled pass, with the
-same results.
+same results (for fleets of 2-state axes: its planner is the compiled order-2 one).
+
+Axes of order 2, 3 and 4 share the arrays (:mod:`fleet_sim.state`): an axis's plan is
+``n`` bang-bang arcs, and the worst-case adversary of an off-phase flips at most
+``n - 1`` times.
 
 The ground station knows which plan each drone runs, also after a lost command
 (autopilots report their active target; that report is not simulated).
@@ -58,7 +62,8 @@ from policies.event_triggered import EventTriggered
 from policies.intermittent import Intermittent
 from policies.link import LinkPolicy
 from policies.periodic import Periodic
-from policies.time_optimal import MinMaxFeedback, PlanTable
+from policies.sets import _abs_exp_parts
+from policies.time_optimal import ORDERS, MinMaxFeedback, PlanTable
 
 from . import mavlink, phases
 from .channel import Channel
@@ -107,8 +112,9 @@ class RunResult:
     """Everything a run produced, as plain arrays and tables (no plotting here).
 
     Times in s; ``gauge`` values are ``W``-gauges (``||x||/alpha`` for a ball).
-    ``trajectories`` maps an axis row to its recorded states (rows, 2) at
-    ``trajectory_time``; ``inputs`` holds the recorded control, disturbance and
+    ``trajectories`` maps an axis row to its recorded states (rows, M) at
+    ``trajectory_time`` (``M`` the largest axis order of the fleet; ``nan`` beyond the
+    axis's own order); ``inputs`` holds the recorded control, disturbance and
     phase of the same rows (see :class:`fleet_sim.records.Recorder`).
     """
 
@@ -162,12 +168,13 @@ class Engine:
         self.names = list(fleet.axes)
         specs = [scenario.axes[a] for a in self.names]
         for spec in specs:
-            if spec.model.n != 2:
+            if spec.model.n not in ORDERS:
                 raise InputError(
-                    f"the engine simulates axes of order n = 2; axis model {spec.name!r} has n = "
+                    f"the engine simulates axes of order n = 2, 3 or 4; axis model {spec.name!r} has n = "
                     f"{spec.model.n}", file=scenario.file, key=f"axes.{spec.name}.A")
         D, S = fleet.drones, len(specs)
         self.D, self.S, self.N = D, S, D * S
+        self.M = max(spec.model.n for spec in specs)  # states per axis row (the largest order)
         self.dt = scenario.dt
         seeds = np.random.SeedSequence(self.seed).spawn(3)
         self.rng_wind, self.rng_init, self.rng_channel = (np.random.default_rng(s) for s in seeds)
@@ -214,28 +221,33 @@ class Engine:
         self.loss = scenario.channel.loss
         self.lossy = scenario.channel.lossy  # independent or Gilbert-Elliott loss: frames can be lost
         self.slack = (1 + scenario.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
+        # the compiled pass plans through the order-2 kernel: fleets with an axis of higher order run tick by tick
         self.fused = (fused and not scenario.channel.constrained and not self.lossy and tlog is None
-                      and self.linear is None)
+                      and self.linear is None and self.M == 2)
 
     # ------------------------------------------------------------------ setup
     def _initial_states(self) -> np.ndarray:
-        x = np.zeros((self.N, 2))
+        """Every axis's initial state (N, M), zero beyond its order."""
+        x = np.zeros((self.N, self.M))
         for slot, name in enumerate(self.names):
             rows = np.flatnonzero(self.slot_of == slot)
+            n = self.sc.axes[name].model.n
             value = self.sc.fleet.initial_state.get(name, "origin")
             if isinstance(value, str) and value == "random":
-                x[rows] = self._random_in_S_star(slot, rows.size)
+                x[rows, :n] = self._random_in_S_star(slot, rows.size)
             elif not isinstance(value, str):
-                x[rows] = value
+                x[rows, :n] = value
         return x
 
     def _random_in_S_star(self, slot: int, count: int) -> np.ndarray:
+        """``count`` states (count, n) drawn uniformly from ``S*_used`` of axis model ``slot``."""
         spec = self.sc.axes[self.names[slot]]
         fb = self.feedback[slot]
-        half = spec.design.support_S_star(np.eye(2))  # bounding box of S*
-        out = np.empty((0, 2))
+        n = spec.model.n
+        half = spec.design.support_S_star(np.eye(n))  # bounding box of S*
+        out = np.empty((0, n))
         while out.shape[0] < count:
-            cand = self.rng_init.uniform(-half, half, size=(max(64, 4 * count), 2))
+            cand = self.rng_init.uniform(-half, half, size=(max(64, 4 * count), n))
             keep = fb.min_time(cand) <= spec.design.t_max_used
             if self.linear is not None:  # and in the linear baseline's invariant set
                 keep &= self.linear[slot].inside(cand)
@@ -243,36 +255,38 @@ class Engine:
         return out[:count]
 
     def _entered(self, x: np.ndarray) -> np.ndarray:
-        """Axes whose states ``x`` (N, 2) lie in their safe target: ``S*_used`` (``t* <=
+        """Axes whose states ``x`` (N, M) lie in their safe target: ``S*_used`` (``t* <=
         t_max_used``), or the linear baseline's invariant set."""
         if self.linear is None:
             return self.planner.plan(self.tab.model_of, x).t_go <= self.tab.t_max_used * (1 + ENTER_TOL)
         out = np.empty(x.shape[0], dtype=bool)
         for slot, lin in enumerate(self.linear):
             rows = self.slot_of == slot
-            out[rows] = lin.inside(x[rows])
+            out[rows] = lin.inside(x[rows, :lin.model.n])
         return out
 
     def linear_plans(self, rows: np.ndarray, x_plan: np.ndarray, x_now: np.ndarray):
         """The saturated linear law's plans of the axes ``rows``: ``u = sat(-K x_plan,
-        umax)`` from the states ``x_plan`` (k, 2) the commands act on, as
+        umax)`` from the states ``x_plan`` (k, M) the commands act on, as
         ``(u / umax, inf, inf)`` (a level held until the next command); an axis whose
-        sampled state ``x_now`` (k, 2) is in the invariant set has entered it."""
+        sampled state ``x_now`` (k, M) is in the invariant set has entered it."""
         level = np.empty(rows.size)
         slots = self.slot_of[rows]
         for slot, lin in enumerate(self.linear):
             mine = slots == slot
-            level[mine] = lin.control(x_plan[mine]) / lin.model.umax
-            self.st.entered[rows[mine & lin.inside(x_now)]] = True
+            n = lin.model.n
+            level[mine] = lin.control(x_plan[mine, :n]) / lin.model.umax
+            self.st.entered[rows[mine & lin.inside(x_now[:, :n])]] = True
         never = np.full(rows.size, np.inf)
         return level, never, never.copy()
 
     def _gauge(self, x: np.ndarray) -> np.ndarray:
-        """W-gauge of states ``x`` (N, 2) through each axis model's region."""
+        """W-gauge of states ``x`` (N, M) through each axis model's region."""
         g = np.empty(self.N)
         for slot, name in enumerate(self.names):
             rows = self.slot_of == slot
-            g[rows] = self.sc.axes[name].model.region.gauge(x[rows])
+            model = self.sc.axes[name].model
+            g[rows] = model.region.gauge(x[rows, :model.n])
         return g
 
     # --------------------------------------------------------------- helpers
@@ -282,15 +296,16 @@ class Engine:
 
     def plan_axes(self, rows: np.ndarray, x: np.ndarray):
         """Min-max plans (a :class:`policies.time_optimal.Plan` of (k,) arrays, relative s)
-        of the axes ``rows`` from their states ``x`` (k, 2)."""
+        of the axes ``rows`` from their states ``x`` (k, M)."""
         return self.planner.plan(self.tab.model_of[rows], x)
 
     def frame_fields(self, x_rows: np.ndarray, drones: int):
         """LOCAL_POSITION_NED position/velocity (k, 3) of ``drones`` drones from their axes'
-        states (k S, 2), as the frame carries them (float32)."""
+        states (k S, M), as the frame carries them (float32): an axis's first two state
+        components (its position and velocity; an actuator state stays onboard)."""
         pos = np.zeros((drones, 3))
         vel = np.zeros((drones, 3))
-        xs = x_rows.reshape(drones, self.S, 2)
+        xs = x_rows.reshape(drones, self.S, self.M)
         for slot, f in enumerate(self.ned_slots):
             if f >= 0:
                 pos[:, f] = xs[:, slot, 0]
@@ -326,7 +341,7 @@ class Engine:
         self.intervals, self.links, self.misses = IntervalLog(), LinkLog(), MissLog(D)
         self.gauges = GaugeHistogram()
         self.early_wakes = np.zeros(D, dtype=np.int64)
-        self.recorder = Recorder(self.record, self.drone_of, steps, self.dt)
+        self.recorder = Recorder(self.record, self.drone_of, steps, self.dt, self.tab.order)
         self.recorder.start(x0, st.on)
         ticks = -(-steps // m)
         L = self.frame_len
@@ -448,18 +463,25 @@ class Engine:
         )
 
 
-def _worst_case(spec) -> tuple[float, float]:
+def _worst_case(spec) -> tuple[float, tuple[float, ...]]:
     """Off-phase adversary ``d(s) = dmax sign(eta' e^{A (t_c - s)} B)`` of an axis model:
-    its sign at ``s = 0`` and the instant it flips (at most once for n = 2; ``inf``: never)."""
+    its sign at ``s = 0`` and the instants (s, ascending) where it flips, at most
+    ``n - 1`` (``inf``: never). With ``c = eta' P`` (``P^-1 B = 1``) the switching function
+    is ``g(tau) = sum_i c_i e^{lam_i tau}`` at ``tau = t_c - s``; it flips at its zeros in
+    ``(0, t_c)`` (closed form for n = 2, isolated exactly for n >= 3)."""
     d = spec.design
     if d.t_contact is None:
-        return 0.0, np.inf
+        return 0.0, (np.inf,)
     c = d.eta_contact @ spec.model.P
     lam = spec.model.lam
     sign0 = 1.0 if float(np.exp(lam * d.t_contact) @ c) >= 0 else -1.0  # g(t_c) at s = 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tau0 = math.log(-c[1] / c[0]) / (lam[0] - lam[1]) if c[0] * c[1] < 0 else -1.0
-    return sign0, (d.t_contact - tau0 if 0 < tau0 < d.t_contact else np.inf)
+    if spec.model.n == 2:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tau0 = math.log(-c[1] / c[0]) / (lam[0] - lam[1]) if c[0] * c[1] < 0 else -1.0
+        return sign0, (d.t_contact - tau0 if 0 < tau0 < d.t_contact else np.inf,)
+    zeros = _abs_exp_parts(c, -lam, d.t_contact)[1]  # g's zeros (rates -lam), nan in unused slots
+    flips = sorted(d.t_contact - float(z) for z in zeros if 0 < z < d.t_contact)  # nan fails the test
+    return sign0, tuple(flips) or (np.inf,)
 
 
 def _frame_slots(component) -> list[int]:

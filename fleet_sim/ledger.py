@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from . import mavlink
+from .kernels import control_level
 from .loss import BurstLog
 from .kernels import PLAN
 
@@ -286,29 +287,32 @@ class FrameLog:
             self._add(ts, lambda d=d, ts=ts, a=a: [self.mav.command(d, ts, a)])
 
     def _accel(self, plan, drone: int, t: float) -> np.ndarray:
-        """Commanded acceleration (m/s^2, NED fields) of ``drone``'s planned axes at ``t``."""
+        """Commanded acceleration (m/s^2, NED fields) of ``drone``'s planned axes at ``t``
+        (s); ``plan``: axis rows and their segments ``(rows, plan_u, plan_t)``."""
         e = self.e
-        rows, sign, ts, te = plan
+        rows, plan_u, plan_t = plan
         acc = np.zeros(3)
         for k in np.flatnonzero(e.tab.drone_of[rows] == drone).tolist():
             f = e.ned_slots[e.tab.slot_of[rows[k]]]
-            if f >= 0 and t < te[k]:
-                acc[f] = e.tab.umax[rows[k]] * (sign[k] if t < ts[k] else -sign[k])
+            if f >= 0 and t < plan_t[k, -1]:
+                acc[f] = control_level(t, plan_u, plan_t, k, e.tab.order[rows[k]])
         return acc
 
     def _plan_fields(self, plan, drone: int, t_apply: float):
         """Per NED field of ``drone``'s planned axes: first-arc acceleration (m/s^2), switch
         and arrival instants (s after ``t_apply``, when the command acts; ``inf``: never),
-        as :meth:`MavlinkFleet.plan_command` takes them."""
+        as :meth:`MavlinkFleet.plan_command` takes them; ``plan``: axis rows and their
+        segments ``(rows, plan_u, plan_t)``, of 2-state axes (one switch each: the only
+        plans the frame holds)."""
         e = self.e
-        rows, sign, ts, te = plan
+        rows, plan_u, plan_t = plan
         acc, t_sw, t_arr = np.zeros(3), np.zeros(3), np.zeros(3)
         for k in np.flatnonzero(e.tab.drone_of[rows] == drone).tolist():
             f = e.ned_slots[e.tab.slot_of[rows[k]]]
-            if f >= 0 and te[k] > t_apply:
-                acc[f] = e.tab.umax[rows[k]] * sign[k]
-                t_sw[f] = max(ts[k] - t_apply, 0.0)
-                t_arr[f] = te[k] - t_apply
+            if f >= 0 and plan_t[k, -1] > t_apply:
+                acc[f] = plan_u[k, 0]
+                t_sw[f] = max(plan_t[k, 0] - t_apply, 0.0)
+                t_arr[f] = plan_t[k, -1] - t_apply
         return acc, t_sw, t_arr
 
     def heartbeats(self, t0: float, t1: float) -> None:

@@ -180,7 +180,7 @@ class _CoastWatch:
 
     def __call__(self, view) -> None:
         st, eng = view.state, view.engine
-        rows = np.flatnonzero(st.entered & (st.plan_te <= view.clock.t1) & (view.clock.t1 > 0))
+        rows = np.flatnonzero(st.entered & (st.plan_t[:, -1] <= view.clock.t1) & (view.clock.t1 > 0))
         if rows.size:
             x = eng.batch.rows_state(st.xi, rows)
             t_star = eng.planner.plan(eng.tab.model_of[rows], x).t_go

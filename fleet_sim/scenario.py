@@ -16,6 +16,7 @@ import numpy as np
 from policies.model import AxisModel, ModelError
 from policies.linear import LinearDesign, design_linear
 from policies.sets import Design, Sampling
+from policies.time_optimal import ORDERS
 
 from .errors import InputError
 from .files import read_toml
@@ -435,6 +436,12 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     if policy.kind == "continuous-linear":
         axes = {n: _with_linear(a, timing, policy, file) for n, a in axes.items()}
     fleet = _fleet(top.sub("fleet"), axes)
+    deep = [a for a in fleet.axes if axes[a].model.n > 2]
+    if channel.commands == "plan" and deep and policy.kind != "continuous-linear":
+        raise InputError(f"'plan' sends a plan in one SET_POSITION_TARGET_LOCAL_NED, one switch per axis; axis "
+                         f"model {deep[0]!r} has n = {axes[deep[0]].model.n} and plans with "
+                         f"{axes[deep[0]].model.n - 1} switches: set commands = 'exact' (a command at each switch "
+                         "and arrival, the same control) or 'at-samples'", file=file, key="channel.commands")
     wind = _wind(top.sub("wind", {}), dt, file)
     scheduler = _scheduler(top.sub("scheduler", {}))
     if "scheduler" in data and not channel.constrained:  # it would have no effect: refuse, never ignore
@@ -533,9 +540,9 @@ def _policy(t: Table) -> PolicySpec:
 def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     A = t.array("A", shape=(None, None))
     n = A.shape[0]
-    if A.shape == (n, n) and n != 2:
-        raise t.error("A", f"axes of order n = 2 are supported (state [position, velocity] or the paper's "
-                           f"2-state form); this one has n = {n}: order 3 and more is not available yet")
+    if A.shape == (n, n) and n not in ORDERS:
+        raise t.error("A", f"axes of order n = 2, 3 or 4 are supported (state [position, velocity], with "
+                           f"actuator states after them, or the paper's 2-state form); this one has n = {n}")
     B = t.array("B", shape=(n,)) if A.shape[0] == A.shape[1] else t.array("B")
     region = _region(t, n)
     try:
@@ -543,7 +550,7 @@ def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     except ModelError as exc:
         raise t.error(_region_key(exc.key, region), exc.message) from None
     component = t.choice("component", COMPONENTS, "none")
-    default_drag = max(-float(A[-1, -1]), 0.0)
+    default_drag = max(-float(A[1, 1]), 0.0)  # the velocity's own decay (state [position, velocity, ...])
     drag = t.number("drag", default_drag, unit="1/s", minimum=0)
     t.finish(known=REGION_KEYS)
     return AxisSpec(name, model, component, drag, _axis_design(t, model, sampling, region))

@@ -112,8 +112,8 @@ def test_at_samples_plans_switch_and_arrive_on_the_tick_grid():
 
         def look(view):
             st = view.state
-            live = st.plan_sign != 0
-            for t in (st.plan_ts[live], st.plan_te[live]):
+            live = st.plan_u[:, 0] != 0
+            for t in st.plan_t[live].T:  # the switch and the arrival
                 q = t / Ts
                 fractions.extend(np.abs(q - np.rint(q)).tolist())
 
