@@ -181,7 +181,7 @@ def schedule(run, clock: Clock) -> Grants:
         tel_len = mavlink.telemetry_lengths(*fields, signed=run.signed).astype(float)
         due = due_of(st.link_start, st.last_ok, run.Ts)
         off_end = _by_drone(np.minimum, np.where(st.on, np.inf, st.off_until), run.S)
-        busy = _by_drone(np.maximum, np.where(st.on, st.plan_te, -np.inf), run.S)  # planned arrivals
+        busy = _by_drone(np.maximum, np.where(st.on, st.plan_t[:, -1], -np.inf), run.S)  # planned arrivals
         req = Requests(t0, clock.tick, st.link_on.copy(), deadline, np.where(st.link_on, due, np.inf),
                        np.where(st.link_on, np.inf, off_end), np.where(st.link_on, busy, -np.inf))
         granted = run.scheduler.grant(req, lambda order: chan.fit(order, tel_len))
