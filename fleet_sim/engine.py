@@ -363,7 +363,9 @@ class Engine:
             # next to a tick's share of the heartbeats
             beats = math.ceil((D + 1) * self.Ts) * (L["HEARTBEAT"] + sc.channel.packet_overhead)
             slots = chan.slots(longest, 3 if self.mode == EXACT else 1, beats)
-            self.scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts)
+            on_time = 0.5 * max(sc.axes[a].design.t_max_used for a in self.names)  # a prior: how long a drone is on
+            self.scheduler = make_scheduler(sc.scheduler, D, slots, lookahead=self.Ts, Ts=self.Ts,
+                                            slack=1 + sc.policy.lost_frames, on_time=on_time)
         # every drone that asks gets a good sample: no stale plans, no deadline to miss
         self.everyone = self.scheduler is None and not self.lossy
         if self.fused:
@@ -437,7 +439,7 @@ class Engine:
             "delay_hist": chan.delay_hist, "delay_mean": chan.delay_sum / chan.delay_count
             if chan.delay_count else None, "delay_max": chan.delay_max if chan.delay_count else None,
             "delay_quantiles": {q: chan.delay_quantile(q) for q in (0.5, 0.95, 0.99)},
-            "miss_delays": m.delays(),
+            "miss_delays": m.delays(), "drones_on": chan.drones_on, "granted": chan.granted,
             "lost_bytes": self.ledger.lost_bytes,
             "loss_bursts": self.ledger.bursts.summary(),
         }

@@ -58,7 +58,7 @@ COMMANDS = ("plan", "at-samples", "exact")
 ``plan``, one frame per sample carrying the whole plan, executed on board;
 ``at-samples``, one frame per sample, the plan's switch and arrival taking effect at
 the next sample tick; ``exact``, a frame at each plan switch and arrival too."""
-SCHEDULERS = ("edf", "round-robin", "tdma", "fifo")
+SCHEDULERS = ("edf", "stagger", "round-robin", "tdma", "fifo")
 WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
 MIN_DT = 1e-9
 """Shortest simulation step (s)."""
@@ -189,9 +189,11 @@ class SchedulerSpec:
     Attributes
     ----------
     kind : str
-        One of :data:`SCHEDULERS`.
+        One of :data:`SCHEDULERS`; ``stagger`` by default.
     early_wake : bool
-        ``edf``: when capacity is free and the demand forecast over the next
+        Whether drones are switched on early: always with ``stagger``, never with
+        ``tdma``, ``round-robin`` and ``fifo``. ``edf`` (key ``early_wake``, default
+        true): when capacity is free and the demand forecast over the next
         ``lookahead`` seconds exceeds the channel, drones whose off-phase has not
         expired yet are switched on early (safe: they are inside ``S*``).
     lookahead : float or None
@@ -200,7 +202,7 @@ class SchedulerSpec:
         on a burst that is about to come, not on cutting off-phases short.
     """
 
-    kind: str = "edf"
+    kind: str = "stagger"
     early_wake: bool = True
     lookahead: float | None = None
 
@@ -507,15 +509,15 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
 
 
 def _scheduler(t: Table) -> SchedulerSpec:
-    kind = t.choice("kind", SCHEDULERS, "edf")
+    kind = t.choice("kind", SCHEDULERS, SchedulerSpec.kind)
     if kind == "edf":
         early = t.boolean("early_wake", True)
         if "lookahead" in t and not early:
             raise t.error("lookahead", "only matters with early_wake = true")
         lookahead = t.number("lookahead", None, unit="s", positive=True) if "lookahead" in t else None
         spec = SchedulerSpec(kind, early, lookahead)
-    else:
-        spec = SchedulerSpec(kind, early_wake=False)
+    else:  # stagger always plans early wake-ups; the others never wake a drone early
+        spec = SchedulerSpec(kind, early_wake=kind == "stagger")
     t.finish(f"for scheduler '{kind}'", known=("lookahead",) if kind == "edf" else ())
     return spec
 

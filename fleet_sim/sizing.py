@@ -133,17 +133,19 @@ FLOOR_BPS = 1000.0
 HOLDOUT_COLUMNS = ["holdout", "holdout_seeds", "holdout_rounds", "holdout_passed",
                    "holdout_misses", "holdout_violations", "holdout_drone_hours", "holdout_miss_rate",
                    "holdout_rate_lo", "holdout_rate_hi", "confirmed", "seed_band_lo", "seed_band_hi"]
+OCCUPANCY = ["drones_on_mean", "drones_on_p99", "drones_on_peak", "samples_granted_mean", "samples_granted_p99",
+             "samples_granted_peak", "early_wakes"]
+"""Per-tick occupancy figures of a run (``summary.json``), in ``sizing_runs.csv`` and, over the
+runs of the answer, in ``sizing.csv``."""
 SIZING_COLUMNS = ["drones", "policy", "min_bitrate", "found", "necessary_bps", "worst_case_bps", "duty",
                   "worst_case_duty", "bits_per_sample", "command_frames_per_sample", "reference_air_load_bps", "lo_bps",
-                  "evaluations",
-                  "runs", "seeds", *HOLDOUT_COLUMNS, "note"]
+                  "evaluations", "runs", "seeds", "ratio_to_necessary", *OCCUPANCY, *HOLDOUT_COLUMNS, "note"]
 FLEET_COLUMNS = ["bitrate", "policy", "max_drones", "found", "necessary_drones", "worst_case_drones", "duty",
                  "worst_case_duty", "bits_per_sample", "command_frames_per_sample", "reference_drones", "hi_drones",
-                 "evaluations", "runs",
-                 "seeds", *HOLDOUT_COLUMNS, "note"]
+                 "evaluations", "runs", "seeds", *OCCUPANCY, *HOLDOUT_COLUMNS, "note"]
 RUN_COLUMNS = ["drones", "policy", "bitrate", "seed", "role", "deadline_misses", "safety_violations",
-               "link_duty", "air_load_bps", "samples", "loss_bursts_beyond_slack", "pass", "runs_at_point",
-               "passed_at_point"]
+               "link_duty", "air_load_bps", "samples", "loss_bursts_beyond_slack", *OCCUPANCY, "pass",
+               "runs_at_point", "passed_at_point"]
 
 
 # ----------------------------------------------------------------------------
@@ -378,7 +380,7 @@ def _execute(source: Source, key: RunKey, overrides: dict) -> dict:
         "seed": key.seed, "deadline_misses": s["deadline_misses"], "safety_violations": s["safety_violations"],
         "link_duty": s["link_duty"], "air_load_bps": s["air_load_bps"], "air_bits": 8.0 * s["air_bytes"],
         "samples": int(s["messages_by_type"].get("LOCAL_POSITION_NED", 0)), "duration_s": s["duration_s"],
-        "loss_bursts_beyond_slack": s["loss_bursts"]["longer_than_slack"],
+        "loss_bursts_beyond_slack": s["loss_bursts"]["longer_than_slack"], **{k: s[k] for k in OCCUPANCY},
         "commands": int(s["messages_by_type"].get("SET_POSITION_TARGET_LOCAL_NED", 0)),
     }
     row["pass"] = run_passed(row)
@@ -1027,6 +1029,18 @@ def _seed_band(study: Study, runs: pd.DataFrame, inverse: bool) -> tuple[float, 
     return min(answers), max(answers)
 
 
+def _occupancy_at(runs: pd.DataFrame) -> dict:
+    """The occupancy figures over ``runs`` (the runs of one point): means and early wakes
+    averaged over the runs, p99 and peaks the largest (NaN without runs, or from records
+    that lack them)."""
+    out = {}
+    for key in OCCUPANCY:
+        values = pd.to_numeric(runs[key], errors="coerce") if key in runs else pd.Series(dtype=float)
+        worst = key.endswith(("_p99", "_peak"))
+        out[key] = float(values.max() if worst else values.mean()) if values.notna().any() else math.nan
+    return out
+
+
 def _common_columns(study: Study, runs: pd.DataFrame, inverse: bool, f: dict) -> dict:
     lo, hi = _seed_band(study, runs, inverse)
     s = study.search
@@ -1046,7 +1060,8 @@ def _sizing_table(studies: list[Study], figures: dict, request: SizeRequest, run
             "drones": s.drones, "policy": s.policy, "min_bitrate": s.min_bitrate,
             "found": s.found, "necessary_bps": s.necessary, "worst_case_bps": s.worst_case,
             "reference_air_load_bps": f["reference_air_load_bps"], "lo_bps": s.lo_bps, "runs": len(mine),
-            **_common_columns(study, runs, False, f),
+            "ratio_to_necessary": s.min_bitrate / s.necessary if s.necessary > 0 else math.nan,
+            **_occupancy_at(mine[mine.bitrate == s.min_bitrate]), **_common_columns(study, runs, False, f),
         })
     table = pd.DataFrame(rows, columns=SIZING_COLUMNS)
     for baseline, column in BASELINES:
@@ -1067,6 +1082,7 @@ def _fleet_table(studies: list[Study], figures: dict, request: SizeRequest, base
             "bitrate": s.bitrate, "policy": s.policy, "max_drones": s.max_drones, "found": s.found,
             "necessary_drones": s.necessary, "worst_case_drones": s.worst_case,
             "reference_drones": base.fleet.drones, "hi_drones": s.hi_drones, "runs": len(mine),
+            **_occupancy_at(mine[(mine.bitrate == s.bitrate) & (mine.drones == s.max_drones)]),
             **_common_columns(study, runs, True, f),
         })
     table = pd.DataFrame(rows, columns=FLEET_COLUMNS)

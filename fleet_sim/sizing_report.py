@@ -78,9 +78,10 @@ def _table_rows(sizing: pd.DataFrame) -> tuple[list[str], list[list]]:
     if inverse:
         header = ["bitrate", "policy", "max drones", "necessary fleet", "worst-case fleet"]
     else:
-        header = ["drones", "policy", "min bitrate", "necessary", "worst case"]
-    header += ["duty", "design duty", "bits/sample", "cmd frames/sample", "fleets run" if inverse else "bitrates run",
-               "per-seed range", "held-out passed", f"held-out misses/drone-h [{100 * CONFIDENCE:g} %]"]
+        header = ["drones", "policy", "min bitrate", "necessary", "of necessary", "worst case"]
+    header += ["duty", "design duty", "bits/sample", "cmd frames/sample", "drones on mean / p99 / peak",
+               "early wakes", "fleets run" if inverse else "bitrates run", "per-seed range", "held-out passed",
+               f"held-out misses/drone-h [{100 * CONFIDENCE:g} %]"]
     ratios = [(b, c) for b, c in BASELINES if c in sizing]
     header += [f"of {b}" for b, _ in ratios]
     rows = []
@@ -91,18 +92,33 @@ def _table_rows(sizing: pd.DataFrame) -> tuple[list[str], list[list]]:
             band = f"{r['seed_band_lo']:.0f}-{r['seed_band_hi']:.0f}" if math.isfinite(r["seed_band_lo"]) else "-"
         else:
             row = [int(r["drones"]), r["policy"], format_bitrate(r["min_bitrate"]) if r["found"] else "not found",
-                   format_bitrate(r["necessary_bps"]), format_bitrate(r["worst_case_bps"])]
+                   format_bitrate(r["necessary_bps"]), _times(r["ratio_to_necessary"]),
+                   format_bitrate(r["worst_case_bps"])]
             band = (f"{format_bitrate(r['seed_band_lo'])} - {format_bitrate(r['seed_band_hi'])}"
                     if math.isfinite(r["seed_band_lo"]) else "-")
         held = (f"{int(r['holdout_passed'])}/{int(r['holdout'])}" if isinstance(r["holdout_seeds"], str)
                 and r["holdout_seeds"] else "-")
         row += [float(r["duty"]), float(r["worst_case_duty"]), float(r["bits_per_sample"]),
-                float(r["command_frames_per_sample"]), int(r["evaluations"]), band, held, _rate(r)]
+                float(r["command_frames_per_sample"]), _occupancy(r),
+                f"{r['early_wakes']:.4g}" if math.isfinite(r["early_wakes"]) else "-", int(r["evaluations"]),
+                band, held, _rate(r)]
         for _, column in ratios:
             ratio = r[column]
             row.append(("-" if not math.isfinite(ratio) else f"{ratio:.2f}x" if inverse else f"{100 * ratio:.0f} %"))
         rows.append(row)
     return header, rows
+
+
+def _times(ratio: float) -> str:
+    """``1.35x``; ``-`` for NaN."""
+    return f"{ratio:.3g}x" if math.isfinite(ratio) else "-"
+
+
+def _occupancy(r) -> str:
+    """Drones on per tick over the runs of the answer: ``mean / p99 / peak``."""
+    if not math.isfinite(r["drones_on_mean"]):
+        return "-"
+    return f"{r['drones_on_mean']:.3g} / {r['drones_on_p99']:.0f} / {r['drones_on_peak']:.0f}"
 
 
 def _criterion(request: SizeRequest) -> str:
@@ -158,6 +174,10 @@ def _method_lines(request: SizeRequest) -> list[str]:
             f"block's deadline misses per drone-hour with a two-sided {100 * CONFIDENCE:g} % interval "
             "(Garwood's exact Poisson interval, widened by the over-dispersion of the misses across the runs).")
     lines += [
+        ("* **Occupancy** over the runs of the answer (search and held-out seeds): the drones whose link is "
+         "on per tick (mean, the 99th percentile and the peak, the largest over the runs), samples granted "
+         "per tick likewise (in `sizing.csv`), and the drones the scheduler switched on early (mean per "
+         "run)."),
         ("* **Per-seed range**: each search seed's own answer among the points run (its smallest passing "
          "bitrate, or its largest passing fleet), from the lowest to the highest seed: the spread the seeds "
          "leave (the band in `sizing.png`)."),

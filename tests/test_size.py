@@ -63,12 +63,32 @@ def test_intermittent_needs_less_on_average_than_continuous(sized):
           f"{format_bitrate(cont.necessary_bps)}); ratio {inter.ratio_to_continuous:.3f}")
     assert inter.found and cont.found
     assert inter.necessary_bps < cont.necessary_bps
-    assert inter.necessary_bps <= inter.min_bitrate <= 1.25 * cont.min_bitrate
+    # bitrates run are rounded to 6 digits, and the first bisection is the necessary bound itself
+    assert stable_bitrate(inter.necessary_bps) <= inter.min_bitrate <= 1.25 * cont.min_bitrate
     assert inter.command_frames_per_sample == cont.command_frames_per_sample == 1.0
     assert inter.ratio_to_continuous == pytest.approx(inter.min_bitrate / cont.min_bitrate)
     assert cont.ratio_to_continuous == 1.0
     assert cont.duty == 1.0 and cont.worst_case_duty == 1.0
     assert inter.duty < inter.worst_case_duty < 1.0  # measured below the design's worst case
+
+
+def test_occupancy_at_the_minimum(sized):
+    """sizing.csv gives the occupancy of the runs at the minimum bitrate and its ratio to
+    the necessary average; sizing_runs.csv the occupancy of every run."""
+    from fleet_sim.sizing import OCCUPANCY
+
+    table = pd.read_csv(sized / "sizing.csv")
+    runs = pd.read_csv(sized / "sizing_runs.csv")
+    for _, row in table.iterrows():
+        at_min = runs[(runs.policy == row.policy) & (runs.bitrate == row.min_bitrate)]
+        assert len(at_min) == row.seeds
+        assert row.drones_on_peak == at_min.drones_on_peak.max() <= row.drones
+        assert row.drones_on_mean == pytest.approx(at_min.drones_on_mean.mean())
+        assert row.samples_granted_p99 <= row.drones_on_p99 <= row.drones_on_peak
+        assert row.ratio_to_necessary == pytest.approx(row.min_bitrate / row.necessary_bps)
+    assert runs[OCCUPANCY].notna().all().all()
+    assert (runs[runs.policy == "continuous"].early_wakes == 0).all()  # nobody is ever off
+    assert "drones on mean / p99 / peak" in (sized / "report.md").read_text()
 
 
 def test_outputs_follow_the_contract(sized):
@@ -475,7 +495,7 @@ def test_largest_fleet_passes_and_one_more_drone_failed(fleets):
     runs = pd.read_csv(fleets / "sizing_runs.csv")
     row = table.loc[300e3]
     assert row.found and row.max_drones >= 1 and row.confirmed
-    mine = runs[(runs.bitrate == 300e3) & (runs.role == "search")]
+    mine = runs[runs.bitrate == 300e3]  # a held-out run that failed joined the search with its seed
     assert mine[mine.drones == row.max_drones]["pass"].all()
     assert row.hi_drones == row.max_drones + 1 and not mine[mine.drones == row.hi_drones]["pass"].all()
     assert row.worst_case_drones <= row.necessary_drones and row.reference_drones == load_scenario(SCENARIO).fleet.drones
