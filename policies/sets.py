@@ -384,7 +384,8 @@ def _sphere_max(F: _Node, n: int, refine: bool = True, starts: np.ndarray | None
         ``first_order_bound`` (``L radius``: how far above ``cover_best`` a maximum could
         be by the cover alone, with ``L`` estimated on the cover), ``peaks_refined``,
         ``value_error`` (estimated error of the refined maximum: Newton's predicted
-        gain from the last iterate, and the spread of refinements that met at it).
+        gain from the last iterate, and the spread of the converged refinements that met
+        at it).
     """
     cover = _cover(n, _COVER_SIZE[n][1 if refine else 0])
     values, grads, _ = F.derivs(cover.points, hess=False)
@@ -412,10 +413,13 @@ def _sphere_max(F: _Node, n: int, refine: bool = True, starts: np.ndarray | None
     k = int(np.argmax(val))
     if val[k] < values[best]:  # cannot happen (refinement only ascends), but never report less
         eta, val, err, k = cover.points[[best]], values[[best]], np.array([bound]), 0
-    met = np.abs(np.abs(eta @ eta[k]) - 1.0) < 1e-10  # refinements that met at the same point
-    spread = float(np.max(val[k] - val[met]))
     rounding = 4 * np.finfo(float).eps * max(abs(float(val[k])), scale)
-    info.update(peaks_refined=int(eta.shape[0]), value_error=max(float(err[k]), spread, rounding))
+    # Refinements that met at the same point and converged there (a refinement stopped by
+    # its iteration limit next to a kink is only a lower value, not a second estimate).
+    met = (np.abs(np.abs(eta @ eta[k]) - 1.0) < 1e-10) & (err <= rounding)
+    met[k] = True
+    spread = float(np.max(val[k] - val[met]))
+    info.update(peaks_refined=int(eta.shape[0]), value_error=float(max(err[k], spread, rounding)))
     return float(val[k]), eta[k], info
 
 

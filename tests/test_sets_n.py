@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 from scipy.linalg import expm
@@ -238,8 +238,20 @@ def test_R_t_max_is_inside_a_long_W_and_touches_it(case):
     assert worst == pytest.approx(1.0, abs=1e-8)
 
 
+# Kept counterexample of the exploring profile (README, development notes): a small S*
+# (alpha 1e-3) whose t_off maximum is a kink; a refinement stopped there next to the
+# converged one was counted as a second estimate, and value_error came out 1.5e-9 of S*.
+_SMALL_S_STAR = dict(
+    lam=[0.99999, 1.5, 3.21460943],
+    V=[[0.75508112, 0.61496692, -0.54653944], [-0.43180938, 0.57534954, 0.0],
+       [0.49334893, 0.53924817, 0.83743336]],
+    b_tilde=[-1.12898042, -0.3, -2.02716498],
+    umax=2.008560819992274, dmax=1.2384282954678487, region={"alpha": 0.0010085046054847154})
+
+
 @settings(max_examples=examples(10), deadline=None)
 @given(orders.flatmap(systems_n))
+@example(make_system(**_SMALL_S_STAR))
 def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     """Eq. 14, order 3 and 4: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 1e-8 of the size of S*) by the
     independent search, never above 1e-9 of it; A_D(1.01 t_off) leaves S*; eta_star is a touching
