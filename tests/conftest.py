@@ -8,6 +8,8 @@ computations. The test modules import these helpers with ``from conftest import 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import os
 from dataclasses import dataclass
 
@@ -470,3 +472,14 @@ def quadrotor_axis(k: float = 0.4, tau: float = 0.08, umax: float = 5.0, dmax: f
     ``v_max e^{t/tau}``, so its limit decides ``t_max`` unless it is wide)."""
     A = [[0.0, 1.0, 0.0], [0.0, -k, 1.0], [0.0, 0.0, -1.0 / tau]]
     return AxisModel.build(A, [0.0, 0.0, 1.0 / tau], umax, dmax, **(region or {"scales": [1.0, 1.5, 20.0]}))
+
+
+def shared_scenario(default_duration: float, **overrides):
+    """``scenarios/fleet-30-shared.toml`` for ``default_duration`` s unless ``duration`` is
+    overridden, with dotted overrides given as keywords (``__`` for the dot:
+    ``channel__bitrate=1e6``)."""
+    from fleet_sim.scenario import load_scenario
+
+    base = {"duration": default_duration}
+    base.update({k.replace("__", "."): v for k, v in overrides.items()})
+    return load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "fleet-30-shared.toml", base)

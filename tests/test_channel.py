@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import shared_scenario
 from fleet_sim.engine import Engine
 from fleet_sim.errors import InputError
 from fleet_sim.metrics import summary
@@ -26,9 +27,7 @@ SHARED = ROOT / "scenarios" / "fleet-30-shared.toml"
 
 
 def shared(**overrides):
-    base = {"duration": 6.0}
-    base.update({k.replace("__", "."): v for k, v in overrides.items()})
-    return load_scenario(SHARED, base)
+    return shared_scenario(6.0, **overrides)
 
 
 def run(**overrides) -> dict:

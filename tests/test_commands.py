@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import examples
+from conftest import examples, shared_scenario
 from fleet_sim import mavlink
 from fleet_sim.engine import Engine
 from fleet_sim.errors import InputError
@@ -33,9 +33,7 @@ TEL = "LOCAL_POSITION_NED"
 
 
 def shared(**overrides):
-    base = {"duration": 3.0}
-    base.update({k.replace("__", "."): v for k, v in overrides.items()})
-    return load_scenario(SHARED, base)
+    return shared_scenario(3.0, **overrides)
 
 
 def run(**overrides) -> dict:
