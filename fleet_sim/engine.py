@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -187,6 +187,8 @@ class Engine:
         self.linear = [s.linear for s in specs] if scenario.policy.kind == "continuous-linear" else None
         self.feedback = [MinMaxFeedback(s.model) for s in specs]
         self.planner = PlanTable(self.feedback)
+        # the nominal plans of the final stretch: the same solver with the full umax (d = 0 assumed)
+        self.nominal = PlanTable([MinMaxFeedback(replace(s.model, dmax=0.0)) for s in specs])
         drone_of = np.repeat(np.arange(D), S)
         t_off = np.asarray([np.inf if s.design.t_off is None else s.design.t_off for s in specs])[
             np.tile(np.arange(S), D)]
@@ -298,6 +300,12 @@ class Engine:
         """Min-max plans (a :class:`policies.time_optimal.Plan` of (k,) arrays, relative s)
         of the axes ``rows`` from their states ``x`` (k, M)."""
         return self.planner.plan(self.tab.model_of[rows], x)
+
+    def nominal_axes(self, rows: np.ndarray, x: np.ndarray):
+        """Nominal time-optimal plans (bang-bang with ``|u| = umax``, ``d = 0`` assumed; a
+        :class:`policies.time_optimal.Plan` of (k,) arrays, relative s) of the axes ``rows``
+        from their states ``x`` (k, M): a candidate final plan (docs/theory.md Step 5)."""
+        return self.nominal.plan(self.tab.model_of[rows], x)
 
     def frame_fields(self, x_rows: np.ndarray, drones: int):
         """LOCAL_POSITION_NED position/velocity (k, 3) of ``drones`` drones from their axes'

@@ -5,7 +5,7 @@ drone that asks for a sample gets one and nothing couples the drones: a drone's
 tick depends only on its own axes. So the engine runs blocks of ticks (a
 *chunk*) in one compiled call, drone by drone on all cores, each drone through
 the same phases in the same order as :mod:`fleet_sim.phases` (link policy,
-commands taking effect, its sample and plan, the dynamics), built from the same
+commands taking effect, its sample and its min-max or final nominal plan, the dynamics), built from the same
 primitives of :mod:`fleet_sim.kernels`; the results are equal to the tick-by-tick
 run, bit for bit (tested). Per chunk, Python makes the wind, counts the
 heartbeats and collects the records the kernel left in small per-axis buffers.
@@ -49,7 +49,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
     """Drone ``d`` through the ticks ``c0 .. c0 + n_ticks - 1`` of a chunk whose wind row 0
     is step ``k_base``. ``plans``: the planner's tables; ``out``: the chunk's records
     and counters (see :func:`run_fused`). Returns False if a telemetry value overflowed."""
-    Z, la, lb, orient, span = plans
+    Z, la, lb, orient, span, Z0 = plans  # Z0: the nominal plans' coordinates (the full umax)
     (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev_u, prev_t, rows,
      at) = out
     # counts columns: samples, telemetry bytes, plan commands, link switches
@@ -57,7 +57,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
     pos = np.zeros(3)
     vel = np.zeros(3)
     M, K = st.xi.shape[1], st.plan_t.shape[1]
-    ahead = np.zeros((1, M))  # the ground station's prediction (eigen-coordinates)
+    ahead = np.zeros((2, M))  # the ground station's predictions with d̂ and with 0 (eigen-coordinates)
     first = d * S
     for tk in range(n_ticks):
         tick = c0 + tk
@@ -124,16 +124,20 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                                            tab.psi_Ts, tab.psi_Ts_sq, t0, Ts)
                     u, c = segments(st.plan_u, st.plan_t, i)  # the plan running now
                     predict_one(i, st.xi, tab.order, tab.lam, u, c, d_hat, t0, t0 + Ts, tab.e_Ts, tab.psi_Ts, ahead[0])
+                    predict_one(i, st.xi, tab.order, tab.lam, u, c, 0.0, t0, t0 + Ts, tab.e_Ts, tab.psi_Ts, ahead[1])
                     x0, x1 = state_of(tab.P, i, ahead, 0, tab.order[i])
+                    y0, y1 = state_of(tab.P, i, ahead, 1, tab.order[i])
                     for q in range(M):
                         st.gs_xi[i, q] = st.xi[i, q]
                     st.gs_t[i] = t0
                 else:
                     x0, x1 = state_of(tab.P, i, st.xi, i, tab.order[i])
+                    y0, y1 = x0, x1
                 sg, tsw, tgo = plan_one(tab.model_of[i], x0, x1, Z, la, lb, orient, span)
+                sg0, tsw0, tgo0 = plan_one(tab.model_of[i], y0, y1, Z0, la, lb, orient, span)
                 u, c, gone, final, entered, switch, arrive = settle_one(
-                    sg, (tsw, math.inf, math.inf), tgo, tab.order[i], tab.umax[i], Ts, tab.t_max_used[i], t_apply,
-                    mode)
+                    sg, (tsw, math.inf, math.inf), tgo, (sg0, (tsw0, math.inf, math.inf), tgo0), tab.order[i],
+                    tab.umax[i], Ts, tab.t_max_used[i], t_apply, mode)
                 if entered:
                     st.entered[i] = True
                 if gone:
@@ -225,7 +229,7 @@ def run_fused(run, progress=None) -> None:
     out = (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, block_hist[0], prev_u, prev_t,
            rows, at)
     planner = run.planner
-    plans = (planner._Z, planner._la, planner._lb, planner._orient, planner._span)
+    plans = (planner._Z, planner._la, planner._lb, planner._orient, planner._span, run.nominal._Z)
     ned = np.asarray(run.ned_slots, dtype=np.int64)
     overhead = mavlink.HEADER_LEN + mavlink.CRC_LEN + (mavlink.SIGNATURE_LEN if run.signed else 0)
     ok = np.ones(1, dtype=np.bool_)

@@ -254,14 +254,19 @@ def _next_tick(t, Ts):
 
 
 @njit(cache=True, inline="always")
-def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply, mode):
-    """Read a fresh plan of an axis of order ``n`` (see :func:`settle_plans`): first-arc
-    ``sign``, ``switches`` (a 3-tuple, the first ``n - 1`` used) and ``t_go`` relative s;
-    ``mode`` how plans travel (:data:`EXACT`, :data:`AT_SAMPLES`, :data:`PLAN`).
+def settle_one(sign, switches, t_go, nominal, n, umax, Ts, t_max_used, t_apply, mode):
+    """Read the fresh plans of a sample of an axis of order ``n`` (see :func:`settle_plans`):
+    the min-max plan, first-arc ``sign``, ``switches`` (a 3-tuple, the first ``n - 1``
+    used) and ``t_go`` relative s, and the ``nominal`` plan (the same 3 values of the plan
+    that assumes ``d = 0``, made from the prediction with ``d̂ = 0``); ``mode`` how plans
+    travel (:data:`EXACT`, :data:`AT_SAMPLES`, :data:`PLAN`).
 
-    Returns ``(u, c, gone, final, entered, switch, arrive)``: the plan's segments as
+    The nominal plan is sent when it arrives within ``Ts`` of acting, as the final plan of
+    the on-phase; otherwise the min-max plan, which is never final (docs/theory.md Step 5).
+
+    Returns ``(u, c, gone, final, entered, switch, arrive)``: the sent plan's segments as
     4-tuples (:func:`segments`: ``n`` arcs of ``umax sign``, alternating, absolute
-    ends), outside ``X_0``, arrives before the next command, has entered ``S*``; with
+    ends), outside ``X_0``, final, has entered ``S*`` (the min-max time); with
     ``mode = EXACT``, ``switch`` (a 3-tuple of bools) whether each switch, and
     ``arrive`` whether the arrival (a control to stop), falls between two samples (its
     own command frame). (Inlined where it is called: returning this many values from a
@@ -276,7 +281,10 @@ def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply, mode):
             gone = True
             sign = t_go = 0.0
     entered = t_go <= t_max_used * (1 + ENTER_TOL)
-    final = t_go <= Ts * (1 + FINAL_TOL)
+    final = nominal[2] <= Ts * (1 + FINAL_TOL)
+    if final:  # the final stretch: the nominal plan
+        sign, switches, t_go = nominal
+        far = False
     r0 = switches[0] if switches[0] < t_go else t_go
     r1 = switches[1] if n > 2 and switches[1] < t_go else t_go
     r2 = switches[2] if n > 3 and switches[2] < t_go else t_go
@@ -292,40 +300,51 @@ def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply, mode):
     return u, c, gone, final, entered, switch, arrive
 
 
+@njit(cache=True, inline="always")
+def _switch_tuple(switches, j, W):
+    return switches[j, 0], switches[j, 1] if W > 1 else math.inf, switches[j, 2] if W > 2 else math.inf
+
+
 @njit(cache=True)
-def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entered, t_apply, K, mode):
-    """Read fresh plans of the axes ``rows`` (``sign``, ``t_go`` (k,), ``switches`` (k, W)
-    relative s, ``W >= n - 1`` per axis) into plans of ``K`` segments.
+def settle_plans(rows, sign, switches, t_go, nominal, order, umax, Ts, t_max_used, entered, t_apply, K, mode):
+    """Read the fresh plans of the axes ``rows`` into plans of ``K`` segments: the min-max
+    plans (``sign``, ``t_go`` (k,), ``switches`` (k, W) relative s, ``W >= n - 1`` per
+    axis) and the ``nominal`` ones (the same three arrays for the plans that assume
+    ``d = 0``, from the prediction with ``d̂ = 0``). A nominal plan that arrives within
+    ``Ts`` of acting is sent as the final plan of the on-phase; otherwise the min-max
+    plan, which is never final (:func:`settle_one`).
 
     A plan past the horizon (``t_go = inf`` with a sign: in ``X_0`` but far) keeps
     its first arc until the next sample; outside ``X_0`` (no sign) the control is 0
     (Lemma 12: nothing brings it back). An axis whose min-max time is within
     ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). The arcs
-    alternate ``umax sign`` (``umax``, ``order`` over all axes; a linear law's
-    ``sign`` is its level ``u / umax``); with ``mode = AT_SAMPLES`` the switches and
-    the arrival move to the next sample tick (multiples of ``Ts`` after ``t_apply``).
-    Then the segment ends become absolute (``t_apply`` + relative, s).
+    alternate ``umax sign`` (``umax``, ``order`` over all axes); with
+    ``mode = AT_SAMPLES`` the switches and the arrival move to the next sample tick
+    (multiples of ``Ts`` after ``t_apply``). Then the segment ends become absolute
+    (``t_apply`` + relative, s).
 
     Returns
     -------
     plan_u, plan_t : (k, K)
         The plans' segments: control levels (input units) and end instants (s).
     gone, final : (k,) bool
-        Outside ``X_0``; the plan arrives before the next command (``Ts``, s).
+        Outside ``X_0``; the plan is final (its arrival ends the on-phase).
     cmd : (k, K) bool
         With ``mode = EXACT``: column ``j < K - 1``, switch ``j`` falls between two
         samples; column ``K - 1``, the plan arrives (a control to stop) between two
         samples (each its own command frame).
     """
     k, W = rows.size, switches.shape[1]
+    sign0, switches0, t_go0 = nominal
     plan_u, plan_t = np.zeros((k, K)), np.zeros((k, K))
     gone, final = np.zeros(k, dtype=np.bool_), np.zeros(k, dtype=np.bool_)
     cmd = np.zeros((k, K), dtype=np.bool_)
     for j in range(k):
         r = rows[j]
-        sw = (switches[j, 0], switches[j, 1] if W > 1 else math.inf, switches[j, 2] if W > 2 else math.inf)
-        u, c, gone[j], final[j], ent, switch, arrive = settle_one(sign[j], sw, t_go[j], order[r], umax[r], Ts,
-                                                                 t_max_used[r], t_apply, mode)
+        nom = (sign0[j], _switch_tuple(switches0, j, W), t_go0[j])
+        u, c, gone[j], final[j], ent, switch, arrive = settle_one(sign[j], _switch_tuple(switches, j, W), t_go[j],
+                                                                 nom, order[r], umax[r], Ts, t_max_used[r],
+                                                                 t_apply, mode)
         if ent:
             entered[r] = True
         write_plan(plan_u, plan_t, j, u, c)

@@ -12,8 +12,10 @@ and the :class:`Clock`:
    samples (every drone that asks on an unconstrained channel; the scheduler's
    choice on a shared one, with early wake-ups), and frame loss is drawn;
 4. :func:`plan` - the ground station: telemetry in, predict and estimate ``d``
-   (with a command delay), plan each on-axis's min-max time-optimal control (or the
-   level of the saturated linear law), commands out (``[channel] commands``: with
+   (with a command delay), plan each on-axis's min-max time-optimal control, or the
+   nominal one (``d = 0`` assumed, from the prediction with ``d̂ = 0``) as the final
+   plan when that arrives within a period (or the level of the saturated linear law),
+   commands out (``[channel] commands``: with
    ``"exact"`` also one per switch and arrival between samples; with ``"at-samples"``
    those move to the next tick; with ``"plan"`` the drone runs them on board);
    drones without a fresh plan keep their last one;
@@ -248,20 +250,26 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
             ahead = predict(plan_rows, st.xi, tab.order, tab.lam, st.plan_u, st.plan_t, d_hat, float(t0),
                             float(t0 + run.Ts), tab.e_Ts, tab.psi_Ts)
             x_plan = run.batch.to_state(ahead, plan_rows)
+            # the prediction with d̂ = 0, for the nominal plan of the final stretch
+            x_nominal = run.batch.to_state(predict(plan_rows, st.xi, tab.order, tab.lam, st.plan_u, st.plan_t,
+                                                   np.zeros(plan_rows.size), float(t0), float(t0 + run.Ts),
+                                                   tab.e_Ts, tab.psi_Ts), plan_rows)
             fresh = rows[st.on[rows]]
             st.gs_xi[fresh] = st.xi[fresh]
             st.gs_t[fresh] = t0
         else:
-            x_plan = run.batch.rows_state(st.xi, plan_rows)
+            x_plan = x_nominal = run.batch.rows_state(st.xi, plan_rows)
         started = time.perf_counter()
         K = st.plan_t.shape[1]
         if run.linear is None:
             p = run.plan_axes(plan_rows, x_plan)
+            q = run.nominal_axes(plan_rows, x_nominal)
             run.timing["plan"] += time.perf_counter() - started
-            # the plans as segments with absolute times (s)
+            # the plans as segments with absolute times (s): the nominal one if it is final, else the min-max one
+            nominal = (q.sign, np.ascontiguousarray(q.switches, dtype=float), q.t_go)
             U, T, gone, final, cmd = settle_plans(plan_rows, p.sign, np.ascontiguousarray(p.switches, dtype=float),
-                                                  p.t_go, tab.order, tab.umax, run.Ts, tab.t_max_used, st.entered,
-                                                  t_apply, K, run.mode)
+                                                  p.t_go, nominal, tab.order, tab.umax, run.Ts, tab.t_max_used,
+                                                  st.entered, t_apply, K, run.mode)
             st.gone[plan_rows[gone]] = True
         else:  # one level held until the next command: a first segment that never ends
             level, _, _ = run.linear_plans(plan_rows, x_plan, run.batch.rows_state(st.xi, plan_rows))

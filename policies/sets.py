@@ -581,8 +581,8 @@ class Sampling:
     def arrival_horizon(self) -> float:
         """Longest open-loop stretch of the final plan of an on-phase (s): from the sample it
         was made from until its planned arrival, ``period + 2 latency``. A plan is final only
-        when it arrives within one period of acting, and it is made from a fresh sample, so
-        lost frames do not lengthen it (``docs/theory.md`` Step 5)."""
+        when it arrives within one period of acting (the nominal plan, ``docs/theory.md``
+        Step 5), and it is made from a fresh sample, so lost frames do not lengthen it."""
         return self.period + 2.0 * self.latency
 
     @property
@@ -639,7 +639,7 @@ class Design:
         floating point). Equal to ``t_max`` for ideal feedback otherwise.
     t_off : float or None
         The off-time actually used (s): from anywhere in the arrival set
-        ``E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance)`` (``C``:
+        ``E = A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance)`` (``C``:
         deferred arrivals only) the state stays inside
         ``S*_used`` for ``t_off + reaction``. ``None`` if never needed.
     t_contact, eta_contact :
@@ -893,11 +893,18 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     if t_max_used <= t_cap:
         note("t_max_used", lambda t: ratio(R(t), deviation), t_max_used, dirs, in_W=True)
     t_max_used = min(t_max_used, t_cap)
+    if worst_ratio(_final_stretch(model, sampling)) >= 0:
+        raise ModelError(
+            f"sampling too slow: while the final plan of an on-phase runs (one period, nominal, with "
+            f"the full umax) the state may leave W (R_nom({sampling.period:g} s) plus the disturbance's "
+            f"drift over {sampling.arrival_horizon:g} s); raise the sample rate",
+            "sample_rate",
+        )
 
     eps = sampling.arrival_tolerance
 
-    # E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(eps): the final plan of an on-phase runs
-    # at most period + 2 latency open loop, whatever the lost frames.
+    # E = A_D(arrival_horizon) ⊕ C(period) ⊕ ball(eps): the final plan of an on-phase is the
+    # nominal one and runs at most period + 2 latency open loop, whatever the lost frames.
     arrival = _Combine("+", _arrival_set(model, sampling), _Combine("*", _Norm(), k=eps))
 
     def arrival_lift(s: float) -> _Node:
@@ -1005,10 +1012,19 @@ def _deviation_set(model: AxisModel, sampling: Sampling) -> _Node:
 
 
 def _arrival_set(model: AxisModel, sampling: Sampling) -> _Node:
-    """Support of ``2 A_D(arrival_horizon) ⊕ C(period)``, where an on-phase ends (``C`` only
-    for deferred arrivals, docs/theory.md Steps 5 and 5.12), without the ball."""
-    return _with_control(_Support(model, sampling.arrival_horizon, forward=True, bound=2 * model.dmax), model,
-                         sampling, arrival=True)
+    """Support of ``A_D(arrival_horizon) ⊕ C(period)``, where an on-phase ends (``C`` only
+    for deferred arrivals, docs/theory.md Steps 5 and 5.12), without the ball. The final
+    plan is the nominal one (``d = 0`` assumed) from the prediction with ``d̂ = 0``, so its
+    deviation is the disturbance itself: bound ``dmax``, not ``2 dmax``."""
+    return _with_control(_Support(model, sampling.arrival_horizon, forward=True), model, sampling, arrival=True)
+
+
+def _final_stretch(model: AxisModel, sampling: Sampling) -> _Node:
+    """Support of ``R_nom(period) ⊕ A_D(arrival_horizon) ⊕ C(period)``: where the state can be
+    while the final (nominal) plan of an on-phase runs. ``R_nom(t) = (umax / v_max) R(t)``
+    is the set the nominal plans bring to the origin within ``t`` (docs/theory.md Step 5)."""
+    nominal = _Combine("*", _Support(model, sampling.period, forward=False), k=model.umax / model.v_max)
+    return _Combine("+", nominal, _arrival_set(model, sampling))
 
 
 def _arrival_radius(model: AxisModel, sampling: Sampling) -> float:
