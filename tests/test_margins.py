@@ -128,48 +128,148 @@ def test_cli_design_measure_table(capsys):
     assert "kept in S*used" in out and "arrival set E" in out and "reaction time" in out
 
 
-def test_on_phases_end_within_the_arrival_horizon_whatever_the_lost_frames():
-    """The engine ends an on-phase only at the arrival of a final plan, which runs at most
-    Ts + 2 latency open loop from its sample: with lost frames (L = 2) and a disturbance that
-    keeps switching between +-dmax, every arrival state lies in 2 A_D(Ts + 2 latency) (plus the
-    drift of the step it is recorded at), well inside 2 A_D((1 + L) Ts + 2 latency)."""
+def _arrival_states(result):
+    """The state of every axis where its off-phases begin (the first recorded step at or
+    after the arrival), (k, n)."""
+    iv = result.intervals
+    starts = iv[(iv.phase == "off") & (iv.start > 0)]
+    t = result.trajectory_time
+    points = [result.trajectories[int(row.drone)][int(np.searchsorted(t, row.start - 1e-12))]
+              for row in starts.itertuples()]
+    return np.asarray(points)
+
+
+def _directions(n, count):
+    """``count`` unit directions of R^n spread over the sphere (a Fibonacci lattice for n = 3)."""
+    if n == 2:
+        theta = np.linspace(0.0, 2 * np.pi, count, endpoint=False)
+        return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    k = np.arange(count) + 0.5
+    z = 1 - 2 * k / count
+    phi = np.pi * (1 + 5 ** 0.5) * k
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)
+
+
+def _excess(model, samp, points, eta, horizon, dt):
+    """Largest excess of the arrival states ``points`` over ``A_D(horizon) ⊕ C(Ts)`` (``C``
+    with deferred arrivals), plus the drift of the step they are recorded at, in the
+    directions ``eta``, relative to the set's size."""
+    from policies.sets import support_AD
+
+    h = support_AD(model, eta, horizon + dt) + samp.control_deviation(model, eta, arrival=True)
+    return float(np.max(eta @ points.T - h[:, None]) / np.max(h))
+
+
+ARRIVAL_AXIS = {"A": [[0.0, 1.0], [0.0, -0.3]], "B": [0.0, 1.0], "umax": 5.0, "dmax": 1.7, "scales": [1.5, 2.0],
+                "component": "north"}
+
+
+def _arrival_run(axis, wind, commands, duration, sample_rate=100, loss=0.3, lost_frames=2, latency=0.4):
     from fleet_sim.engine import Engine
     from fleet_sim.records import Record
     from fleet_sim.scenario import parse_scenario
-    from policies.sets import max_over_directions, support_AD
 
     sc = parse_scenario({
-        "name": "arrivals", "duration": 20.0, "dt": 1e-3, "seed": 5,
-        "axes": {"x": {"A": [[0.0, 1.0], [0.0, -0.3]], "B": [0.0, 1.0], "umax": 5.0, "dmax": 1.7,
-                       "scales": [1.5, 2.0], "component": "north"}},
+        "name": "arrivals", "duration": duration, "dt": 1e-3, "seed": 5,
+        "axes": {"x": axis},
         "fleet": {"drones": 4, "axes": ["x"], "initial_state": {"x": "random"}},
-        "wind": {"model": "uniform", "bound": 12.0, "hold": 0.004, "beyond_dmax": "clip"},
-        "channel": {"sample_rate": 100, "latency": 0.004, "loss": 0.3},
-        "policy": {"kind": "intermittent", "lost_frames": 2},
+        "wind": wind,
+        "channel": {"sample_rate": sample_rate, "latency": latency / sample_rate, "loss": loss, "commands": commands},
+        "policy": {"kind": "intermittent", "lost_frames": lost_frames, "wake_together": False},
     }, file="arrivals")
-    result = Engine(sc, record=Record(drones=4, every=1)).run()
+    return sc, Engine(sc, record=Record(drones=4, every=1)).run()
+
+
+SWITCHING = {"model": "uniform", "bound": 12.0, "hold": 0.004, "beyond_dmax": "clip"}
+
+
+@pytest.mark.parametrize("wind", ["switching", "worst-case"])
+def test_on_phases_end_in_the_arrival_set_whatever_the_lost_frames(wind):
+    """The engine ends an on-phase only at the arrival of a final plan, the nominal one (d = 0
+    assumed, from the prediction with d̂ = 0), which runs at most Ts + 2 latency open loop
+    from its sample: with lost frames (L = 2) and a disturbance that keeps switching between
+    +-dmax, or the worst-case adversary, every arrival state lies in A_D(Ts + 2 latency)
+    (plus the drift of the step it is recorded at), well inside the 2 A_D((1 + L) Ts +
+    2 latency) of a min-max plan's deviation."""
+    from policies.sets import max_over_directions, support_AD
+
+    sc, result = _arrival_run(ARRIVAL_AXIS, SWITCHING if wind == "switching" else {"model": "worst-case"}, "exact",
+                              20.0)
     assert sum(result.lost.values()) > 0
+    assert int(np.sum(result.per_axis["excursions"])) == 0
     model, samp = sc.axes["x"].model, sc.timing.sampling
     assert samp.lost_frames == 2 and samp.latency > 0
-    iv = result.intervals
-    starts = iv[(iv.phase == "off") & (iv.start > 0)]
-    assert len(starts) > 20
-    theta = np.linspace(0.0, 2 * np.pi, 1440, endpoint=False)
-    eta = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-    t = result.trajectory_time
-    points = []
-    for row in starts.itertuples():
-        k = int(np.searchsorted(t, row.start - 1e-12))
-        points.append(result.trajectories[int(row.drone)][k])
-    points = np.asarray(points)
-    reach = eta @ points.T  # (directions, arrivals)
-
-    def outside(horizon):  # largest excess of an arrival state over 2 A_D(horizon), relative to its size
-        h = support_AD(model, eta, horizon, bound=2 * model.dmax)
-        return float(np.max(reach - h[:, None]) / np.max(h))
-
-    arrival = samp.period + 2 * samp.latency
-    assert outside(arrival + sc.dt) <= 1e-9
-    assert outside(0.5 * samp.period) > 0  # the arrivals do spread: the bound is not vacuous
+    points = _arrival_states(result)
+    assert len(points) > 20
+    eta = _directions(2, 1440)
+    arrival = samp.arrival_horizon
+    assert arrival == pytest.approx(samp.period + 2 * samp.latency)
+    assert _excess(model, samp, points, eta, arrival, sc.dt) <= 1e-9
+    assert _excess(model, samp, points, eta, 0.5 * samp.period, 0.0) > 0  # they spread: the bound is not vacuous
     assert max_over_directions(lambda e: support_AD(model, e, samp.horizon, bound=2 * model.dmax), 2)[0] \
-        > 1.5 * max_over_directions(lambda e: support_AD(model, e, arrival, bound=2 * model.dmax), 2)[0]
+        > 3 * max_over_directions(lambda e: support_AD(model, e, arrival), 2)[0]
+
+
+ORDER_3 = {"A": [[0.0, 1.0, 0.0], [0.0, -0.3, 1.0], [0.0, 0.0, -20.0]], "B": [0.0, 0.0, 20.0], "umax": 5.0,
+           "dmax": 1.7, "scales": [1.5, 2.0, 100.0], "component": "north"}
+
+
+@pytest.mark.parametrize("commands", ["exact", "plan", "at-samples"])
+def test_worst_case_adversary_finds_no_violation_and_arrivals_in_E(commands):
+    """Under the worst-case adversary (f_d* = -dmax sign(u) along every plan, the final nominal
+    one included; the tight off signal after it), with lost frames and a command delay, no
+    state leaves W and every arrival lies in E = A_D(Ts + 2 latency) ⊕ C(Ts) (C only with
+    commands at the sample ticks), for each way commands travel."""
+    sc, result = _arrival_run(ARRIVAL_AXIS, {"model": "worst-case"}, commands, 10.0)
+    assert int(np.sum(result.per_axis["excursions"])) == 0
+    assert max(result.per_axis["max_gauge"]) <= 1 + 1e-9
+    model, samp = sc.axes["x"].model, sc.timing.sampling
+    assert samp.deferred == (commands == "at-samples")
+    points = _arrival_states(result)
+    assert len(points) > 20
+    assert _excess(model, samp, points, _directions(2, 1440), samp.arrival_horizon, sc.dt) <= 1e-9
+
+
+def test_order_3_final_plans_under_the_worst_case_adversary():
+    """An axis of order 3 (Newton's plans, the nominal one with the full umax): no violation under
+    the worst-case adversary, and every arrival in E (checked in 4000 directions)."""
+    sc, result = _arrival_run(ORDER_3, {"model": "worst-case"}, "exact", 4.0, sample_rate=200, loss=0.0,
+                              lost_frames=0, latency=0.0)
+    assert int(np.sum(result.per_axis["excursions"])) == 0
+    assert max(result.per_axis["max_gauge"]) <= 1 + 1e-9
+    model, samp = sc.axes["x"].model, sc.timing.sampling
+    points = _arrival_states(result)
+    assert len(points) > 20
+    assert _excess(model, samp, points, _directions(3, 4000), samp.arrival_horizon, sc.dt) <= 1e-9
+
+
+def test_a_final_stretch_outside_W_is_refused():
+    """The nominal final plan runs with the full umax for up to one period: the design refuses a
+    sample period whose R_nom(Ts) ⊕ A_D(Ts + 2 latency) leaves W, even where the min-max tube
+    (R(t_max_used) ⊕ 2 A_D(H)) still fits, naming channel.sample_rate."""
+    from fleet_sim.errors import InputError
+    from fleet_sim.scenario import parse_scenario
+    from policies.model import AxisModel
+    from policies.sets import ModelError, _final_stretch, design, support_AD, support_R
+
+    axis = {"A": [[0.0, 1.0], [0.0, -0.3]], "B": [0.0, 1.0], "umax": 1.0, "dmax": 0.9, "scales": [1.0, 0.184]}
+    model = AxisModel.build(axis["A"], axis["B"], axis["umax"], axis["dmax"], scales=axis["scales"])
+    samp = Sampling(period=0.1)  # 10 Hz: R_nom(Ts) = 10 R(Ts)
+    eta = _directions(2, 720)
+    W = model.region.support(eta)
+    # the min-max deviation over a period fits, the final stretch does not
+    assert np.max(support_AD(model, eta, samp.horizon, bound=2 * model.dmax) / W) < 0.97
+    assert np.max(_final_stretch(model, samp)(eta) / W) > 1.03
+    assert np.max((model.umax / model.v_max * support_R(model, eta, samp.period)
+                   + support_AD(model, eta, samp.arrival_horizon)) / W) == pytest.approx(
+        np.max(_final_stretch(model, samp)(eta) / W), rel=1e-12)
+    with pytest.raises(ModelError, match="final plan") as err:
+        design(model, samp)
+    assert err.value.key == "sample_rate"
+    with pytest.raises(InputError, match="final plan") as err:
+        parse_scenario({"name": "stretch", "duration": 1.0, "dt": 1e-3, "axes": {"x": axis},
+                        "fleet": {"drones": 1, "axes": ["x"]}, "channel": {"sample_rate": 10}}, file="stretch")
+    assert err.value.key == "channel.sample_rate"
+    assert design(model, Sampling(period=0.01)).t_off > 0  # faster sampling fits
+
