@@ -98,8 +98,8 @@ def _measure_table(scenario, measured: dict[str, dict]) -> str:
     lines += ["", f"longest off-times found safe by search in the engine (bracket to {tol:g} relative; worst-case "
                   "adversary, the scenario's clock, every drone sampled at each tick):",
               "  safe in W: no excursion out of W; kept in S*used: also inside S*_used at every tick without a plan",
-              "  (what the design's on-phase guarantee starts from); f_d* makes plans exact, so the arrival set "
-              "E is not exercised", ""]
+              "  (what the design's on-phase guarantee starts from); f_d* makes the min-max plans exact and ends "
+              "the final (nominal) plan at one point of E", ""]
     head = ("axis", "term", *(_CAUSES[c] for c in _CAUSES), "sum s")
     rows = [head]
     for name, entry in measured.items():

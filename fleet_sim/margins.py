@@ -34,8 +34,8 @@ out: every drone gets its sample at every tick), and a design whose off-time is
   arrived (``u = 0``) and the adversary's off signal goes on: the dynamics are those
   of an off-phase ``L Ts`` longer. A probe of ``T`` therefore runs the off-timer at
   ``T + L Ts``, which is that worst case exactly. Lost frames inside an on-phase
-  are not exercised: under ``f_d*`` a plan that keeps running is exact, so they do
-  no harm to this adversary;
+  are not exercised: under ``f_d*`` a min-max plan that keeps running is exact, so
+  they do no harm to this adversary;
 * the drones start on ``∂R(t_k)`` in one direction with ``t_k`` spread over one
   sample period, so that the ends of their off-timers fall at different phases of
   the tick grid (the worst alignment waits almost ``Ts`` for the next tick);
@@ -46,8 +46,10 @@ A probe is safe when no axis row leaves ``W`` after entering ``S*``
 leaves ``X_0``.
 
 What the measurement covers: this adversary pair, not every admissible
-disturbance. Under ``f_d*`` the sampled plans are exact, so the arrival set ``E``
-of the design is not exercised; the longest safe off-time found is an upper
+disturbance. Under ``f_d*`` the min-max plans are exact; the final plan of an
+on-phase, the nominal one (``d = 0`` assumed), is not: ``f_d*`` along it ends the
+on-phase at one point of ``∂A_D(t_go)``, so the arrival set ``E`` of the design is
+exercised in one direction, not in all. The longest safe off-time found is an upper
 estimate of the longest off-time that is safe against every disturbance, and
 ``t_off_used / longest`` a lower estimate of how close the design comes.
 """
