@@ -301,11 +301,19 @@ class Engine:
         of the axes ``rows`` from their states ``x`` (k, M)."""
         return self.planner.plan(self.tab.model_of[rows], x)
 
-    def nominal_axes(self, rows: np.ndarray, x: np.ndarray):
-        """Nominal time-optimal plans (bang-bang with ``|u| = umax``, ``d = 0`` assumed; a
-        :class:`policies.time_optimal.Plan` of (k,) arrays, relative s) of the axes ``rows``
-        from their states ``x`` (k, M): a candidate final plan (docs/theory.md Step 5)."""
-        return self.nominal.plan(self.tab.model_of[rows], x)
+    def nominal_axes(self, rows: np.ndarray, x: np.ndarray, width: int):
+        """Nominal time-optimal plans (bang-bang with ``|u| = umax``, ``d = 0`` assumed) of the
+        axes ``rows`` from their states ``x`` (k, M), the candidates for the final plan of an
+        on-phase (docs/theory.md Step 5): ``(sign, switches, t_go)``, (k,), (k, width) and (k,)
+        relative s. Only an axis whose on-phase can end at an arrival (an off-time, the
+        link policy's ``off_time > 0``) gets one; the others ``t_go = inf`` (never final)."""
+        k = rows.size
+        sign, switches, t_go = np.zeros(k), np.full((k, width), np.inf), np.full(k, np.inf)
+        ends = np.flatnonzero(self.tab.off_time[rows] > 0)
+        if ends.size:
+            q = self.nominal.plan(self.tab.model_of[rows[ends]], x[ends])
+            sign[ends], switches[ends], t_go[ends] = q.sign, q.switches, q.t_go
+        return sign, switches, t_go
 
     def frame_fields(self, x_rows: np.ndarray, drones: int):
         """LOCAL_POSITION_NED position/velocity (k, 3) of ``drones`` drones from their axes'

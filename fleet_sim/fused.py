@@ -134,7 +134,9 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                     x0, x1 = state_of(tab.P, i, st.xi, i, tab.order[i])
                     y0, y1 = x0, x1
                 sg, tsw, tgo = plan_one(tab.model_of[i], x0, x1, Z, la, lb, orient, span)
-                sg0, tsw0, tgo0 = plan_one(tab.model_of[i], y0, y1, Z0, la, lb, orient, span)
+                sg0, tsw0, tgo0 = 0.0, math.inf, math.inf  # a nominal plan only where an on-phase can end
+                if tab.off_time[i] > 0:
+                    sg0, tsw0, tgo0 = plan_one(tab.model_of[i], y0, y1, Z0, la, lb, orient, span)
                 u, c, gone, final, entered, switch, arrive = settle_one(
                     sg, (tsw, math.inf, math.inf), tgo, (sg0, (tsw0, math.inf, math.inf), tgo0), tab.order[i],
                     tab.umax[i], Ts, tab.t_max_used[i], t_apply, mode)

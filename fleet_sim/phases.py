@@ -263,10 +263,9 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
         K = st.plan_t.shape[1]
         if run.linear is None:
             p = run.plan_axes(plan_rows, x_plan)
-            q = run.nominal_axes(plan_rows, x_nominal)
+            nominal = run.nominal_axes(plan_rows, x_nominal, p.switches.shape[1])
             run.timing["plan"] += time.perf_counter() - started
             # the plans as segments with absolute times (s): the nominal one if it is final, else the min-max one
-            nominal = (q.sign, np.ascontiguousarray(q.switches, dtype=float), q.t_go)
             U, T, gone, final, cmd = settle_plans(plan_rows, p.sign, np.ascontiguousarray(p.switches, dtype=float),
                                                   p.t_go, nominal, tab.order, tab.umax, run.Ts, tab.t_max_used,
                                                   st.entered, t_apply, K, run.mode)
