@@ -5,9 +5,9 @@ drone that asks for a sample gets one and nothing couples the drones: a drone's
 tick depends only on its own axes. So the engine runs blocks of ticks (a
 *chunk*) in one compiled call, drone by drone on all cores, each drone through
 the same phases in the same order as :mod:`fleet_sim.phases` (link policy,
-commands taking effect, its sample and its min-max or final nominal plan, the dynamics), built from the same
-primitives of :mod:`fleet_sim.kernels`; the results are equal to the tick-by-tick
-run, bit for bit (tested). Per chunk, Python makes the wind, counts the
+commands taking effect, its sample and plan (min-max, or the nominal final one),
+the dynamics), built from the same primitives of :mod:`fleet_sim.kernels`; the
+results are equal to the tick-by-tick run, bit for bit (tested). Per chunk, Python makes the wind, counts the
 heartbeats and collects the records the kernel left in small per-axis buffers.
 """
 

@@ -302,6 +302,7 @@ def settle_one(sign, switches, t_go, nominal, n, umax, Ts, t_max_used, t_apply, 
 
 @njit(cache=True, inline="always")
 def _switch_tuple(switches, j, W):
+    """Row ``j`` of a (k, W) switch array as the 3-tuple of :func:`settle_one` (``inf``-padded)."""
     return switches[j, 0], switches[j, 1] if W > 1 else math.inf, switches[j, 2] if W > 2 else math.inf
 
 
@@ -318,10 +319,10 @@ def settle_plans(rows, sign, switches, t_go, nominal, order, umax, Ts, t_max_use
     its first arc until the next sample; outside ``X_0`` (no sign) the control is 0
     (Lemma 12: nothing brings it back). An axis whose min-max time is within
     ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). The arcs
-    alternate ``umax sign`` (``umax``, ``order`` over all axes); with
-    ``mode = AT_SAMPLES`` the switches and the arrival move to the next sample tick
-    (multiples of ``Ts`` after ``t_apply``). Then the segment ends become absolute
-    (``t_apply`` + relative, s).
+    alternate ``umax sign`` (``umax``, ``order`` over all axes; a linear law's
+    ``sign`` is its level ``u / umax``); with ``mode = AT_SAMPLES`` the switches and
+    the arrival move to the next sample tick (multiples of ``Ts`` after ``t_apply``).
+    Then the segment ends become absolute (``t_apply`` + relative, s).
 
     Returns
     -------

@@ -263,7 +263,7 @@ def test_plan_tlog_reads_with_the_common_dialect(tmp_path):
 # ---------------------------------------------------------------------------- what design and compare say
 def test_design_reports_each_mode_and_the_linear_baseline(tmp_path):
     """``fleet-sim design --json``: per mode the command frames and bits of a sample (at most) and
-    the off-time left (at-samples much less of it with one lost frame, refused with two); the linear
+    the off-time left (at-samples a sixth of it with one lost frame, refused with two); the linear
     baseline's gain and set."""
     import json
 
@@ -275,7 +275,7 @@ def test_design_reports_each_mode_and_the_linear_baseline(tmp_path):
     assert modes["plan"]["command_frames_per_sample"] == 1 and modes["exact"]["command_frames_per_sample"] == 5
     assert modes["plan"]["t_off_used"] == modes["exact"]["t_off_used"] > 0
     assert modes["at-samples"]["refused"] is None and modes["plan"]["refused"] is None
-    assert 0 < modes["at-samples"]["t_off_used"] < 0.1 * modes["plan"]["t_off_used"]
+    assert 0 < modes["at-samples"]["t_off_used"] < 0.2 * modes["plan"]["t_off_used"]
     assert modes["at-samples"]["bits_per_sample"] == modes["plan"]["bits_per_sample"]
     lossy = tmp_path / "lossy.toml"
     lossy.write_text(SHARED.read_text().replace("lost_frames = 1 ", "lost_frames = 2 "))
@@ -319,12 +319,13 @@ def test_fused_pass_equals_tick_by_tick_in_each_mode(commands):
 
 @pytest.mark.parametrize("channel, fused", [("shared", False), ("free", True), ("free", False)])
 def test_a_drones_links_never_overlap_with_off_times_shorter_than_a_period(channel, fused):
-    """With "at-samples" and one lost frame the off-time on the shared channel (3 ms, with the
-    command delay) is shorter than a period: an axis wakes before the other axis's planned
+    """With "at-samples", one lost frame and an arrival ball of 2 cm the off-time on the shared
+    channel (5 ms, with the command delay) is shorter than a period: an axis wakes before the other axis's planned
     arrival, and the drone's link stays on between them instead of starting again before it
     stopped; link duty at most 1. Without the delay (free channel, tick by tick and in the fused
     pass) the links never overlap either."""
-    ov = {"channel.commands": "at-samples", "policy.lost_frames": 1, "duration": 2.0, "fleet.drones": 6}
+    ov = {"channel.commands": "at-samples", "policy.lost_frames": 1, "policy.arrival_tolerance": 0.02,
+          "duration": 2.0, "fleet.drones": 6}
     sc = load_scenario(SHARED, ov) if channel == "shared" else unconstrained(ov)
     assert (sc.axes["north"].design.t_off < sc.timing.Ts) == (channel == "shared")
     eng = Engine(sc, fused=fused)

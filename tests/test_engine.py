@@ -64,7 +64,8 @@ def test_paper_example_intervals():
 
 
 def test_worst_case_fleet_many_cycles():
-    """Worst-case disturbance: no violation, off-phases >= 95 % of t_off*, on-phases ~ t_max."""
+    """Worst-case disturbance: no violation, off-phases >= 95 % of t_off*, on-phases ~ t_max (at
+    most t_max_used and the wait for the first command)."""
     sc = fleet()
     result = Engine(sc).run()
     s = summary(result)
@@ -75,13 +76,20 @@ def test_worst_case_fleet_many_cycles():
         on = p[(p.phase == "on") & (p.start > 0)].length  # after the first cycle
         assert len(off) >= 3 * sc.fleet.drones  # many cycles
         assert off.min() >= 0.95 * spec.design.t_off_ideal
-        # The worst off-phase ends on ∂R(t_reach) (t_reach <= t_max_used) when the first
-        # command acts one sample period Ts after the link switched on; the wait for
-        # the first sample tick is 0..Ts, so on-phases last t_reach - 2 Ts .. t_reach + Ts.
+        # From the origin the worst off-phase ends on ∂R(t_reach) (t_reach <= t_max_used)
+        # when the first command acts one sample period Ts after the link switched on; the
+        # wait for the first sample tick is 0..Ts, and acting earlier finds t* smaller by
+        # up to Ts times its growth along the off-phase (t_reach / t_contact). The final
+        # plan is the nominal one: it arrives up to a period sooner than the min-max plan
+        # would, and the adversary along it leaves the state at the edge of the arrival
+        # set, from where the off-phase may reach farther than t_reach, never beyond
+        # S*_used: on-phases last at most t_max_used plus the wait for the first command.
+        d = spec.design
         Ts = 1.0 / sc.channel.sample_rate
-        assert on.min() >= spec.design.t_reach - 2 * Ts
-        assert on.max() <= spec.design.t_reach + Ts + 1e-9
-        assert spec.design.t_reach >= 0.97 * spec.design.t_max
+        slope = d.t_reach / d.t_contact
+        assert on.min() >= d.t_reach - (1.25 * slope + 1) * Ts
+        assert on.max() <= d.t_max_used + d.sampling.reaction + 1e-9
+        assert d.t_reach >= 0.97 * d.t_max
 
 
 @pytest.mark.parametrize("wind", [

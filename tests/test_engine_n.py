@@ -65,8 +65,9 @@ def lengths(result, axis: str, phase: str) -> np.ndarray:
 @pytest.mark.parametrize("axis, rate", [(LAG, 200.0), (LAG2, 1000.0)], ids=["order-3", "order-4"])
 def test_worst_case_cycles_of_an_axis_with_actuator_lag(axis, rate):
     """Under the worst-case adversary: the first on-phase lasts the min-max time of its
-    initial state, every off-phase the used t_off, every later on-phase about t_reach
-    (<= t_max_used, where the worst off-phase ends), and W is never left."""
+    initial state (less up to a period: the final plan is the nominal one), every off-phase
+    the used t_off, every later on-phase about t_reach (at most t_max_used and the wait for
+    the first command), and W is never left."""
     base = scenario({"lag": axis}, 1, 0.1, rate=rate)
     spec = base.axes["lag"]
     d, Ts = spec.design, 1.0 / rate
@@ -85,22 +86,27 @@ def test_worst_case_cycles_of_an_axis_with_actuator_lag(axis, rate):
     assert result.per_axis["max_gauge"].max() <= 1.0
     on, off = lengths(result, "lag", "on"), lengths(result, "lag", "off")
     first = on[on.start == 0].sort_values("drone")
-    # The plan from x0, followed to its arrival. On its last arcs the state lies on a face
-    # of fewer switches, where t* is only Hoelder continuous (order 1/n): the rounding of
-    # the integration (eps) moves each later plan's arrival by about eps^(1/n) t.
+    # The plan from x0, followed until the nominal plan (full umax, d = 0 assumed) from a
+    # sample arrives within a period: that final plan arrives sooner than the min-max one,
+    # by less than a period. (On its last arcs the state lies on a face of fewer switches,
+    # where t* is only Hoelder continuous (order 1/n): the rounding of the integration (eps)
+    # moves each later plan's arrival by about eps^(1/n) t.)
     tol = 10 * np.finfo(float).eps ** (1 / n) * d.t_max_used
-    np.testing.assert_allclose(first.length, t_star, rtol=0, atol=tol)
+    assert np.all(first.length.to_numpy() <= t_star + tol)
+    assert np.all(first.length.to_numpy() >= t_star - Ts)
     later = on[on.start > 0].length
     assert len(later) >= 2 * drones and len(off) >= 3 * drones
     np.testing.assert_allclose(off.length, d.t_off, rtol=1e-9)
     # The worst off-phase ends on ∂R(t_reach) at t_contact = t_off + Ts, where the first
     # command acts at the latest; acting up to Ts earlier finds t* smaller by up to
     # Ts times its growth along that off-phase, on average t_reach / t_contact (about 3
-    # and 4.5 here: faster than for 2-state axes, tests/test_engine.py).
+    # and 4.5 here: faster than for 2-state axes, tests/test_engine.py). The nominal final
+    # plan ends an on-phase up to a period sooner, and leaves the state at the edge of the
+    # arrival set, from where the off-phase may reach beyond t_reach, never beyond S*_used.
     slope = d.t_reach / d.t_contact
     assert later.min() >= d.t_reach - 1.25 * slope * Ts
-    assert later.max() <= min(d.t_reach + Ts, d.t_max_used) + 1e-9
-    assert later.mean() >= d.t_reach - 2 * Ts
+    assert later.max() <= d.t_max_used + d.sampling.reaction + 1e-9
+    assert later.mean() >= d.t_reach - 3 * Ts
 
 
 def test_off_phase_adversary_flips_at_the_zeros_of_its_switching_function():

@@ -429,7 +429,7 @@ def _robust_excess(model, d, sampling, num: int = 17) -> float:
     """max over s in [0, t_off + (1 + lost_frames) period + 2 latency] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta),
     relative to the size of S*used.
 
-    E = 2 A_D(arrival_horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: the off-phase test of
+    E = A_D(arrival_horizon) ⊕ ball(arrival_tolerance) is the arrival set of Design: the off-phase test of
     docs/theory.md section 5.7, with the ball's support eps |e^{A's} eta| replaced by the support of E,
     h_E(e^{A's} eta).
     """
@@ -443,7 +443,7 @@ def _robust_excess(model, d, sampling, num: int = 17) -> float:
 
         def excess(eta):
             turned = eta @ Es  # rows e^{A' s} eta
-            h_E = support_AD(model, turned, sampling.arrival_horizon, bound=2 * model.dmax)
+            h_E = support_AD(model, turned, sampling.arrival_horizon)
             h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
             return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
 
@@ -492,6 +492,9 @@ def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
 
     assert max_over_angles(spread(d.t_max_used))[0] == pytest.approx(1.0, abs=1e-8)
     assert max_over_angles(spread(1.01 * d.t_max_used))[0] > 1.0
+    # the final stretch: what the nominal plan brings to the origin in a period, plus the drift, inside W
+    assert max_over_angles(lambda e: (model.umax / model.v_max * support_R(model, e, sampling.period)
+                                      + support_AD(model, e, sampling.arrival_horizon)) / W.support(e))[0] < 1
     margins = d.summary()["margins"]
     assert margins["t_max_used"] == d.t_max_used and margins["t_off_used"] == d.t_off
     assert 0 < d.duty < 1
@@ -507,7 +510,7 @@ def test_sampled_design_guarantee_holds_on_a_grid(params, sampling):
 def test_deferred_switch_design_guarantee_holds_on_a_grid(params, sampling):
     """Switches and arrivals at the next sample tick (docs/theory.md section 5.12): the tube
     S*used ⊕ 2 A_D(horizon) ⊕ C((1 + lost_frames) period) stays in W and touches it, and from the
-    arrival set E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s),
+    arrival set E = A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s),
     the off-phase stays in S*used for t_off plus the wait for the first command. The margins cost
     off-time against the same sampling with exact switches."""
     model = AxisModel.build(**params)
@@ -527,7 +530,7 @@ def test_deferred_switch_design_guarantee_holds_on_a_grid(params, sampling):
 
         def excess(eta):
             turned = eta @ Es
-            h_E = support_AD(model, turned, sampling.arrival_horizon, bound=2 * model.dmax) + C(turned, sampling.period)
+            h_E = support_AD(model, turned, sampling.arrival_horizon) + C(turned, sampling.period)
             h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
             return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
 

@@ -303,7 +303,7 @@ def test_hurwitz_axis_needs_feedback_iff_A_D_infinity_leaves_W(s, factor):
 
 def robust_excess(model, d, sampling, instants: int = 7) -> float:
     """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta)
-    (E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s) for
+    (E = A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s) for
     deferred arrivals only), by the independent search at a few instants."""
     worst = -np.inf
     for s in np.linspace(0.0, d.t_off + sampling.reaction, instants):
@@ -311,7 +311,7 @@ def robust_excess(model, d, sampling, instants: int = 7) -> float:
 
         def excess(eta):
             turned = eta @ Es
-            h_E = support_AD(model, turned, sampling.arrival_horizon, bound=2 * model.dmax)
+            h_E = support_AD(model, turned, sampling.arrival_horizon)
             if sampling.deferred:
                 h_E = h_E + support_AD(model, turned, sampling.period, bound=2 * model.umax)
             h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
