@@ -72,7 +72,7 @@ def _measure(scenario) -> dict[str, dict]:
     for name, m in found.items():
         spec = scenario.axes[name]
         if id(spec.design) not in parts:
-            parts[id(spec.design)] = decompose(spec.model, scenario.timing.sampling)
+            parts[id(spec.design)] = decompose(spec.model, spec.design.sampling)
         out[name] = {"measured": m.summary(), "decomposition": parts[id(spec.design)]}
     return out
 
@@ -172,7 +172,7 @@ def _design_table(scenario, wind) -> str:
     from .wind import COVER_LEVEL, beyond_dmax, wind_config
 
     cover = f"dmax {100 * COVER_LEVEL:g}%"
-    rows = [("axis", "n", "v_max", "t_max s", "t_off* s", "t_max used", "t_off used", "duty", "feedback",
+    rows = [("axis", "n", "v_max", "t_max s", "t_off* s", "t_max used", "t_off used", "final", "duty", "feedback",
              "dmax", "P(|d|>dmax)", cover)]
     for name, spec in scenario.axes.items():
         s = spec.design.summary()
@@ -180,7 +180,7 @@ def _design_table(scenario, wind) -> str:
         fmt = lambda v: "-" if v is None else f"{v:.4f}"  # noqa: E731
         share, covering = wind[name]
         rows.append((name, str(s["n"]), f"{s['v_max']:.4g}", fmt(s["t_max"]), fmt(s["t_off"]),
-                     fmt(m["t_max_used"]), fmt(m["t_off_used"]), f"{s['duty']:.3f}",
+                     fmt(m["t_max_used"]), fmt(m["t_off_used"]), f"{m['arrival_samples']} Ts", f"{s['duty']:.3f}",
                      "needed" if s["feedback_needed"] else "never again", f"{spec.model.dmax:.4g}",
                      "-" if share is None else f"{share:.3g}", "-" if covering is None else f"{covering:.4g}"))
     lines = _columns(rows)
@@ -191,6 +191,8 @@ def _design_table(scenario, wind) -> str:
                  f"{scenario.policy.lost_frames} lost frame(s), arrival tolerance "
                  f"{scenario.policy.arrival_tolerance:g}")
     lines.append("duty = t_max used / (t_max used + t_off used): worst-case fraction of time the link is on")
+    lines.append("final: a plan that arrives within this many sample periods Ts (arrival_samples) ends the "
+                 "on-phase and runs open loop, without samples")
     model = scenario.wind.get("model", "none")
     if model == "worst-case":
         lines.append("wind worst-case: the adversary's |d| is dmax, never beyond")

@@ -79,7 +79,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                     st.phase_start[i] = t0
                     st.off_until[i] = math.inf
                     st.plan_t[i, K - 1] = min(st.plan_t[i, K - 1], t0)
-        _link(d, S, t0, tick * 3, st, ln_n, ln_key, ln_start, ln_end, counts)
+        _link(d, S, t0, Ts, tick * 3, st, ln_n, ln_key, ln_start, ln_end, counts)
         # -- 2. plans computed one tick ago take effect
         if delay:
             for i in range(first, first + S):
@@ -98,7 +98,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                                        st.off_until):
                             _interval(i, True, began, c[3], iv_n, iv_on, iv_start, iv_end)
             if any_pend:
-                _link(d, S, t0, tick * 3 + 1, st, ln_n, ln_key, ln_start, ln_end, counts)
+                _link(d, S, t0, Ts, tick * 3 + 1, st, ln_n, ln_key, ln_start, ln_end, counts)
         # -- 3./4. every drone that asks gets a sample; the ground station plans its on-axes
         if st.link_on[d]:
             pos[:] = 0.0
@@ -132,8 +132,8 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                     x0, x1 = state_of(tab.P, i, st.xi, i, tab.order[i])
                 sg, tsw, tgo = plan_one(tab.model_of[i], x0, x1, Z, la, lb, orient, span)
                 u, c, gone, final, entered, switch, arrive = settle_one(
-                    sg, (tsw, math.inf, math.inf), tgo, tab.order[i], tab.umax[i], Ts, tab.t_max_used[i], t_apply,
-                    mode)
+                    sg, (tsw, math.inf, math.inf), tgo, tab.order[i], tab.umax[i], Ts, tab.final_span[i],
+                    tab.t_max_used[i], t_apply, mode)
                 if entered:
                     st.entered[i] = True
                 if gone:
@@ -150,7 +150,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                         _interval(i, True, began, c[3], iv_n, iv_on, iv_start, iv_end)
             # -- 5. deadlines: every drone that asks gets its sample
             st.last_ok[d] = t0
-        _link(d, S, t0, tick * 3 + 2, st, ln_n, ln_key, ln_start, ln_end, counts)
+        _link(d, S, t0, Ts, tick * 3 + 2, st, ln_n, ln_key, ln_start, ln_end, counts)
         # -- 6. the dynamics up to the next tick
         for i in range(first, first + S):
             order = tab.order[i]
@@ -174,10 +174,10 @@ def _interval(r, on, start, end, n, phase, starts, ends):
 
 
 @njit(cache=True)
-def _link(d, S, t0, key, st, n, keys, starts, ends, counts):
+def _link(d, S, t0, Ts, key, st, n, keys, starts, ends, counts):
     """Record drone ``d``'s link switch, if any (``key`` orders the records as the
     tick-by-tick run makes them); a switch costs a COMMAND_LONG and a COMMAND_ACK."""
-    change, at, since = link_change(d, S, st.on, st.link_on, st.phase_start, st.link_start, t0)
+    change, at, since = link_change(d, S, st.on, st.link_on, st.phase_start, st.link_start, t0, Ts)
     if change > 0:
         counts[d, 3] += 1
     elif change < 0:

@@ -254,18 +254,20 @@ def _next_tick(t, Ts):
 
 
 @njit(cache=True, inline="always")
-def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply, mode):
+def settle_one(sign, switches, t_go, n, umax, Ts, final_span, t_max_used, t_apply, mode):
     """Read a fresh plan of an axis of order ``n`` (see :func:`settle_plans`): first-arc
     ``sign``, ``switches`` (a 3-tuple, the first ``n - 1`` used) and ``t_go`` relative s;
-    ``mode`` how plans travel (:data:`EXACT`, :data:`AT_SAMPLES`, :data:`PLAN`).
+    ``mode`` how plans travel (:data:`EXACT`, :data:`AT_SAMPLES`, :data:`PLAN`). A plan
+    that arrives within ``final_span`` (s, a whole number of ticks ``Ts``) is final.
 
     Returns ``(u, c, gone, final, entered, switch, arrive)``: the plan's segments as
     4-tuples (:func:`segments`: ``n`` arcs of ``umax sign``, alternating, absolute
-    ends), outside ``X_0``, arrives before the next command, has entered ``S*``; with
-    ``mode = EXACT``, ``switch`` (a 3-tuple of bools) whether each switch, and
-    ``arrive`` whether the arrival (a control to stop), falls between two samples (its
-    own command frame). (Inlined where it is called: returning this many values from a
-    call costs as much as the rest of a sample's bookkeeping.)
+    ends), outside ``X_0``, final, has entered ``S*``; ``switch`` (a 3-tuple of bools)
+    whether each switch, and ``arrive`` whether the arrival (a control to stop), is a
+    command frame of its own: with ``mode = EXACT`` those between two samples and, of a
+    final plan (no sample follows it), all of them; with ``AT_SAMPLES`` those of a final
+    plan past the next tick. (Inlined where it is called: returning this many values from
+    a call costs as much as the rest of a sample's bookkeeping.)
     """
     gone = False
     far = not math.isfinite(t_go)
@@ -276,16 +278,20 @@ def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply, mode):
             gone = True
             sign = t_go = 0.0
     entered = t_go <= t_max_used * (1 + ENTER_TOL)
-    final = t_go <= Ts * (1 + FINAL_TOL)
+    final = t_go <= final_span * (1 + FINAL_TOL)
     r0 = switches[0] if switches[0] < t_go else t_go
     r1 = switches[1] if n > 2 and switches[1] < t_go else t_go
     r2 = switches[2] if n > 3 and switches[2] < t_go else t_go
     exact = mode == EXACT
-    switch = (exact and 0.0 < r0 < t_go and r0 < Ts, exact and 0.0 < r1 < t_go and r1 < Ts,
-              exact and 0.0 < r2 < t_go and r2 < Ts)
+    switch = (exact and 0.0 < r0 < t_go and (r0 < Ts or final), exact and 0.0 < r1 < t_go and (r1 < Ts or final),
+              exact and 0.0 < r2 < t_go and (r2 < Ts or final))
     arrive = exact and final and t_go > 0
     if mode == AT_SAMPLES and not far:
         r0, r1, r2, t_go = _next_tick(r0, Ts), _next_tick(r1, Ts), _next_tick(r2, Ts), _next_tick(t_go, Ts)
+        if final:  # past the next tick no sample of this axis comes to carry them
+            late = Ts * (1 + FINAL_TOL)
+            switch = (r0 > late and r0 < t_go, n > 2 and r1 > late and r1 < t_go, n > 3 and r2 > late and r2 < t_go)
+            arrive = t_go > late
     end = t_apply + t_go
     u = (umax * sign, umax * -sign, umax * sign if n > 2 else 0.0, umax * -sign if n > 3 else 0.0)
     c = (t_apply + r0, t_apply + r1 if n > 2 else end, t_apply + r2 if n > 3 else end, end)
@@ -293,14 +299,15 @@ def settle_one(sign, switches, t_go, n, umax, Ts, t_max_used, t_apply, mode):
 
 
 @njit(cache=True)
-def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entered, t_apply, K, mode):
+def settle_plans(rows, sign, switches, t_go, order, umax, Ts, final_span, t_max_used, entered, t_apply, K, mode):
     """Read fresh plans of the axes ``rows`` (``sign``, ``t_go`` (k,), ``switches`` (k, W)
     relative s, ``W >= n - 1`` per axis) into plans of ``K`` segments.
 
     A plan past the horizon (``t_go = inf`` with a sign: in ``X_0`` but far) keeps
     its first arc until the next sample; outside ``X_0`` (no sign) the control is 0
     (Lemma 12: nothing brings it back). An axis whose min-max time is within
-    ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes). The arcs
+    ``t_max_used`` has entered ``S*`` (``entered`` is set, over all axes), one that
+    arrives within ``final_span`` (s, over all axes) is final. The arcs
     alternate ``umax sign`` (``umax``, ``order`` over all axes; a linear law's
     ``sign`` is its level ``u / umax``); with ``mode = AT_SAMPLES`` the switches and
     the arrival move to the next sample tick (multiples of ``Ts`` after ``t_apply``).
@@ -311,11 +318,10 @@ def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entere
     plan_u, plan_t : (k, K)
         The plans' segments: control levels (input units) and end instants (s).
     gone, final : (k,) bool
-        Outside ``X_0``; the plan arrives before the next command (``Ts``, s).
+        Outside ``X_0``; the plan arrives within ``final_span`` and ends the on-phase.
     cmd : (k, K) bool
-        With ``mode = EXACT``: column ``j < K - 1``, switch ``j`` falls between two
-        samples; column ``K - 1``, the plan arrives (a control to stop) between two
-        samples (each its own command frame).
+        Column ``j < K - 1``: switch ``j``, column ``K - 1``: the arrival (a control to
+        stop) is a command frame of its own (see :func:`settle_one`).
     """
     k, W = rows.size, switches.shape[1]
     plan_u, plan_t = np.zeros((k, K)), np.zeros((k, K))
@@ -325,7 +331,7 @@ def settle_plans(rows, sign, switches, t_go, order, umax, Ts, t_max_used, entere
         r = rows[j]
         sw = (switches[j, 0], switches[j, 1] if W > 1 else math.inf, switches[j, 2] if W > 2 else math.inf)
         u, c, gone[j], final[j], ent, switch, arrive = settle_one(sign[j], sw, t_go[j], order[r], umax[r], Ts,
-                                                                 t_max_used[r], t_apply, mode)
+                                                                 final_span[r], t_max_used[r], t_apply, mode)
         if ent:
             entered[r] = True
         write_plan(plan_u, plan_t, j, u, c)
@@ -448,16 +454,18 @@ def wake_rows(rows, at, on, phase_start, off_until, trigger):
 
 
 @njit(cache=True)
-def link_change(d, S, on, link_on, phase_start, link_start, t0):
-    """Does drone ``d``'s link switch? A link is on while any of its ``S`` axes is.
+def link_change(d, S, on, link_on, phase_start, link_start, t0, Ts):
+    """Does drone ``d``'s link switch at the tick ``t0`` (s)? A link is on while any of
+    its ``S`` axes is, and until the period ``Ts`` (s) of its last sample is over.
 
     Returns ``(change, at, since)``: ``+1`` when it starts (at the earliest switch-on of
     its on-axes, not before the last stop, at most ``t0``), ``-1`` when it stops (at
-    the latest switch-off of its axes, ``since`` its start), ``0`` (and ``nan``)
-    otherwise. ``link_on[d]`` and ``link_start[d]`` (the start while on, the last stop
-    while off) are updated. A plan's arrival, where its on-phase ends, can lie up to a
-    period ahead, and an axis of the drone can wake before it: its link then starts
-    again when the last one stops, not before.
+    the latest switch-off of its axes, at most ``t0 + Ts``, ``since`` its start), ``0``
+    (and ``nan``) otherwise. ``link_on[d]`` and ``link_start[d]`` (the start while on,
+    the last stop while off) are updated. A final plan's arrival, where its on-phase
+    ends, can lie ahead (up to ``arrival_samples`` periods), and an axis of the drone
+    can wake before it: its link then starts again when the last one stops, not before.
+    Past the period of its last sample a final plan runs open loop, with the link off.
     """
     any_on = False
     lo, hi = math.inf, -math.inf
@@ -466,7 +474,7 @@ def link_change(d, S, on, link_on, phase_start, link_start, t0):
             any_on = True
             lo = min(lo, phase_start[i])
         else:
-            hi = max(hi, phase_start[i])
+            hi = max(hi, min(phase_start[i], t0 + Ts))
     if any_on and not link_on[d]:
         link_on[d] = True
         at = max(min(lo, t0), min(link_start[d], t0))
@@ -481,7 +489,7 @@ def link_change(d, S, on, link_on, phase_start, link_start, t0):
 
 
 @njit(cache=True)
-def link_changes(on, link_on, phase_start, link_start, t0, S):
+def link_changes(on, link_on, phase_start, link_start, t0, S, Ts):
     """Links that switch at ``t0``, over all drones (see :func:`link_change`;
     ``link_on`` and ``link_start`` are updated in place).
 
@@ -493,7 +501,7 @@ def link_changes(on, link_on, phase_start, link_start, t0, S):
     first, since, last = np.empty(D), np.empty(D), np.empty(D)
     n_start = n_stop = 0
     for d in range(D):
-        change, at, begun = link_change(d, S, on, link_on, phase_start, link_start, t0)
+        change, at, begun = link_change(d, S, on, link_on, phase_start, link_start, t0, Ts)
         if change > 0:
             started[n_start], first[n_start] = d, at
             n_start += 1

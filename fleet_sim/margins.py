@@ -490,9 +490,10 @@ def decompose(model, sampling: Sampling) -> dict:
     if full.t_off is None:
         raise ValueError("this axis model needs no feedback once at the origin: no off-time to decompose")
     Ts, lat, L, eps = sampling.period, sampling.latency, sampling.lost_frames, sampling.arrival_tolerance
-    steps = [("sample_period", Sampling(period=Ts)),
-             ("command_delay", Sampling(period=Ts, latency=lat)),
-             ("lost_frames", Sampling(period=Ts, latency=lat, lost_frames=L)),
+    k = sampling.arrival_samples  # the final plans' length in periods comes with the sample period
+    steps = [("sample_period", Sampling(period=Ts, arrival_samples=k)),
+             ("command_delay", Sampling(period=Ts, latency=lat, arrival_samples=k)),
+             ("lost_frames", Sampling(period=Ts, latency=lat, lost_frames=L, arrival_samples=k)),
              ("arrival_tolerance", sampling)]
     causes = [c for c, _ in steps]
     shrink, arrival, reaction = {}, {}, {}

@@ -96,7 +96,8 @@ def due_of(link_start: np.ndarray, last_ok: np.ndarray, Ts: float) -> np.ndarray
 def update_links(run, t0: float) -> None:
     """A drone's link is on while any of its axes is: record starts and stops (and their frames)."""
     st = run.st
-    started, first, stopped, since, last = link_changes(st.on, st.link_on, st.phase_start, st.link_start, t0, run.S)
+    started, first, stopped, since, last = link_changes(st.on, st.link_on, st.phase_start, st.link_start, t0, run.S,
+                                                        run.Ts)
     if started.size:  # at the earliest switch-on of its axes
         run.ledger.link_switch(started, first, on=True)
     if stopped.size:  # at the latest switch-off of its axes
@@ -260,7 +261,8 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
             run.timing["plan"] += time.perf_counter() - started
             # the plans as segments with absolute times (s)
             U, T, gone, final, cmd = settle_plans(plan_rows, p.sign, np.ascontiguousarray(p.switches, dtype=float),
-                                                  p.t_go, tab.order, tab.umax, run.Ts, tab.t_max_used, st.entered,
+                                                  p.t_go, tab.order, tab.umax, run.Ts, tab.final_span,
+                                                  tab.t_max_used, st.entered,
                                                   t_apply, K, run.mode)
             st.gone[plan_rows[gone]] = True
         else:  # one level held until the next command: a first segment that never ends

@@ -552,8 +552,20 @@ def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     component = t.choice("component", COMPONENTS, "none")
     default_drag = max(-float(A[1, 1]), 0.0)  # the velocity's own decay (state [position, velocity, ...])
     drag = t.number("drag", default_drag, unit="1/s", minimum=0)
+    if "arrival_samples" in t:
+        k = t.integer("arrival_samples", minimum=1)
+    else:  # the default, or the largest below it that the margins allow
+        k = ARRIVAL_SAMPLES[model.n]
+        while k > 1 and not _designs(model, replace(sampling, arrival_samples=k)):
+            k -= 1
     t.finish(known=REGION_KEYS)
-    return AxisSpec(name, model, component, drag, _axis_design(t, model, sampling, region))
+    return AxisSpec(name, model, component, drag, _axis_design(t, model, replace(sampling, arrival_samples=k), region))
+
+
+ARRIVAL_SAMPLES = {2: 1, 3: 3, 4: 4}
+"""The default ``arrival_samples`` by axis order: a plan that arrives within this many
+sample periods ends the on-phase and runs open loop (docs/theory.md Step 5). Chosen by
+measurement in turbulence (README, "Axes of order 3 and 4"); 1 for order 2."""
 
 
 def _with_linear(spec: AxisSpec, timing: Timing, policy: PolicySpec, file: str | None) -> AxisSpec:
@@ -604,6 +616,10 @@ def _axis_design(t: Table, model: AxisModel, sampling: Sampling, region: dict) -
         failure: Exception = exc
     except (ValueError, ArithmeticError, TypeError) as exc:  # the numerics of the design gave up
         failure = exc
+    if sampling.arrival_samples > 1 and _designs(model, replace(sampling, arrival_samples=1)):
+        raise t.error("arrival_samples", f"final plans of {sampling.arrival_samples} sample periods leave no room "
+                                         "in the margins (the arrival set E grows with them, docs/theory.md Step 5; "
+                                         "the design works with 1); lower it")
     if sampling.deferred and _designs(model, replace(sampling, deferred=False)):
         raise InputError("with commands = 'at-samples' the switches and arrivals deferred to the next sample tick "
                          f"leave no room in the margins of axis {t.path.split('.')[-1]!r} (docs/theory.md section "

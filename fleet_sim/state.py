@@ -52,6 +52,9 @@ class AxisTable(NamedTuple):
     umax, dmax, t_max_used, off_time : (N,)
         Bounds (input units), the design's on-phase target ``S*_used = R(t_max_used)``
         and the policy's off-time (s).
+    final_span : (N,)
+        A plan that arrives within this long of acting is final (s): the design's
+        ``arrival_samples`` ticks.
     inv_scale : (N, M), box : bool (N,)
         The ``W``-gauge: ``||x * inv_scale||`` (ellipse) or its max-norm (box), over the
         first ``n`` components.
@@ -82,6 +85,7 @@ class AxisTable(NamedTuple):
     dmax: np.ndarray
     t_max_used: np.ndarray
     off_time: np.ndarray
+    final_span: np.ndarray
     inv_scale: np.ndarray
     box: np.ndarray
     threshold: np.ndarray
@@ -242,6 +246,7 @@ def axis_table(scenario, names, feedbacks_model_of, rule: LinkRule, Ts: float, w
         umax=per_axis([s.model.umax for s in specs]), dmax=per_axis([s.model.dmax for s in specs]),
         t_max_used=per_axis([s.design.t_max_used for s in specs]),
         off_time=np.ascontiguousarray(rule.off_time, dtype=float),
+        final_span=per_axis([s.design.sampling.arrival_samples * Ts for s in specs]),
         inv_scale=padded(inv, (M,)), box=per_axis([s.model.region.kind == "box" for s in specs], bool),
         threshold=np.ascontiguousarray(rule.threshold, dtype=float),
         wc_sign0=per_axis([w[0] for w in worst_case]),

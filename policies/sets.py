@@ -563,6 +563,10 @@ class Sampling:
         their own instants (commands only at the ticks): the control differs from the
         plan's for less than one ``period`` after each, which the margins add as
         :meth:`control_deviation` (docs/theory.md section 5.12).
+    arrival_samples : int
+        ``k``: a plan is final, and ends its on-phase at its arrival, when it arrives
+        within ``k`` periods of acting; it then runs open loop, without samples
+        (docs/theory.md Step 5).
     """
 
     period: float = 0.0
@@ -570,6 +574,7 @@ class Sampling:
     arrival_tolerance: float = 0.0
     lost_frames: int = 0
     deferred: bool = False
+    arrival_samples: int = 1
 
     @property
     def horizon(self) -> float:
@@ -580,10 +585,16 @@ class Sampling:
     @property
     def arrival_horizon(self) -> float:
         """Longest open-loop stretch of the final plan of an on-phase (s): from the sample it
-        was made from until its planned arrival, ``period + 2 latency``. A plan is final only
-        when it arrives within one period of acting, and it is made from a fresh sample, so
-        lost frames do not lengthen it (``docs/theory.md`` Step 5)."""
-        return self.period + 2.0 * self.latency
+        was made from until its planned arrival, ``arrival_samples period + 2 latency``. A
+        plan is final only when it arrives within ``arrival_samples`` periods of acting, and
+        it is made from a fresh sample, so lost frames do not lengthen it (``docs/theory.md``
+        Step 5)."""
+        return self.arrival_samples * self.period + 2.0 * self.latency
+
+    @property
+    def final_span(self) -> float:
+        """The final test's bound on a plan's time to go (s): ``arrival_samples period``."""
+        return self.arrival_samples * self.period
 
     @property
     def reaction(self) -> float:
@@ -599,8 +610,9 @@ class Sampling:
         control is off the plan's by at most ``2 umax``, and only while the plan runs, so
         ``C(span) = (2 umax / dmax) A_D(span)``. During an on-phase a plan runs up to
         ``span = (1 + lost_frames) period`` after its command acts; at the end of an
-        on-phase (``arrival``) the last plan arrives within one period of acting and its
-        arrival takes effect at the next tick, ``span = period``. 0 when not deferred."""
+        on-phase (``arrival``) the last plan arrives within ``arrival_samples`` periods of
+        acting and its arrival takes effect at a tick, ``span = arrival_samples period``.
+        0 when not deferred."""
         span = self.control_span(arrival)
         if span == 0:
             return np.zeros(np.shape(eta)[:-1])
@@ -610,7 +622,7 @@ class Sampling:
         """The ``span`` (s) of :meth:`control_deviation`; 0 when not deferred."""
         if not self.deferred or self.period == 0:
             return 0.0
-        return self.period if arrival else (1 + self.lost_frames) * self.period
+        return self.final_span if arrival else (1 + self.lost_frames) * self.period
 
     @property
     def ideal(self) -> bool:
@@ -737,6 +749,8 @@ class Design:
                 "lost_frames": self.sampling.lost_frames,
                 "arrival_tolerance": self.sampling.arrival_tolerance,
                 "deferred": self.sampling.deferred,
+                "arrival_samples": self.sampling.arrival_samples,
+                "arrival_horizon": self.sampling.arrival_horizon,
                 "arrival_radius": self.arrival_radius,
                 "t_max_used": self.t_max_used,
                 "t_off_used": self.t_off,
@@ -893,11 +907,13 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     if t_max_used <= t_cap:
         note("t_max_used", lambda t: ratio(R(t), deviation), t_max_used, dirs, in_W=True)
     t_max_used = min(t_max_used, t_cap)
+    if sampling.arrival_samples > 1 + sampling.lost_frames:
+        t_max_used = _final_tube(model, sampling, t_max_used, worst_ratio, R)
 
     eps = sampling.arrival_tolerance
 
-    # E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(eps): the final plan of an on-phase runs
-    # at most period + 2 latency open loop, whatever the lost frames.
+    # E = 2 A_D(arrival_horizon) ⊕ C(final_span) ⊕ ball(eps): the final plan of an on-phase
+    # runs at most arrival_samples periods + 2 latency open loop, whatever the lost frames.
     arrival = _Combine("+", _arrival_set(model, sampling), _Combine("*", _Norm(), k=eps))
 
     def arrival_lift(s: float) -> _Node:
@@ -950,6 +966,30 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     eta_contact = off_margin(t_reach, t_contact)[1]
     return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max_used, t_off,
                   t_contact, eta_contact, _arrival_radius(model, sampling), t_reach, accuracy)
+
+
+def _final_tube(model: AxisModel, sampling: Sampling, t_max_used: float, worst_ratio, R) -> float:
+    """``t_max_used`` shrunk, if need be, so that a final plan stays in ``W`` (s).
+
+    A final plan arrives within ``final_span = arrival_samples period`` of acting and runs
+    open loop to its arrival: its planned path stays in ``R(min(final_span, t*(z)))`` and
+    its deviation in the arrival set ``2 A_D(arrival_horizon) ⊕ C(final_span)``
+    (docs/theory.md Step 5). With ``arrival_samples <= 1 + lost_frames`` that set lies in
+    the deviation set of an ordinary plan and the tube of Step 4 holds it; beyond, the
+    largest ``t`` with ``R(min(final_span, t)) ⊕ arrival set ⊆ W`` bounds ``t_max_used``.
+    ``worst_ratio`` and ``R`` are the design's direction search and ``R(t)`` support.
+    """
+    arrival = _arrival_set(model, sampling)
+    if worst_ratio(arrival) >= 0:
+        raise ModelError(
+            f"a final plan runs open loop for up to {sampling.arrival_horizon:g} s (arrival_samples "
+            f"{sampling.arrival_samples}) and the state could drift out of W meanwhile; lower arrival_samples",
+            "arrival_samples",
+        )
+    t_final = min(sampling.final_span, t_max_used)
+    if worst_ratio(R(t_final), arrival) < 0:
+        return t_max_used
+    return _first_crossing(lambda t: worst_ratio(R(t), arrival), 0.0, 0.5 * t_final, t_final)
 
 
 def _W_frame(region) -> np.ndarray | None:
