@@ -619,7 +619,7 @@ def _axis_design(t: Table, model: AxisModel, sampling: Sampling, region: dict) -
     if sampling.arrival_samples > 1 and _designs(model, replace(sampling, arrival_samples=1)):
         raise t.error("arrival_samples", f"final plans of {sampling.arrival_samples} sample periods leave no room "
                                          "in the margins (the arrival set E grows with them, docs/theory.md Step 5; "
-                                         "the design works with 1); lower it")
+                                         "the design works with 1); lower arrival_samples")
     if sampling.deferred and _designs(model, replace(sampling, deferred=False)):
         raise InputError("with commands = 'at-samples' the switches and arrivals deferred to the next sample tick "
                          f"leave no room in the margins of axis {t.path.split('.')[-1]!r} (docs/theory.md section "

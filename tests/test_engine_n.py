@@ -4,8 +4,10 @@ worst case, fleets that mix 2- and 3-state axes, the frames and tables of such a
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from fleet_sim import mavlink
@@ -62,14 +64,21 @@ def lengths(result, axis: str, phase: str) -> np.ndarray:
     return iv.assign(length=iv.end - iv.start)
 
 
-@pytest.mark.parametrize("axis, rate", [(LAG, 200.0), (LAG2, 1000.0)], ids=["order-3", "order-4"])
-def test_worst_case_cycles_of_an_axis_with_actuator_lag(axis, rate):
+@pytest.mark.parametrize("axis, rate, k", [(LAG, 200.0, None), (LAG, 200.0, 1), (LAG, 200.0, 4), (LAG2, 1000.0, None)],
+                         ids=["order-3", "order-3-one-period", "order-3-four-periods", "order-4"])
+def test_worst_case_cycles_of_an_axis_with_actuator_lag(axis, rate, k):
     """Under the worst-case adversary: the first on-phase lasts the min-max time of its
     initial state, every off-phase the used t_off, every later on-phase about t_reach
-    (<= t_max_used, where the worst off-phase ends), and W is never left."""
+    (<= t_max_used, where the worst off-phase ends), and W is never left; with final plans
+    of k periods (``arrival_samples``, default 3 for order 3 and 4 for order 4) as with 1,
+    and the axis is sampled until its final plan only: k - 1 samples fewer per on-phase."""
+    if k is not None:
+        axis = dict(axis, arrival_samples=k)
     base = scenario({"lag": axis}, 1, 0.1, rate=rate)
     spec = base.axes["lag"]
     d, Ts = spec.design, 1.0 / rate
+    k = d.sampling.arrival_samples
+    assert k == (k if "arrival_samples" in axis else {3: 3, 4: 4}[spec.model.n])
     drones = 6
     n = spec.model.n
     t0 = np.linspace(0.3, 0.9, drones) * d.t_max_used
@@ -101,6 +110,15 @@ def test_worst_case_cycles_of_an_axis_with_actuator_lag(axis, rate):
     assert later.min() >= d.t_reach - 1.25 * slope * Ts
     assert later.max() <= min(d.t_reach + Ts, d.t_max_used) + 1e-9
     assert later.mean() >= d.t_reach - 2 * Ts
+    # Samples at the ticks of each on-phase until (and with) the one whose plan is final, at most k Ts
+    # before the arrival: ceil(length / Ts - k) + 1 per on-phase, one fewer when the on-phase begins
+    # between two ticks (at the end of an off-time); a run's last on-phase, unfinished, all its ticks.
+    iv = intervals_frame(result)
+    phases = iv[(iv.drone == 0) & (iv.phase == "on")]
+    length = (phases.end - phases.start).to_numpy()
+    done = phases.end.to_numpy() < result.totals["duration"] - 1e-12
+    expected = np.sum(np.ceil(length[done] / Ts - k + 1e-9) + 1) + np.sum(np.ceil(length[~done] / Ts))
+    assert expected - length.size <= result.per_drone["samples"][0] <= expected
 
 
 def test_off_phase_adversary_flips_at_the_zeros_of_its_switching_function():
@@ -117,6 +135,37 @@ def test_off_phase_adversary_flips_at_the_zeros_of_its_switching_function():
     for f in flips:  # the sign differs on either side of each flip
         before, after = d.worst_off_disturbance(np.array([f - 1e-9, f + 1e-9])) / spec.model.dmax
         assert before == -after
+
+
+def test_turbulence_on_phases_of_the_example_end_within_t_max_used():
+    """scenarios/quadrotor-actuator-lag.toml in its light Dryden turbulence (5 s of the 20): with final
+    plans of 3 periods (the default for order 3) the 3-state on-phases end within t_max_used (measured: all
+    1361; over the 20 s, all 5442), against 67 % of 184 longer with final plans of one period; no state
+    leaves W, and the link duty falls (measured 0.835 against 0.992; each drone's link intervals apart)."""
+    from fleet_sim.scenario import load_scenario
+
+    path = Path(__file__).resolve().parents[1] / "scenarios" / "quadrotor-actuator-lag.toml"
+    over = {}
+    for k in (None, 1):
+        ov = {"duration": 5.0} if k is None else {"duration": 5.0, "axes.north.arrival_samples": k,
+                                                    "axes.east.arrival_samples": k}
+        sc = load_scenario(path, ov)
+        d = sc.axes["north"].design
+        result = Engine(sc).run()
+        s = summary(result)
+        assert s["safety_violations"] == 0
+        on = pd.concat([lengths(result, a, "on") for a in ("north", "east")])
+        on = on[on.start > 0]
+        over[k] = float(np.mean(on.length > d.t_max_used * (1 + 1e-9)))
+        for drone in range(sc.fleet.drones):
+            spans = sorted((a, b) for dd, a, b in result.link_intervals if dd == drone)
+            assert all(b0 <= a1 for (_, b0), (a1, _) in zip(spans, spans[1:]))
+        assert s["link_duty"] <= 1.0
+        if k is None:
+            assert d.sampling.arrival_samples == 3 and d.t_off > 0
+            duty = s["link_duty"]
+    assert over[None] <= 0.01 and over[1] >= 0.5
+    assert duty < 0.9
 
 
 def test_mixed_fleet_keeps_the_two_state_axis_results():

@@ -53,6 +53,11 @@ BAD = [
     ("axes.paper.alpha", -0.1, "axes.paper.alpha", "> 0"),
     ("axes.paper.limits", [0.1, 0.1], "axes.paper.limits", "only one safe region"),
     ("axes.paper.colour", "red", "axes.paper.colour", "unknown key"),
+    ("axes.paper.arrival_samples", 0, "axes.paper.arrival_samples", ">= 1"),
+    ("axes.paper.arrival_samples", 2.5, "axes.paper.arrival_samples", "whole number"),
+    ("axes.paper.arrival_samples", True, "axes.paper.arrival_samples", "whole number"),
+    ("axes.paper.arrival_samples", "3", "axes.paper.arrival_samples", "whole number"),
+    ("axes.paper.arrival_samples", 1000, "axes.paper.arrival_samples", "lower arrival_samples"),
     ("duration", -1.0, "duration", "> 0"),
     ("dt", 0.0, "dt", "> 0"),
     ("dt", 10.0, "dt", "must not exceed duration"),
@@ -122,6 +127,37 @@ def test_cli_exit_status_2_one_line_no_traceback(tmp_path):
     assert len(lines) == 1, proc.stderr
     assert str(bad) in lines[0] and "axes.paper.dmax" in lines[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_cli_refuses_a_bad_arrival_samples_with_status_2(tmp_path, capsys):
+    """``[axes.X] arrival_samples`` on the command line: a positive whole number that the margins allow,
+    else exit status 2 naming it."""
+    bad = tmp_path / "bad.toml"
+    for value in ("0", "1.5", "1000"):
+        bad.write_text(PAPER.read_text().replace("dmax = 0.2\n", f"dmax = 0.2\narrival_samples = {value}\n"))
+        assert main(["design", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert "axes.paper.arrival_samples" in err and len(err.strip().splitlines()) == 1
+
+
+def test_arrival_samples_defaults_by_order_and_reaches_the_design():
+    """1 for a 2-state axis, the measured default for 3 states (``scenario.ARRIVAL_SAMPLES``), or the
+    largest below it that the margins allow (with switches deferred to the ticks); a given value is used."""
+    from fleet_sim.scenario import ARRIVAL_SAMPLES
+
+    lag = {"A": [[0.0, 1.0, 0.0], [0.0, -0.3, 1.0], [0.0, 0.0, -20.0]], "B": [0.0, 0.0, 20.0], "umax": 5.0,
+           "dmax": 1.7, "scales": [1.5, 2.0, 100.0], "component": "north"}
+    data = copy.deepcopy(base())
+    data["axes"]["lag"] = lag
+    data["channel"] = {"sample_rate": 200.0, "commands": "exact"}
+    sc = parse_scenario(data)
+    assert sc.axes["paper"].design.sampling.arrival_samples == 1
+    assert sc.axes["lag"].design.sampling.arrival_samples == ARRIVAL_SAMPLES[3] == 3
+    data["axes"]["lag"]["arrival_samples"] = 2
+    assert parse_scenario(data).axes["lag"].design.sampling.arrival_samples == 2
+    del data["axes"]["lag"]["arrival_samples"]
+    data["channel"]["commands"] = "at-samples"  # C(k Ts) in E: 3 periods leave no off-time, 1 does
+    assert parse_scenario(data).axes["lag"].design.sampling.arrival_samples == 1
 
 
 def test_cli_syntax_error_and_missing_file(tmp_path, capsys):

@@ -567,3 +567,61 @@ def test_sampled_design_refuses_hopeless_sampling(paper):
         design(model, Sampling(period=ideal.t_off_ideal))
     assert info.value.key == "sample_rate"
     assert "sample rate" in info.value.message
+
+
+@pytest.mark.parametrize("params", [dict(PAPER), DRAG, SADDLE], ids=["paper", "drag", "saddle"])
+@pytest.mark.parametrize(
+    "sampling",
+    [Sampling(period=1e-3, arrival_samples=3),
+     Sampling(period=5e-4, latency=2e-4, arrival_tolerance=2e-3, lost_frames=1, arrival_samples=4)],
+    ids=["period", "all-margins"],
+)
+def test_final_plans_of_k_periods_set_the_arrival_set(params, sampling):
+    """A plan is final when it arrives within k = arrival_samples periods (docs/theory.md Step 5): the
+    arrival set is E = 2 A_D(k period + 2 latency) ⊕ ball(arrival_tolerance), the off-time ends where the
+    robust margin from E into S*_used crosses zero, E holds the arrival radius, and the final plan's tube
+    R(min(k period, t_max_used)) ⊕ 2 A_D(H_a) stays in W. A larger k costs off-time; k = 1 is the default."""
+    model = AxisModel.build(**params)
+    k, Ts = sampling.arrival_samples, sampling.period
+    assert sampling.arrival_horizon == k * Ts + 2 * sampling.latency
+    d = design(model, sampling)
+    one = design(model, replace(sampling, arrival_samples=1))
+    assert design(model, Sampling(period=Ts)).t_off == design(model, Sampling(period=Ts, arrival_samples=1)).t_off
+    assert d.t_off < one.t_off
+    assert _robust_excess(model, d, sampling) <= 1e-9
+    assert _robust_excess(model, replace(d, t_off=d.t_off * 1.02), sampling, num=33) > 0
+    radius = max_over_angles(lambda e: support_AD(model, e, sampling.arrival_horizon, bound=2 * model.dmax)
+                             / np.linalg.norm(e, axis=-1))[0]
+    assert d.arrival_radius == pytest.approx(radius + sampling.arrival_tolerance, rel=1e-9)
+    W = model.region
+    t_final = min(k * Ts, d.t_max_used)
+    tube = max_over_angles(lambda e: (support_R(model, e, t_final)
+                                      + support_AD(model, e, sampling.arrival_horizon, bound=2 * model.dmax))
+                           / W.support(e))[0]
+    assert tube <= 1 + 1e-9
+    margins = d.summary()["margins"]
+    assert margins["arrival_samples"] == k and margins["arrival_horizon"] == sampling.arrival_horizon
+
+
+def test_final_plan_longer_than_the_tube_shrinks_t_max_used():
+    """With k periods beyond S*_used's own size (k Ts > t_max_used, k > 1 + lost_frames) the final plan runs
+    longer than any other plan: t_max_used drops to where R(t) ⊕ 2 A_D(k Ts) touches W (docs/theory.md
+    Step 5, the final plan's tube). And a final plan whose deviation alone leaves W is refused on
+    arrival_samples."""
+    model = AxisModel.build(**dict(PAPER, dmax=0.02))
+    Ts = design(model).t_max / 8
+    base, d = design(model, Sampling(period=Ts)), design(model, Sampling(period=Ts, arrival_samples=8))
+    assert 8 * Ts > d.t_max_used
+    assert d.t_max_used < base.t_max_used
+    W = model.region
+
+    def spread(t):
+        return max_over_angles(lambda e: (support_R(model, e, t) + support_AD(model, e, 8 * Ts, bound=2 * model.dmax))
+                               / W.support(e))[0]
+
+    assert spread(d.t_max_used) == pytest.approx(1.0, abs=1e-8)
+    assert spread(1.01 * d.t_max_used) > 1.0
+    assert _robust_excess(model, d, Sampling(period=Ts, arrival_samples=8)) <= 1e-9
+    with pytest.raises(ModelError) as err:
+        design(AxisModel.build(**PAPER), Sampling(period=1e-3, arrival_samples=1000))
+    assert err.value.key == "arrival_samples"

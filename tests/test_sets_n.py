@@ -7,6 +7,8 @@ maxima.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import assume, example, given, settings
@@ -303,8 +305,8 @@ def test_hurwitz_axis_needs_feedback_iff_A_D_infinity_leaves_W(s, factor):
 
 def robust_excess(model, d, sampling, instants: int = 7) -> float:
     """max over s in [0, t_off + reaction] and unit eta of h_E(e^{A's} eta) + h_A_D(s)(eta) - h_S*used(eta)
-    (E = 2 A_D(arrival_horizon) ⊕ C(period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s) for
-    deferred arrivals only), by the independent search at a few instants."""
+    (E = 2 A_D(arrival_horizon) ⊕ C(k period) ⊕ ball(arrival_tolerance), C(s) = (2 umax / dmax) A_D(s) for
+    deferred arrivals only, k = arrival_samples), by the independent search at a few instants."""
     worst = -np.inf
     for s in np.linspace(0.0, d.t_off + sampling.reaction, instants):
         Es = expm(model.A * s)
@@ -313,7 +315,7 @@ def robust_excess(model, d, sampling, instants: int = 7) -> float:
             turned = eta @ Es
             h_E = support_AD(model, turned, sampling.arrival_horizon, bound=2 * model.dmax)
             if sampling.deferred:
-                h_E = h_E + support_AD(model, turned, sampling.period, bound=2 * model.umax)
+                h_E = h_E + support_AD(model, turned, sampling.arrival_samples * sampling.period, bound=2 * model.umax)
             h_E = h_E + sampling.arrival_tolerance * np.linalg.norm(turned, axis=-1)
             return h_E + support_AD(model, eta, s) - support_R(model, eta, d.t_max_used)
 
@@ -323,8 +325,9 @@ def robust_excess(model, d, sampling, instants: int = 7) -> float:
 
 @pytest.mark.parametrize("sampling", [Sampling(period=2e-3), Sampling(period=1e-3, latency=5e-4,
                                                                           arrival_tolerance=1e-3, lost_frames=1),
-                                      Sampling(period=5e-4, latency=2e-4, lost_frames=1, deferred=True)],
-                         ids=["period", "all-margins", "deferred"])
+                                      Sampling(period=5e-4, latency=2e-4, lost_frames=1, deferred=True),
+                                      Sampling(period=2e-3, arrival_samples=3)],
+                         ids=["period", "all-margins", "deferred", "final-3-periods"])
 def test_sampled_design_of_the_quadrotor_axis(sampling):
     """The quadrotor axis with margins: t_max_used <= t_max, t_off_used <= t_off*, the robust guarantee
     (from the arrival set E the state stays in S*used for t_off + reaction) holds by the independent
@@ -347,6 +350,12 @@ def test_sampled_design_of_the_quadrotor_axis(sampling):
 
     assert sphere_max_reference(spread(d.t_max_used), 3)[0] == pytest.approx(1.0, abs=1e-8)
     assert sphere_max_reference(spread(1.01 * d.t_max_used), 3, count=4000)[0] > 1.0
+    if sampling.arrival_samples > 1 + sampling.lost_frames:  # the final plan's tube (docs/theory.md Step 5)
+        t_final = min(sampling.final_span, d.t_max_used)
+        tube = sphere_max_reference(lambda e: (support_R(m, e, t_final) + support_AD(
+            m, e, sampling.arrival_horizon, bound=2 * m.dmax)) / W.support(e), 3, count=4000)[0]
+        assert tube <= 1 + 1e-9
+        assert d.t_off < design(m, replace(sampling, arrival_samples=1)).t_off
     margins = d.summary()["margins"]
     assert margins["t_max_used"] == d.t_max_used and margins["t_off_used"] == d.t_off
     for key in ("t_max", "t_off", "t_max_used", "t_off_used"):
