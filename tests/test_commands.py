@@ -224,6 +224,26 @@ def test_linear_baseline_without_an_invariant_set_is_refused():
     assert info.value.key == "policy.kind"
 
 
+@pytest.mark.parametrize("scales", [[0.5, 0.4], [0.5, 4e4], [5e4, 0.4], [1.0, 1e5], [1e5, 1.0]])
+def test_linear_level_inside_an_elongated_W_is_not_missed(scales):
+    """The largest level set of x'Px inside a weighted ball W (``level_in_W``) is the closed form
+    1 / lambda_max(S^-1 P^-1 S^-1), S = diag(scales), even with one scale 1e5 times the other: the
+    maximum of sqrt(eta' P^-1 eta) / h_W(eta) then lies in a band of directions 1e-5 rad wide, which the
+    search (a grid through the axes' directions, zoomed into its peaks) finds to rounding."""
+    checked = 0
+    for A, B in (([[0.0, 1.0], [0.0, -0.5]], [0.0, 1.0]), ([[-1.0, 0.0], [0.0, 2.0]], [1.0, 1.0])):
+        model = AxisModel.build(A=A, B=B, umax=2.0, dmax=0.3, scales=scales)
+        try:
+            lin = design_linear(model, 0.01)
+        except ModelError:  # no invariant level at all: nothing to compare
+            continue
+        S_inv = np.diag(1.0 / np.asarray(scales))
+        exact = 1.0 / np.max(np.linalg.eigvalsh(S_inv @ np.linalg.inv(lin.P) @ S_inv))
+        assert lin.level_in_W == pytest.approx(exact, rel=1e-12)
+        checked += 1
+    assert checked >= 1
+
+
 def test_design_refuses_a_hopeless_linear_baseline_with_exit_2(tmp_path):
     text = SHARED.read_text().replace("dmax = 1.7", "dmax = 2.6").replace('kind = "intermittent"',
                                                                             'kind = "continuous-linear"')
