@@ -1,7 +1,5 @@
 """``python -m fleet_sim`` is the ``fleet-sim`` command."""
 
-import sys
+from .cli import entry
 
-from .cli import main
-
-sys.exit(main())
+entry()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import warnings
 
@@ -418,5 +419,23 @@ def main(argv: list[str] | None = None) -> int:
     return status
 
 
+def entry() -> None:
+    """The ``fleet-sim`` command: :func:`main`, then the process ends at once.
+
+    After a run the interpreter's own teardown (freeing every module, the loaded
+    kernels and the arrays) takes about half a second on the 2-core benchmark
+    machine, with nothing left to save: every output file is closed and every
+    worker stopped before :func:`main` returns. So the standard streams are flushed
+    and the process exits without it.
+    """
+    status = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (BrokenPipeError, ValueError):  # a reader that stopped, a closed stream
+            pass
+    os._exit(status)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 from fleet_sim.cli import main
@@ -27,6 +29,23 @@ def test_no_drone_outside_X0_no_line(tmp_path, capsys):
     assert main(["run", str(ROOT / "scenarios" / "paper-example.toml"), "--out", str(tmp_path / "out"),
                  "--quiet"]) == 0
     assert "outside X_0" not in capsys.readouterr().out
+
+
+def test_the_command_ends_with_its_output_flushed_files_closed_and_its_status(tmp_path):
+    """``python -m fleet_sim`` exits at once after :func:`main` (no interpreter teardown):
+    the whole terminal summary still arrives through a pipe, the tlog is complete, and the
+    exit status is main's."""
+    out, tlog = tmp_path / "out", tmp_path / "run.tlog"
+    proc = subprocess.run([sys.executable, "-m", "fleet_sim", "run", str(ROOT / "scenarios" / "paper-example.toml"),
+                           "--out", str(out), "--tlog", str(tlog), "--quiet"], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.rstrip().splitlines()[-1].startswith("outputs")
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(read_tlog(tlog)) == summary["messages"] > 0
+    bad = subprocess.run([sys.executable, "-m", "fleet_sim", "run", str(tmp_path / "missing.toml")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.startswith("fleet-sim: error:")
 
 
 def test_frames_after_the_end_are_the_last_samples_commands(tmp_path):
