@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import brentq, minimize
 from scipy.special import exprel
 
 from . import _expsum
@@ -50,6 +49,21 @@ __all__ = [
     "Design",
     "design",
 ]
+
+
+def brentq(*args, **kwargs):
+    """:func:`scipy.optimize.brentq`, imported on first use: a run whose designs come
+    from the design cache never loads ``scipy.optimize`` (a fifth of a second)."""
+    from scipy.optimize import brentq as root
+
+    return root(*args, **kwargs)
+
+
+def minimize(*args, **kwargs):
+    """:func:`scipy.optimize.minimize`, imported on first use (see :func:`brentq`)."""
+    from scipy.optimize import minimize as least
+
+    return least(*args, **kwargs)
 
 
 # ----------------------------------------------------------------------------
