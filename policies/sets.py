@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import brentq, minimize
 from scipy.special import exprel
 
 from . import _expsum
@@ -50,6 +49,21 @@ __all__ = [
     "Design",
     "design",
 ]
+
+
+def brentq(*args, **kwargs):
+    """:func:`scipy.optimize.brentq`, imported on first use: a run whose designs come
+    from the design cache never loads ``scipy.optimize`` (a fifth of a second)."""
+    from scipy.optimize import brentq as root
+
+    return root(*args, **kwargs)
+
+
+def minimize(*args, **kwargs):
+    """:func:`scipy.optimize.minimize`, imported on first use (see :func:`brentq`)."""
+    from scipy.optimize import minimize as least
+
+    return least(*args, **kwargs)
 
 
 # ----------------------------------------------------------------------------
@@ -563,6 +577,10 @@ class Sampling:
         their own instants (commands only at the ticks): the control differs from the
         plan's for less than one ``period`` after each, which the margins add as
         :meth:`control_deviation` (docs/theory.md section 5.12).
+    arrival_samples : int
+        ``k``: a plan is final, and ends its on-phase at its arrival, when it arrives
+        within ``k`` periods of acting; it then runs open loop, without samples
+        (docs/theory.md Step 5).
     """
 
     period: float = 0.0
@@ -570,6 +588,7 @@ class Sampling:
     arrival_tolerance: float = 0.0
     lost_frames: int = 0
     deferred: bool = False
+    arrival_samples: int = 1
 
     @property
     def horizon(self) -> float:
@@ -580,10 +599,16 @@ class Sampling:
     @property
     def arrival_horizon(self) -> float:
         """Longest open-loop stretch of the final plan of an on-phase (s): from the sample it
-        was made from until its planned arrival, ``period + 2 latency``. A plan is final only
-        when it arrives within one period of acting (the nominal plan, ``docs/theory.md``
-        Step 5), and it is made from a fresh sample, so lost frames do not lengthen it."""
-        return self.period + 2.0 * self.latency
+        was made from until its planned arrival, ``arrival_samples period + 2 latency``. A
+        plan is final only when it arrives within ``arrival_samples`` periods of acting (the
+        nominal plan, ``docs/theory.md`` Step 5), and it is made from a fresh sample, so lost
+        frames do not lengthen it."""
+        return self.arrival_samples * self.period + 2.0 * self.latency
+
+    @property
+    def final_span(self) -> float:
+        """The final test's bound on a plan's time to go (s): ``arrival_samples period``."""
+        return self.arrival_samples * self.period
 
     @property
     def reaction(self) -> float:
@@ -599,8 +624,9 @@ class Sampling:
         control is off the plan's by at most ``2 umax``, and only while the plan runs, so
         ``C(span) = (2 umax / dmax) A_D(span)``. During an on-phase a plan runs up to
         ``span = (1 + lost_frames) period`` after its command acts; at the end of an
-        on-phase (``arrival``) the last plan arrives within one period of acting and its
-        arrival takes effect at the next tick, ``span = period``. 0 when not deferred."""
+        on-phase (``arrival``) the last plan arrives within ``arrival_samples`` periods of
+        acting and its arrival takes effect at a tick, ``span = arrival_samples period``.
+        0 when not deferred."""
         span = self.control_span(arrival)
         if span == 0:
             return np.zeros(np.shape(eta)[:-1])
@@ -610,7 +636,7 @@ class Sampling:
         """The ``span`` (s) of :meth:`control_deviation`; 0 when not deferred."""
         if not self.deferred or self.period == 0:
             return 0.0
-        return self.period if arrival else (1 + self.lost_frames) * self.period
+        return self.final_span if arrival else (1 + self.lost_frames) * self.period
 
     @property
     def ideal(self) -> bool:
@@ -737,6 +763,8 @@ class Design:
                 "lost_frames": self.sampling.lost_frames,
                 "arrival_tolerance": self.sampling.arrival_tolerance,
                 "deferred": self.sampling.deferred,
+                "arrival_samples": self.sampling.arrival_samples,
+                "arrival_horizon": self.sampling.arrival_horizon,
                 "arrival_radius": self.arrival_radius,
                 "t_max_used": self.t_max_used,
                 "t_off_used": self.t_off,
@@ -894,17 +922,20 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         note("t_max_used", lambda t: ratio(R(t), deviation), t_max_used, dirs, in_W=True)
     t_max_used = min(t_max_used, t_cap)
     if worst_ratio(_final_stretch(model, sampling)) >= 0:
+        k = sampling.arrival_samples
         raise ModelError(
-            f"sampling too slow: while the final plan of an on-phase runs (one period, nominal, with "
-            f"the full umax) the state may leave W (R_nom({sampling.period:g} s) plus the disturbance's "
-            f"drift over {sampling.arrival_horizon:g} s); raise the sample rate",
-            "sample_rate",
+            f"sampling too slow: while the final plan of an on-phase runs ({k} period(s), nominal, with "
+            f"the full umax) the state may leave W (R_nom({sampling.final_span:g} s) plus the disturbance's "
+            f"drift over {sampling.arrival_horizon:g} s); "
+            + ("raise the sample rate" if k == 1 else "lower arrival_samples"),
+            "sample_rate" if k == 1 else "arrival_samples",
         )
 
     eps = sampling.arrival_tolerance
 
-    # E = A_D(arrival_horizon) ⊕ C(period) ⊕ ball(eps): the final plan of an on-phase is the
-    # nominal one and runs at most period + 2 latency open loop, whatever the lost frames.
+    # E = A_D(arrival_horizon) ⊕ C(final_span) ⊕ ball(eps): the final plan of an on-phase is the
+    # nominal one and runs at most arrival_samples periods + 2 latency open loop, whatever the
+    # lost frames.
     arrival = _Combine("+", _arrival_set(model, sampling), _Combine("*", _Norm(), k=eps))
 
     def arrival_lift(s: float) -> _Node:
@@ -1012,7 +1043,7 @@ def _deviation_set(model: AxisModel, sampling: Sampling) -> _Node:
 
 
 def _arrival_set(model: AxisModel, sampling: Sampling) -> _Node:
-    """Support of ``A_D(arrival_horizon) ⊕ C(period)``, where an on-phase ends (``C`` only
+    """Support of ``A_D(arrival_horizon) ⊕ C(final_span)``, where an on-phase ends (``C`` only
     for deferred arrivals, docs/theory.md Steps 5 and 5.12), without the ball. The final
     plan is the nominal one (``d = 0`` assumed) from the prediction with ``d̂ = 0``, so its
     deviation is the disturbance itself: bound ``dmax``, not ``2 dmax``."""
@@ -1020,10 +1051,11 @@ def _arrival_set(model: AxisModel, sampling: Sampling) -> _Node:
 
 
 def _final_stretch(model: AxisModel, sampling: Sampling) -> _Node:
-    """Support of ``R_nom(period) ⊕ A_D(arrival_horizon) ⊕ C(period)``: where the state can be
-    while the final (nominal) plan of an on-phase runs. ``R_nom(t) = (umax / v_max) R(t)``
-    is the set the nominal plans bring to the origin within ``t`` (docs/theory.md Step 5)."""
-    nominal = _Combine("*", _Support(model, sampling.period, forward=False), k=model.umax / model.v_max)
+    """Support of ``R_nom(final_span) ⊕ A_D(arrival_horizon) ⊕ C(final_span)``: where the state
+    can be while the final (nominal) plan of an on-phase runs, open loop, for up to
+    ``final_span = arrival_samples period``. ``R_nom(t) = (umax / v_max) R(t)`` is the set the
+    nominal plans bring to the origin within ``t`` (docs/theory.md Step 5)."""
+    nominal = _Combine("*", _Support(model, sampling.final_span, forward=False), k=model.umax / model.v_max)
     return _Combine("+", nominal, _arrival_set(model, sampling))
 
 

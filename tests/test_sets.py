@@ -570,3 +570,55 @@ def test_sampled_design_refuses_hopeless_sampling(paper):
         design(model, Sampling(period=ideal.t_off_ideal))
     assert info.value.key == "sample_rate"
     assert "sample rate" in info.value.message
+
+
+@pytest.mark.parametrize("params", [dict(PAPER), DRAG, SADDLE], ids=["paper", "drag", "saddle"])
+@pytest.mark.parametrize(
+    "sampling",
+    [Sampling(period=1e-3, arrival_samples=3),
+     Sampling(period=5e-4, latency=2e-4, arrival_tolerance=2e-3, lost_frames=1, arrival_samples=4)],
+    ids=["period", "all-margins"],
+)
+def test_final_plans_of_k_periods_set_the_arrival_set(params, sampling):
+    """A plan is final when it is the nominal plan and arrives within k = arrival_samples periods
+    (docs/theory.md Step 5): the arrival set is E = A_D(k period + 2 latency) ⊕ ball(arrival_tolerance), the
+    off-time ends where the robust margin from E into S*_used crosses zero, E holds the arrival radius, and
+    the final stretch R_nom(k period) ⊕ A_D(H_a) stays in W. A larger k costs off-time; k = 1 is the default."""
+    model = AxisModel.build(**params)
+    k, Ts = sampling.arrival_samples, sampling.period
+    assert sampling.arrival_horizon == k * Ts + 2 * sampling.latency
+    d = design(model, sampling)
+    one = design(model, replace(sampling, arrival_samples=1))
+    assert design(model, Sampling(period=Ts)).t_off == design(model, Sampling(period=Ts, arrival_samples=1)).t_off
+    assert d.t_off < one.t_off
+    assert _robust_excess(model, d, sampling) <= 1e-9
+    assert _robust_excess(model, replace(d, t_off=d.t_off * 1.02), sampling, num=33) > 0
+    radius = max_over_angles(lambda e: support_AD(model, e, sampling.arrival_horizon)
+                             / np.linalg.norm(e, axis=-1))[0]
+    assert d.arrival_radius == pytest.approx(radius + sampling.arrival_tolerance, rel=1e-9)
+    W = model.region
+    stretch = max_over_angles(lambda e: (model.umax / model.v_max * support_R(model, e, k * Ts)
+                                         + support_AD(model, e, sampling.arrival_horizon)) / W.support(e))[0]
+    assert stretch <= 1 + 1e-9
+    margins = d.summary()["margins"]
+    assert margins["arrival_samples"] == k and margins["arrival_horizon"] == sampling.arrival_horizon
+
+
+def test_a_final_stretch_of_k_periods_outside_W_is_refused_on_arrival_samples():
+    """The nominal final plan runs open loop with the full umax for up to k periods: with k periods as long
+    as t_max the final stretch R_nom(k Ts) ⊕ A_D(k Ts) leaves W (R_nom(t_max) = (umax / v_max) S*), and the
+    design refuses it on arrival_samples (docs/theory.md Step 5); k = 1 at that period is designed."""
+    from policies.sets import _final_stretch
+
+    model = AxisModel.build(**dict(PAPER, dmax=0.02))
+    Ts = design(model).t_max / 8
+    W = model.region
+    assert max_over_angles(lambda e: _final_stretch(model, Sampling(period=Ts, arrival_samples=8))(e)
+                           / W.support(e))[0] > 1
+    assert design(model, Sampling(period=Ts)).t_off > 0
+    with pytest.raises(ModelError) as err:
+        design(model, Sampling(period=Ts, arrival_samples=8))
+    assert err.value.key == "arrival_samples"
+    with pytest.raises(ModelError) as err:
+        design(AxisModel.build(**PAPER), Sampling(period=1e-3, arrival_samples=1000))
+    assert err.value.key == "arrival_samples"
