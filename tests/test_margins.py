@@ -198,7 +198,7 @@ def test_on_phases_end_in_the_arrival_set_whatever_the_lost_frames(wind):
                               20.0)
     assert sum(result.lost.values()) > 0
     assert int(np.sum(result.per_axis["excursions"])) == 0
-    model, samp = sc.axes["x"].model, sc.timing.sampling
+    model, samp = sc.axes["x"].model, sc.axes["x"].design.sampling
     assert samp.lost_frames == 2 and samp.latency > 0
     points = _arrival_states(result)
     assert len(points) > 20
@@ -224,7 +224,7 @@ def test_worst_case_adversary_finds_no_violation_and_arrivals_in_E(commands):
     sc, result = _arrival_run(ARRIVAL_AXIS, {"model": "worst-case"}, commands, 10.0)
     assert int(np.sum(result.per_axis["excursions"])) == 0
     assert max(result.per_axis["max_gauge"]) <= 1 + 1e-9
-    model, samp = sc.axes["x"].model, sc.timing.sampling
+    model, samp = sc.axes["x"].model, sc.axes["x"].design.sampling
     assert samp.deferred == (commands == "at-samples")
     points = _arrival_states(result)
     assert len(points) > 20
@@ -232,13 +232,15 @@ def test_worst_case_adversary_finds_no_violation_and_arrivals_in_E(commands):
 
 
 def test_order_3_final_plans_under_the_worst_case_adversary():
-    """An axis of order 3 (Newton's plans, the nominal one with the full umax): no violation under
-    the worst-case adversary, and every arrival in E (checked in 4000 directions)."""
+    """An axis of order 3 (Newton's plans, the nominal one with the full umax; final plans of 3
+    periods, the default for order 3): no violation under the worst-case adversary, and every
+    arrival in E = A_D(3 Ts + 2 latency) (checked in 4000 directions)."""
     sc, result = _arrival_run(ORDER_3, {"model": "worst-case"}, "exact", 4.0, sample_rate=200, loss=0.0,
                               lost_frames=0, latency=0.0)
     assert int(np.sum(result.per_axis["excursions"])) == 0
     assert max(result.per_axis["max_gauge"]) <= 1 + 1e-9
-    model, samp = sc.axes["x"].model, sc.timing.sampling
+    model, samp = sc.axes["x"].model, sc.axes["x"].design.sampling
+    assert samp.arrival_samples == 3
     points = _arrival_states(result)
     assert len(points) > 20
     assert _excess(model, samp, points, _directions(3, 4000), samp.arrival_horizon, sc.dt) <= 1e-9
