@@ -221,6 +221,8 @@ class Engine:
         self.loss = scenario.channel.loss
         self.lossy = scenario.channel.lossy  # independent or Gilbert-Elliott loss: frames can be lost
         self.slack = (1 + scenario.policy.lost_frames) * self.Ts  # a sample is due at the latest this long after
+        # final plans longer than a period send some of their commands in later ticks (phases.plan)
+        self.long_finals = bool(np.any(self.tab.final_span > 1.5 * self.Ts))
         # the compiled pass plans through the order-2 kernel: fleets with an axis of higher order run tick by tick
         self.fused = (fused and not scenario.channel.constrained and not self.lossy and tlog is None
                       and self.linear is None and self.M == 2)
@@ -341,6 +343,8 @@ class Engine:
         self.intervals, self.links, self.misses = IntervalLog(), LinkLog(), MissLog(D)
         self.gauges = GaugeHistogram()
         self.early_wakes = np.zeros(D, dtype=np.int64)
+        # links whose stop lies ahead, recorded at the tick's end (phases.update_links), and their starts (s)
+        self.stopping, self.stop_since = np.zeros(D, dtype=bool), np.zeros(D)
         self.recorder = Recorder(self.record, self.drone_of, steps, self.dt, self.tab.order)
         self.recorder.start(x0, st.on)
         ticks = -(-steps // m)
@@ -405,9 +409,13 @@ class Engine:
         open_miss = np.flatnonzero(~np.isnan(st.miss_from))
         if open_miss.size:
             self.misses.end(open_miss, t_end, st.miss_from)
-        for phase_on in (True, False):
-            rows = np.flatnonzero(st.on == phase_on)
-            self.intervals.add(rows, phase_on, st.phase_start[rows], np.full(rows.size, t_end))
+        rows = np.flatnonzero(st.on)
+        self.intervals.add(rows, True, phases.on_phase_starts(st, rows), np.full(rows.size, t_end))
+        rows = np.flatnonzero(~st.on)
+        running = rows[~np.isnan(st.on_from[rows])]  # on-phases their final plans end (or would end) here
+        ends = np.minimum(st.phase_start, t_end)
+        self.intervals.add(running, True, phases.on_phase_starts(st, running), ends[running])
+        self.intervals.add(rows, False, ends[rows], np.full(rows.size, t_end))
         still = np.flatnonzero(st.link_on)
         self.links.add(still, st.link_start[still], np.full(still.size, t_end))
 

@@ -23,8 +23,8 @@ from policies._kernels import serial_and_parallel
 from policies.link import wants_off
 
 from . import mavlink
-from .kernels import (advance_2, advance_3, advance_4, count_gauges, estimate_d_one, install_one, link_change,
-                      plan_one, predict_one, segments, settle_one, state_of, wake_drone, wake_one, write_plan)
+from .kernels import (advance_2, advance_3, advance_4, count_gauges, end_on_phase, estimate_d_one, install_one,
+                      link_change, plan_one, predict_one, segments, settle_one, state_of, wake_drone, wake_one, write_plan)
 from .ledger import heartbeats_in
 from .phases import Clock
 
@@ -69,12 +69,16 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                        st.phase_start, rows, at, first)
         for q in range(first, n):
             r = rows[q]
-            began = wake_one(r, at[q], st.on, st.phase_start, st.off_until, st.trigger)
-            _interval(r, False, began, at[q], iv_n, iv_on, iv_start, iv_end)
+            on_start, off_start = wake_one(r, at[q], st.on, st.phase_start, st.off_until, st.trigger, st.on_from)
+            if not math.isnan(on_start):  # the on-phase that its final plan ended
+                _interval(r, True, on_start, off_start, iv_n, iv_on, iv_start, iv_end)
+            if not math.isnan(off_start):
+                _interval(r, False, off_start, at[q], iv_n, iv_on, iv_start, iv_end)
         if rule.window_period < math.inf:
             for i in range(first, first + S):
                 if st.on[i] and wants_off(t0, rule.window_phase[i], rule.window_on, rule.window_period):
-                    _interval(i, True, st.phase_start[i], t0, iv_n, iv_on, iv_start, iv_end)
+                    began = end_on_phase(i, st.phase_start, st.on_from)
+                    _interval(i, True, began, t0, iv_n, iv_on, iv_start, iv_end)
                     st.on[i] = False
                     st.phase_start[i] = t0
                     st.off_until[i] = math.inf
@@ -91,12 +95,10 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                     any_pend = True
                     st.pend[i] = False
                     if st.on[i]:
-                        began = st.phase_start[i]
                         u, c = segments(st.pend_u, st.pend_t, i)
                         write_plan(st.plan_u, st.plan_t, i, u, c)
-                        if install_one(i, c[3], st.pend_final[i], tab.off_time, st.entered, st.on, st.phase_start,
-                                       st.off_until):
-                            _interval(i, True, began, c[3], iv_n, iv_on, iv_start, iv_end)
+                        install_one(i, c[3], st.pend_final[i], tab.off_time, st.entered, st.on, st.phase_start,
+                                    st.off_until, st.on_from)
             if any_pend:
                 _link(d, S, t0, Ts, tick * 3 + 1, st, ln_n, ln_key, ln_start, ln_end, counts)
         # -- 3./4. every drone that asks gets a sample; the ground station plans its on-axes
@@ -144,10 +146,9 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                     st.pend_final[i] = final
                     write_plan(st.pend_u, st.pend_t, i, u, c)
                 else:
-                    began = st.phase_start[i]
                     write_plan(st.plan_u, st.plan_t, i, u, c)
-                    if install_one(i, c[3], final, tab.off_time, st.entered, st.on, st.phase_start, st.off_until):
-                        _interval(i, True, began, c[3], iv_n, iv_on, iv_start, iv_end)
+                    install_one(i, c[3], final, tab.off_time, st.entered, st.on, st.phase_start, st.off_until,
+                                st.on_from)
             # -- 5. deadlines: every drone that asks gets its sample
             st.last_ok[d] = t0
         _link(d, S, t0, Ts, tick * 3 + 2, st, ln_n, ln_key, ln_start, ln_end, counts)

@@ -343,14 +343,20 @@ def settle_plans(rows, sign, switches, t_go, order, umax, Ts, final_span, t_max_
 
 # ---------------------------------------------------------------------------- plans taking effect
 @njit(cache=True)
-def install_one(r, t_end, final, off_time, entered, on, phase_start, off_until):
+def install_one(r, t_end, final, off_time, entered, on, phase_start, off_until, on_from):
     """The plan just stored for axis ``r`` (:func:`write_plan`), arriving at ``t_end`` (s),
     takes effect; returns True when its on-phase ends at the arrival (``final``, with an
     off-time), the off-time starting there (see :func:`install_plans`).
 
+    The on-phase is recorded when the axis wakes again (:func:`wake_one`): until its
+    arrival the final plan runs, and a wake-up before it continues the on-phase
+    (docs/theory.md, Section 6.4); ``on_from`` keeps its start meanwhile.
+
     (Compiled callers store the plan themselves, then call this: a compiled function
     that passes arrays on to another costs reference counting at every call.)"""
     if final and off_time[r] > 0:
+        if math.isnan(on_from[r]):  # an on-phase continued by an early wake-up keeps its start
+            on_from[r] = phase_start[r]
         entered[r] = True
         on[r] = False
         phase_start[r] = t_end
@@ -360,26 +366,26 @@ def install_one(r, t_end, final, off_time, entered, on, phase_start, off_until):
 
 
 @njit(cache=True)
-def install_plans(rows, u, t, final, off_time, plan_u, plan_t, entered, on, phase_start, off_until):
+def install_plans(rows, u, t, final, off_time, plan_u, plan_t, entered, on, phase_start, off_until, on_from):
     """Plans (segments ``u``, ``t`` (k, K): input units, absolute s) take effect on the
     axes ``rows``; an on-phase whose plan arrives before the next command (``final``,
     with an off-time) ends at the arrival, and its off-time starts there (arrays over
-    all axes changed in place).
-
-    Returns the rows whose on-phase ended, with its start and end (s).
-    """
-    ends = np.empty(rows.size, dtype=np.int64)
-    starts, stops = np.empty(rows.size), np.empty(rows.size)
-    n = 0
+    all axes changed in place; see :func:`install_one`)."""
     for j in range(rows.size):
         r = rows[j]
-        began = phase_start[r]
         pu, pc = segments(u, t, j)
         write_plan(plan_u, plan_t, r, pu, pc)
-        if install_one(r, pc[3], final[j], off_time, entered, on, phase_start, off_until):
-            ends[n], starts[n], stops[n] = r, began, pc[3]
-            n += 1
-    return ends[:n], starts[:n], stops[:n]
+        install_one(r, pc[3], final[j], off_time, entered, on, phase_start, off_until, on_from)
+
+
+@njit(cache=True)
+def end_on_phase(r, phase_start, on_from):
+    """The start (s) of axis ``r``'s on-phase, which ends now (``on_from`` is cleared)."""
+    start = on_from[r]
+    if math.isnan(start):
+        return phase_start[r]
+    on_from[r] = math.nan
+    return start
 
 
 # ---------------------------------------------------------------------------- the link policy
@@ -434,23 +440,36 @@ def closing_axes(on, rule, t0):
 
 
 @njit(cache=True)
-def wake_one(r, at, on, phase_start, off_until, trigger):
-    """Switch axis ``r`` on at ``at`` (s); returns when its off-phase began (s)."""
+def wake_one(r, at, on, phase_start, off_until, trigger, on_from):
+    """Switch axis ``r`` on at ``at`` (s). Returns the phases that end: ``(on_start,
+    off_start)``, the on-phase that a final plan ended at its arrival ``off_start`` (when
+    it is still unrecorded, else ``nan``) and the off-phase from ``off_start`` to ``at``.
+    Woken before its final plan arrives, the axis continues its on-phase (docs/theory.md,
+    Section 6.4): nothing ends (``nan, nan``), and ``phase_start`` becomes ``at``, where
+    the drone's link is wanted again."""
     began = phase_start[r]
     on[r] = True
     phase_start[r] = at
     off_until[r] = math.inf
     trigger[r] = math.inf
-    return began
+    on_start = on_from[r]
+    if math.isnan(on_start):
+        return math.nan, began
+    if at < began:
+        return math.nan, math.nan
+    on_from[r] = math.nan
+    return on_start, began
 
 
 @njit(cache=True)
-def wake_rows(rows, at, on, phase_start, off_until, trigger):
-    """Switch the axes ``rows`` on at the times ``at`` (s); returns when their off-phase began (s)."""
-    began = np.empty(rows.size)
+def wake_rows(rows, at, on, phase_start, off_until, trigger, on_from):
+    """Switch the axes ``rows`` on at the times ``at`` (s); returns the phases that end
+    (see :func:`wake_one`): the on-phases' starts and the off-phases' starts (s, ``nan``:
+    none; an on-phase ends where the off-phase starts)."""
+    on_start, off_start = np.empty(rows.size), np.empty(rows.size)
     for j in range(rows.size):
-        began[j] = wake_one(rows[j], at[j], on, phase_start, off_until, trigger)
-    return began
+        on_start[j], off_start[j] = wake_one(rows[j], at[j], on, phase_start, off_until, trigger, on_from)
+    return on_start, off_start
 
 
 @njit(cache=True)

@@ -15,7 +15,8 @@ Message types and who sends them:
                                               commands``: with ``"exact"`` one more at a plan's
                                               switch or arrival between two samples; with
                                               ``"at-samples"`` one at a tick where a stale plan
-                                              switches; with ``"plan"`` none)
+                                              switches; with ``"plan"`` none), and those of a
+                                              final plan (in the tick where each acts)
 ``COMMAND_LONG``                   ground     link switch (SET_MESSAGE_INTERVAL)
 ``COMMAND_ACK``                    drone      its answer
 ``HEARTBEAT``                      both       1 Hz per system, staggered over the second
@@ -154,7 +155,8 @@ class Ledger:
         self.bytes[COMMAND] += samples * self.len["SET_POSITION_TARGET_LOCAL_NED"]
 
     def plan_commands(self, rows: np.ndarray, drone_of: np.ndarray, times, plan) -> None:
-        """A command frame per plan switch or arrival between two samples (next tick's airtime)."""
+        """A command frame per plan switch or arrival acting in the next tick (its airtime
+        is that tick's)."""
         if not rows.size:
             return
         drones = drone_of[rows]
@@ -287,15 +289,22 @@ class FrameLog:
             self._add(ts, lambda d=d, ts=ts, a=a: [self.mav.command(d, ts, a)])
 
     def _accel(self, plan, drone: int, t: float) -> np.ndarray:
-        """Commanded acceleration (m/s^2, NED fields) of ``drone``'s planned axes at ``t``
-        (s); ``plan``: axis rows and their segments ``(rows, plan_u, plan_t)``."""
+        """Commanded acceleration (m/s^2, NED fields) of every axis of ``drone`` at ``t``
+        (s): the new plans ``plan`` (axis rows and their segments ``(rows, plan_u,
+        plan_t)``, acting by ``t``) where the drone has them, the running ones elsewhere
+        (a final plan that runs open loop, an arrived one: 0)."""
         e = self.e
         rows, plan_u, plan_t = plan
+        new = dict(zip(rows.tolist(), range(rows.size)))
         acc = np.zeros(3)
-        for k in np.flatnonzero(e.tab.drone_of[rows] == drone).tolist():
-            f = e.ned_slots[e.tab.slot_of[rows[k]]]
-            if f >= 0 and t < plan_t[k, -1]:
-                acc[f] = control_level(t, plan_u, plan_t, k, e.tab.order[rows[k]])
+        for r in range(drone * e.S, (drone + 1) * e.S):
+            f = e.ned_slots[e.tab.slot_of[r]]
+            if f < 0:
+                continue
+            k = new.get(r)
+            u, c, i = (e.st.plan_u, e.st.plan_t, r) if k is None else (plan_u, plan_t, k)
+            if t < c[i, -1]:
+                acc[f] = control_level(t, u, c, i, e.tab.order[r])
         return acc
 
     def _plan_fields(self, plan, drone: int, t_apply: float):

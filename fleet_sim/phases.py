@@ -34,12 +34,12 @@ from typing import NamedTuple
 import numpy as np
 
 from . import mavlink
-from .kernels import (AT_SAMPLES, PLAN, closing_axes, estimate_d, install_plans, integrate_tick, link_changes, predict,
+from .kernels import (AT_SAMPLES, FINAL_TOL, PLAN, closing_axes, estimate_d, install_plans, integrate_tick, link_changes, predict,
                       settle_plans, wake_rows, waking_axes)
 from .scheduler import Requests
 
 __all__ = ["Clock", "Grants", "ticks", "wake_and_sleep", "apply_commands", "schedule", "plan", "track_deadlines",
-           "integrate", "update_links", "wake", "install", "deadline_of", "due_of"]
+           "integrate", "update_links", "wake", "install", "on_phase_starts", "deadline_of", "due_of"]
 
 
 class Clock(NamedTuple):
@@ -93,13 +93,33 @@ def due_of(link_start: np.ndarray, last_ok: np.ndarray, Ts: float) -> np.ndarray
 
 
 # ---------------------------------------------------------------------------- link changes
-def update_links(run, t0: float) -> None:
-    """A drone's link is on while any of its axes is: record starts and stops (and their frames)."""
+def update_links(run, t0: float, tick_end: bool = False) -> None:
+    """A drone's link is on while any of its axes is: record starts and stops (and their frames).
+
+    A stop that lies ahead of the tick (the period of the last sample, or a final plan's
+    arrival, is not over) is recorded at the tick's end (``tick_end``): a drone woken
+    early in the same tick keeps its link, which never stopped."""
     st = run.st
     started, first, stopped, since, last = link_changes(st.on, st.link_on, st.phase_start, st.link_start, t0, run.S,
                                                         run.Ts)
     if started.size:  # at the earliest switch-on of its axes
+        kept = run.stopping[started]
+        if kept.any():  # it was to stop ahead: it goes on
+            st.link_start[started[kept]] = run.stop_since[started[kept]]
+            run.stopping[started[kept]] = False
+            started, first = started[~kept], first[~kept]
         run.ledger.link_switch(started, first, on=True)
+    if stopped.size and not tick_end:
+        ahead = last > t0
+        run.stopping[stopped[ahead]] = True
+        run.stop_since[stopped[ahead]] = since[ahead]
+        stopped, since, last = stopped[~ahead], since[~ahead], last[~ahead]
+    if tick_end and run.stopping.any():
+        later = np.flatnonzero(run.stopping)
+        run.stopping[later] = False
+        stopped = np.concatenate([later, stopped])
+        since = np.concatenate([run.stop_since[later], since])
+        last = np.concatenate([st.link_start[later], last])
     if stopped.size:  # at the latest switch-off of its axes
         run.links.add(stopped, since, last)
         waiting = ~np.isnan(st.miss_from[stopped])
@@ -109,20 +129,34 @@ def update_links(run, t0: float) -> None:
 
 
 def wake(run, rows: np.ndarray, at: np.ndarray) -> None:
-    """Switch the axes ``rows`` on at ``at`` (s); their off-phases end there."""
+    """Switch the axes ``rows`` on at ``at`` (s); their off-phases end there, after the
+    on-phases their final plans ended. An axis woken while its final plan still runs
+    continues its on-phase (docs/theory.md, Section 6.4)."""
     st = run.st
-    began = wake_rows(rows, at, st.on, st.phase_start, st.off_until, st.trigger)
-    run.intervals.add(rows, False, began, at)
+    on_start, off_start = wake_rows(rows, at, st.on, st.phase_start, st.off_until, st.trigger, st.on_from)
+    ended = ~np.isnan(on_start)
+    if ended.any():
+        run.intervals.add(rows[ended], True, on_start[ended], off_start[ended])
+    ended = ~np.isnan(off_start)
+    run.intervals.add(rows[ended], False, off_start[ended], at[ended])
 
 
 def install(run, rows, u, t, final) -> None:
     """Plans (segments ``u``, ``t`` (k, K): input units, absolute s) take effect; an
     on-phase whose plan reaches the origin before the next command ends at the planned
-    arrival, and its off-time starts there."""
+    arrival, and its off-time starts there (the on-phase is recorded when the axis
+    wakes: :func:`wake`)."""
     st = run.st
-    ends, start, end = install_plans(rows, u, t, final, run.tab.off_time, st.plan_u, st.plan_t, st.entered, st.on,
-                                     st.phase_start, st.off_until)
-    run.intervals.add(ends, True, start, end)
+    install_plans(rows, u, t, final, run.tab.off_time, st.plan_u, st.plan_t, st.entered, st.on, st.phase_start,
+                  st.off_until, st.on_from)
+
+
+def on_phase_starts(st, rows: np.ndarray) -> np.ndarray:
+    """The starts (s) of the on-phases of the axes ``rows``, which end now (one that an
+    early wake-up continued started before ``phase_start``: :func:`wake`)."""
+    start = np.where(np.isnan(st.on_from[rows]), st.phase_start[rows], st.on_from[rows])
+    st.on_from[rows] = np.nan
+    return start
 
 
 # ---------------------------------------------------------------------------- 1. the link policy
@@ -136,11 +170,12 @@ def wake_and_sleep(run, clock: Clock) -> None:
         wake(run, rows, at)
     rows = closing_axes(st.on, run.rule, t0)
     if rows.size:
-        run.intervals.add(rows, True, st.phase_start[rows], np.full(rows.size, t0))
+        run.intervals.add(rows, True, on_phase_starts(st, rows), np.full(rows.size, t0))
         st.on[rows] = False
         st.phase_start[rows] = t0
         st.off_until[rows] = np.inf
         st.plan_t[rows, -1] = np.minimum(st.plan_t[rows, -1], t0)  # the plan ends now
+        st.final_open[rows] = -np.inf
     update_links(run, t0)
 
 
@@ -226,6 +261,7 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
     commands still go out)."""
     st, tab, t0, S = run.st, run.tab, clock.t0, run.S
     granted, tel_ok, cmd_ok, tel_len = g.granted, g.tel_ok, g.cmd_ok, g.tel_len
+    the_plan = (np.zeros(0, dtype=np.int64), np.zeros((0, st.plan_t.shape[1])), np.zeros((0, st.plan_t.shape[1])))
     if granted.size:
         rows = run.axis_rows(granted)
         if g.fields is None:  # the lengths of the frames sent (lost ones took airtime too)
@@ -274,6 +310,9 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
         the_plan = (plan_rows, U, T)
         if run.ledger.log is not None:
             run.ledger.log.sample(ids, pos, vel, t0, the_plan, cmd_ok[tel_ok], granted[~tel_ok], g.offsets[tel_ok])
+        # a final plan's switches and arrival past the first period go out in their own ticks
+        st.final_open[plan_rows] = np.where(final, t_apply + run.Ts * (1 + FINAL_TOL), -np.inf)
+        cmd &= ~final[:, None] | (T <= st.final_open[plan_rows, None])
         # extra commands: each switch, then the arrival (u -> 0), between two samples
         for j in range(K):
             run.ledger.plan_commands(plan_rows[cmd[:, j]], tab.drone_of, T[cmd[:, j], j], the_plan)
@@ -283,24 +322,35 @@ def plan(run, clock: Clock, g: Grants, previous) -> None:
             st.pend_final[plan_rows] = final
         else:
             install(run, plan_rows, U, T, final)
-    if run.everyone or run.mode == PLAN:  # with plan frames the drones run the switches and arrivals on board
+    if run.mode == PLAN:  # with plan frames the drones run the switches and arrivals on board
         return
-    # drones without a fresh plan keep the last one: its switch and arrival commands
-    ok = np.zeros(run.D, dtype=bool)
-    ok[granted[tel_ok & cmd_ok]] = True
-    stale = np.flatnonzero(np.repeat(st.link_on & ~ok, S) & st.on)
-    if stale.size:
-        lo, hi = t0 + run.delay_ticks * run.Ts, t0 + (run.delay_ticks + 1) * run.Ts
-        if run.mode == AT_SAMPLES:  # switches and arrivals on the tick grid: a tick is in one window only
-            lo, hi = lo - 1e-9 * run.Ts, hi - 1e-9 * run.Ts
-        U, T = st.plan_u[stale], st.plan_t[stale]
-        old = (stale, U, T)
-        te_ = T[:, -1]
-        for j in range(T.shape[1] - 1):
-            sw = (T[:, j] >= lo) & (T[:, j] < hi) & (T[:, j] < te_)
-            run.ledger.plan_commands(stale[sw], tab.drone_of, T[sw, j], old)
-        ar = (te_ >= lo) & (te_ < hi) & (U[:, 0] != 0)
-        run.ledger.plan_commands(stale[ar], tab.drone_of, te_[ar], old)
+    lo, hi = t0 + run.delay_ticks * run.Ts, t0 + (run.delay_ticks + 1) * run.Ts  # when this tick's commands act
+    if run.mode == AT_SAMPLES:  # switches and arrivals on the tick grid: a tick is in one window only
+        lo, hi = lo - 1e-9 * run.Ts, hi - 1e-9 * run.Ts
+    if not run.everyone:  # drones without a fresh plan keep the last one: its switch and arrival commands
+        ok = np.zeros(run.D, dtype=bool)
+        ok[granted[tel_ok & cmd_ok]] = True
+        _running_commands(run, np.flatnonzero(np.repeat(st.link_on & ~ok, S) & st.on), lo, hi, the_plan)
+    if run.long_finals:  # final plans running open loop: their switches and arrival in this window
+        waiting = ~st.on & (st.final_open > -np.inf) & (st.plan_t[:, -1] >= lo)
+        waiting[the_plan[0]] = False  # (planned now: the first window's commands went out above)
+        _running_commands(run, np.flatnonzero(waiting), lo, hi, the_plan)
+
+
+def _running_commands(run, rows: np.ndarray, lo: float, hi: float, fresh) -> None:
+    """The command frames of the running plans of the axes ``rows`` whose switches or
+    arrival act in ``[lo, hi)`` (s; those of a final plan after its ``final_open``);
+    ``fresh``: this tick's new plans (for the accelerations of the drones' other axes)."""
+    if not rows.size:
+        return
+    st = run.st
+    U, T, sent = st.plan_u[rows], st.plan_t[rows], st.final_open[rows]
+    te_ = T[:, -1]
+    for j in range(T.shape[1] - 1):
+        sw = (T[:, j] >= lo) & (T[:, j] < hi) & (T[:, j] < te_) & (T[:, j] > sent)
+        run.ledger.plan_commands(rows[sw], run.tab.drone_of, T[sw, j], fresh)
+    ar = (te_ >= lo) & (te_ < hi) & (U[:, 0] != 0) & (te_ > sent)
+    run.ledger.plan_commands(rows[ar], run.tab.drone_of, te_[ar], fresh)
 
 
 # ---------------------------------------------------------------------------- 5. deadlines
@@ -323,7 +373,7 @@ def track_deadlines(run, clock: Clock, g: Grants) -> None:
         if late.any():
             st.miss_from[late] = g.deadline[late]
             run.misses.count[late] += 1
-    update_links(run, t0)
+    update_links(run, t0, tick_end=True)
     run.ledger.close_tick(granted, g.tel_len, g.tel_ok)
 
 

@@ -113,6 +113,13 @@ class FleetState(NamedTuple):
     phase_start, off_until, trigger : (N,)
         When the current phase began; when the off-time ends (``inf``: not timed);
         when the onboard trigger fired (``inf``: not yet).
+    on_from : (N,)
+        The start (s) of an on-phase not yet recorded (``nan``: none): one whose final
+        plan still runs open loop (the axis is off until its arrival), or one that an
+        early wake-up during that plan continued (``phase_start`` is then the wake-up).
+    final_open : (N,)
+        The switches and arrival of the running final plan after this instant (s) are
+        sent in the ticks where they fall (``-inf``: not a final plan).
     entered : bool (N,)
         The axis has entered ``S*`` (safety violations count from then).
     gone : bool (N,)
@@ -139,6 +146,8 @@ class FleetState(NamedTuple):
     phase_start: np.ndarray
     off_until: np.ndarray
     trigger: np.ndarray
+    on_from: np.ndarray
+    final_open: np.ndarray
     entered: np.ndarray
     gone: np.ndarray
     gauge: np.ndarray
@@ -172,7 +181,7 @@ class FleetState(NamedTuple):
         return cls(
             xi=np.ascontiguousarray(xi0, dtype=float), plan_u=np.zeros((N, M)), plan_t=np.zeros((N, M)),
             on=full(True, bool), phase_start=full(0.0), off_until=full(math.inf), trigger=full(math.inf),
-            entered=full(False, bool), gone=full(False, bool), gauge=full(0.0),
+            on_from=full(math.nan), final_open=full(-math.inf), entered=full(False, bool), gone=full(False, bool), gauge=full(0.0),
             gs_xi=np.zeros((N, M)), gs_t=full(-math.inf),
             pend=full(False, bool), pend_u=np.zeros((N, M)), pend_t=np.zeros((N, M)),
             pend_final=full(False, bool),
