@@ -24,7 +24,8 @@ from policies.link import wants_off
 
 from . import mavlink
 from .kernels import (advance_2, advance_3, advance_4, count_gauges, end_on_phase, estimate_d_one, install_one,
-                      link_change, plan_one, predict_one, segments, settle_one, state_of, wake_drone, wake_one, write_plan)
+                      link_change, plan_one, predict_one, segments, settle_one, state_of, wake_drone, wake_one,
+                      write_plan)
 from .ledger import heartbeats_in
 from .phases import Clock
 

@@ -34,8 +34,8 @@ from typing import NamedTuple
 import numpy as np
 
 from . import mavlink
-from .kernels import (AT_SAMPLES, FINAL_TOL, PLAN, closing_axes, estimate_d, install_plans, integrate_tick, link_changes, predict,
-                      settle_plans, wake_rows, waking_axes)
+from .kernels import (AT_SAMPLES, FINAL_TOL, PLAN, closing_axes, estimate_d, install_plans, integrate_tick,
+                      link_changes, predict, settle_plans, wake_rows, waking_axes)
 from .scheduler import Requests
 
 __all__ = ["Clock", "Grants", "ticks", "wake_and_sleep", "apply_commands", "schedule", "plan", "track_deadlines",

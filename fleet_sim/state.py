@@ -181,7 +181,8 @@ class FleetState(NamedTuple):
         return cls(
             xi=np.ascontiguousarray(xi0, dtype=float), plan_u=np.zeros((N, M)), plan_t=np.zeros((N, M)),
             on=full(True, bool), phase_start=full(0.0), off_until=full(math.inf), trigger=full(math.inf),
-            on_from=full(math.nan), final_open=full(-math.inf), entered=full(False, bool), gone=full(False, bool), gauge=full(0.0),
+            on_from=full(math.nan), final_open=full(-math.inf),
+            entered=full(False, bool), gone=full(False, bool), gauge=full(0.0),
             gs_xi=np.zeros((N, M)), gs_t=full(-math.inf),
             pend=full(False, bool), pend_u=np.zeros((N, M)), pend_t=np.zeros((N, M)),
             pend_final=full(False, bool),
