@@ -16,7 +16,8 @@ and the :class:`Clock`:
    level of the saturated linear law), commands out (``[channel] commands``: with
    ``"exact"`` also one per switch and arrival between samples; with ``"at-samples"``
    those move to the next tick; with ``"plan"`` the drone runs them on board);
-   drones without a fresh plan keep their last one;
+   drones without a fresh plan keep their last one, and a final plan's switches and
+   arrival past its first period go out in the ticks where they act;
 5. :func:`track_deadlines` - a good sample ends a deadline miss, none by the
    deadline starts one; the channel closes the tick;
 6. :func:`integrate` - wind, then the exact dynamics of every axis up to ``t1``.
