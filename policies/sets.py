@@ -363,7 +363,7 @@ def _cover(n: int, q: int) -> _Cover:
 _COVER_SIZE = {3: (12, 36), 4: (6, 16)}  # q of the coarse and of the fine cover, per order
 
 
-def _sphere_max(F: _Node, n: int, refine: bool = True, starts: np.ndarray | None = None):
+def _sphere_max(F: _Node, n: int, refine: bool = True, starts: np.ndarray | None = None, scale: float = 0.0):
     """Maximise the even objective ``F`` over the unit sphere (n >= 3).
 
     The fine cover is evaluated with gradients. Its discrete peaks (no neighbour
@@ -373,7 +373,9 @@ def _sphere_max(F: _Node, n: int, refine: bool = True, starts: np.ndarray | None
     method on the sphere with the exact Hessian. Without ``refine`` (a quick scan):
     the coarse cover, and only its two best peaks refined; or, given ``starts``
     (maxima of a nearby objective, tracked along a scan), the starts and only the
-    cover's peaks above them.
+    cover's peaks above them. Rounding is taken as ``eps`` times the largest ``|F|`` on
+    the cover or ``scale`` (the size of the terms ``F`` is computed from), whichever
+    is larger.
 
     Returns
     -------
@@ -394,7 +396,7 @@ def _sphere_max(F: _Node, n: int, refine: bool = True, starts: np.ndarray | None
     bound = L * cover.radius
     info = {"cover_points": cover.points.shape[0], "covering_radius": cover.radius,
             "cover_best": float(values[best]), "first_order_bound": bound}
-    scale = max(float(np.max(np.abs(values))), 1e-300)
+    scale = max(float(np.max(np.abs(values))), scale, 1e-300)
     top = float(values[best])
     refined = []  # (eta, value, error) of every refinement
     if starts is not None:  # earlier maxima of a nearby objective: refined first, they may rule out peaks
@@ -789,16 +791,22 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     region = model.region
     n = model.n
     dirs = region.directions()
-    frame = _W_frame(region) if n > 2 else None
+    w_frame = _W_frame(region) if n > 2 else None
 
-    def search(F: _Node, refine=True, directions=None, starts=None, in_W=False):
+    def search(F: _Node, refine=True, directions=None, starts=None, frame=None):
         """``(max_eta F, eta, info)``; ``info`` (accuracy of the maximum) for n >= 3 only,
-        which also refines from ``starts`` (earlier maxima of a nearby ``F``). An objective
-        relative to ``W`` (``in_W``) is searched over ``mu = eta * scales`` (:func:`_W_frame`)."""
+        which also refines from ``starts`` (earlier maxima of a nearby ``F``). With a
+        ``frame`` ``K`` the search runs over ``mu``, ``eta = mu @ K``: for an objective
+        relative to ``W`` :func:`_W_frame`, for one relative to ``S*`` :func:`_S_frame`."""
         if n == 2 or directions is not None:
             return (*max_over_directions(F, n, directions, refine), None)
-        if in_W and frame is not None:
-            value, mu, info = _sphere_max(_Linear(F, frame), n, refine)
+        if frame is not None:
+            mu_starts = None if starts is None else np.asarray(starts) @ np.linalg.inv(frame)
+            # The cover over mu may all lie near a few directions eta (S*'s thin ones), where F
+            # is far smaller than the terms it is computed from; F along the frame's own
+            # directions is of their size.
+            terms = float(np.max(np.abs(F(frame / np.linalg.norm(frame, axis=1, keepdims=True)))))
+            value, mu, info = _sphere_max(_Linear(F, frame), n, refine, mu_starts, terms)
             eta = mu @ frame
             return value, eta / np.linalg.norm(eta), info
         return _sphere_max(F, n, refine, starts)
@@ -814,17 +822,17 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         return _ratio(support if extra is None else _Combine("+", support, extra), region)
 
     def worst_ratio(support: _Node, extra: _Node | None = None) -> float:
-        return search(ratio(support, extra), directions=dirs, in_W=True)[0]
+        return search(ratio(support, extra), directions=dirs, frame=w_frame)[0]
 
     scale = _time_scale(model)
     limit = _t_limit(model)
     accuracy = {} if n > 2 else {"directions": "720 angles, each peak zoomed to 1e-12 rad"}
 
-    def note(name: str, F_of_t: Callable[[float], _Node], t: float, directions=None, in_W=False):
+    def note(name: str, F_of_t: Callable[[float], _Node], t: float, directions=None, frame=None):
         """Record how accurately ``t`` (a root of ``max_eta F_of_t(t)``) is known (n >= 3)."""
         if n == 2:
             return
-        value, eta, info = search(F_of_t(t), directions=directions, in_W=in_W)
+        value, eta, info = search(F_of_t(t), directions=directions, frame=frame)
         entry = {"max": value}
         if info is not None:
             # d/dt of the maximum = d/dt of F at the maximiser (envelope theorem), by a difference.
@@ -846,7 +854,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_max = _first_crossing(lambda t: worst_ratio(R(t)), 0.0, scale, limit)
     if t_max is None:
         raise ModelError(f"no finite t_max below {limit:g} s: W is too large for this model", "alpha")
-    note("t_max", lambda t: ratio(R(t)), t_max, dirs, in_W=True)
+    note("t_max", lambda t: ratio(R(t)), t_max, dirs, w_frame)
     # An unstable mode bounds X_0; S* = R(t) approaches its edge like e^{-lam_u t}. Beyond
     # lam_u t = 25 a state on ∂S* can hardly be told from one outside X_0 in floating
     # point, so the S* actually used stops there. The shrink is below 1e-10 only in the
@@ -868,12 +876,15 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
             h = _Combine("+", h, lift)
         return _Combine("/", h, _Norm())
 
+    s_frame = _S_frame(model, t_max) if n > 2 else None
+
     def off_margin(t_star: float, t: float, lift=None, refine=True, starts=None) -> tuple[float, np.ndarray]:
-        return search(off_objective(t_star, t, None if lift is None else lift(t)), refine, starts=starts)[:2]
+        objective = off_objective(t_star, t, None if lift is None else lift(t))
+        return search(objective, refine, starts=starts, frame=s_frame)[:2]
 
     t_off_ideal = _first_crossing(lambda t: off_margin(t_max, t)[0], 0.0, 0.5 * t_max, limit)
     eta_star = off_margin(t_max, t_off_ideal)[1]
-    note("t_off", lambda t: off_objective(t_max, t), t_off_ideal)
+    note("t_off", lambda t: off_objective(t_max, t), t_off_ideal, frame=s_frame)
 
     if sampling.ideal and t_max <= t_cap:
         return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max, t_off_ideal,
@@ -891,7 +902,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         )
     t_max_used = _first_crossing(lambda t: worst_ratio(R(t), deviation), 0.0, t_max, limit)
     if t_max_used <= t_cap:
-        note("t_max_used", lambda t: ratio(R(t), deviation), t_max_used, dirs, in_W=True)
+        note("t_max_used", lambda t: ratio(R(t), deviation), t_max_used, dirs, w_frame)
     t_max_used = min(t_max_used, t_cap)
 
     eps = sampling.arrival_tolerance
@@ -935,7 +946,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
         while k > 1 and robust_margin(grid[k - 1]) >= 0:  # the scan may see a crossing late
             k -= 1
         t_robust = brentq(robust_margin, grid[k - 1], grid[k], xtol=1e-13)
-        note("t_off_used", lambda s: off_objective(t_max_used, s, arrival_lift(s)), t_robust)
+        note("t_off_used", lambda s: off_objective(t_max_used, s, arrival_lift(s)), t_robust, frame=s_frame)
     t_off = t_robust - sampling.reaction
     if t_off <= 0:
         raise ModelError(
@@ -966,6 +977,37 @@ def _W_frame(region) -> np.ndarray | None:
     if scales is None or np.all(scales == scales[0]):
         return None
     return np.diag(np.min(scales) / scales)
+
+
+_THIN = 1e3
+"""Spread of the widths of ``S*`` (along the frame of :func:`_S_frame`) beyond which the
+searches relative to ``S*`` run in that frame."""
+
+
+def _S_frame(model: AxisModel, t: float) -> np.ndarray | None:
+    """``K`` with ``eta = mu @ K`` in which ``R(t)`` is about as wide in every direction;
+    ``None`` when its widths along the frame are within ``_THIN`` of each other.
+
+    Over a short horizon (``|lam| t`` small) ``R(t)`` is all but the set of
+    ``sum_k m_k (-A)^k B`` with moments ``m_k = int_0^t u tau^k / k! dtau`` of order
+    ``v_max t^(k+1)``: along the orthonormal Krylov directions ``q_k`` (of ``B``,
+    ``AB``, ...) its widths ``w_k = h_R(t)(q_k)`` fall like ``(|lam| t)^k``. The gap
+    ``h_A_D - h_S*`` of two such sets peaks in a direction almost normal to ``B``,
+    ``AB``, ..., on a ridge whose curvatures across and along differ like ``(w_0 / w_1)^2``
+    (seen: 4e-4 long, 7e-13 thin at ``alpha`` 4e-4 and ``lam t`` 1e-3): far narrower than
+    a cell of the cover, and beyond the curvature floor of Newton's steps, so the search
+    found a lower peak or did not converge. Over ``mu = w * (eta @ Q)`` (``K`` the rows
+    ``q_k / w_k``) every width of ``R(t)`` is 1.
+    """
+    cols = [model.B / np.linalg.norm(model.B)]
+    for _ in range(1, model.n):
+        v = model.A @ cols[-1]
+        cols.append(v / np.linalg.norm(v))
+    Q = np.linalg.qr(np.stack(cols, axis=1))[0]
+    widths = support_R(model, Q.T, t)
+    if np.max(widths) <= _THIN * np.min(widths):
+        return None
+    return Q.T / widths[:, None]
 
 
 def _reach(gap: Callable[[float], float], t_max_used: float) -> float:

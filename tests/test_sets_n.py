@@ -248,10 +248,30 @@ _SMALL_S_STAR = dict(
     b_tilde=[-1.12898042, -0.3, -2.02716498],
     umax=2.008560819992274, dmax=1.2384282954678487, region={"alpha": 0.0010085046054847154})
 
+# Kept counterexamples of the exploring profile: tiny W (alpha 4e-4 to 7e-4) on fast unstable
+# modes (3 to 5 1/s), so t_max is 3e-4 s and S* is a needle 5e-4 long, 2e-8 wide and 1e-12
+# thin. Searched over plain directions the peak of h_A_D - h_S* (almost normal to B and AB)
+# was missed or not converged: t_off came out 10 % to 40 % long (A_D(t_off) left S* by 1.5e-9
+# of its size, eta_star missed the touch by 1.7e-10 of it, value_error 1e10 of it).
+_TINY_FAST = dict(
+    lam=[2.9570556799383643, 3.9971647982997696, 4.97104768755863],
+    b_tilde=[-0.5101929622387229, 2.00001, 2.0357841260627625], umax=0.5, dmax=0.05184001472988492)
+_TINY_FAST_CASES = [
+    dict(_TINY_FAST, V=[[1.0, 0.0, -0.3665174353523121], [0.0, 0.8798218474220828, 0.0],
+                        [0.0, 0.47530360486618783, 0.9304111830705625]], region={"alpha": 0.0004981128172001149}),
+    dict(_TINY_FAST, V=[[1.0, 0.0, -0.3665174353523121], [0.0, 0.8514368847544407, 0.0],
+                        [0.0, 0.5244570824001269, 0.9304111830705625]], region={"alpha": 0.0006594701494500243}),
+    dict(_TINY_FAST, V=[[0.9304111830705625, 0.0, 0.0], [-0.3665174353523121, 0.8514368847544407, 0.0],
+                        [0.0, 0.5244570824001269, 1.0]], region={"alpha": 0.0003993030339638975}),
+]
+
 
 @settings(max_examples=examples(10), deadline=None)
 @given(orders.flatmap(systems_n))
 @example(make_system(**_SMALL_S_STAR))
+@example(make_system(**_TINY_FAST_CASES[0]))
+@example(make_system(**_TINY_FAST_CASES[1]))
+@example(make_system(**_TINY_FAST_CASES[2]))
 def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     """Eq. 14, order 3 and 4: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 1e-8 of the size of S*) by the
     independent search, never above 1e-9 of it; A_D(1.01 t_off) leaves S*; eta_star is a touching
