@@ -876,7 +876,9 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
             h = _Combine("+", h, lift)
         return _Combine("/", h, _Norm())
 
-    s_frame = _S_frame(model, t_max) if n > 2 else None
+    # Order 3 only: on order 4 the frame finds the thin peaks too, but its refinements then
+    # stop on rounding noise far above the value_error they report (README, "Not done yet").
+    s_frame = _S_frame(model, t_max) if n == 3 else None
 
     def off_margin(t_star: float, t: float, lift=None, refine=True, starts=None) -> tuple[float, np.ndarray]:
         objective = off_objective(t_star, t, None if lift is None else lift(t))
