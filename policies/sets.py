@@ -883,6 +883,8 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     if t_max is None:
         raise ModelError(f"no finite t_max below {limit:g} s: W is too large for this model", "alpha")
     note("t_max", lambda t: ratio(R(t)), t_max, dirs, w_frame)
+    if n > 2:
+        _check_resolved(model, t_max)
     # An unstable mode bounds X_0; S* = R(t) approaches its edge like e^{-lam_u t}. Beyond
     # lam_u t = 25 a state on ∂S* can hardly be told from one outside X_0 in floating
     # point, so the S* actually used stops there. The shrink is below 1e-10 only in the
@@ -904,9 +906,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
             h = _Combine("+", h, lift)
         return _Combine("/", h, _Norm())
 
-    # Order 3 only: on order 4 the frame finds the thin peaks too, but its refinements then
-    # stop on rounding noise far above the value_error they report (README, "Not done yet").
-    s_frame = _S_frame(model, t_max) if n == 3 else None
+    s_frame = _S_frame(model, t_max) if n > 2 else None
 
     def off_margin(t_star: float, t: float, lift=None, refine=True, starts=None) -> tuple[float, np.ndarray]:
         objective = off_objective(t_star, t, None if lift is None else lift(t))
@@ -1024,6 +1024,17 @@ _THIN = 1e3
 searches relative to ``S*`` run in that frame."""
 
 
+def _krylov_widths(model: AxisModel, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """The orthonormal Krylov directions ``q_k`` of ``B``, ``AB``, ... (rows of ``Q'``) and
+    the widths ``h_R(t)(q_k)`` of ``R(t)`` along them."""
+    cols = [model.B / np.linalg.norm(model.B)]
+    for _ in range(1, model.n):
+        v = model.A @ cols[-1]
+        cols.append(v / np.linalg.norm(v))
+    Q = np.linalg.qr(np.stack(cols, axis=1))[0]
+    return Q.T, support_R(model, Q.T, t)
+
+
 def _S_frame(model: AxisModel, t: float) -> np.ndarray | None:
     """``K`` with ``eta = mu @ K`` in which ``R(t)`` is about as wide in every direction;
     ``None`` when its widths along the frame are within ``_THIN`` of each other.
@@ -1039,15 +1050,33 @@ def _S_frame(model: AxisModel, t: float) -> np.ndarray | None:
     found a lower peak or did not converge. Over ``mu = w * (eta @ Q)`` (``K`` the rows
     ``q_k / w_k``) every width of ``R(t)`` is 1.
     """
-    cols = [model.B / np.linalg.norm(model.B)]
-    for _ in range(1, model.n):
-        v = model.A @ cols[-1]
-        cols.append(v / np.linalg.norm(v))
-    Q = np.linalg.qr(np.stack(cols, axis=1))[0]
-    widths = support_R(model, Q.T, t)
+    Qt, widths = _krylov_widths(model, t)
     if np.max(widths) <= _THIN * np.min(widths):
         return None
-    return Q.T / widths[:, None]
+    return Qt / widths[:, None]
+
+
+THINNEST = {3: 3e-9, 4: 2e-8}
+"""Per order: the thinnest ``S*`` whose design is resolved in double precision, as the least
+over the greatest width of ``R(t_max)`` along its Krylov directions (:func:`_krylov_widths`).
+The widths fall like ``(|lam| t_max)^k``: a ``W`` tiny against how far ``umax`` moves the
+state in the model's time constants. Shrinking ``W`` step by step towards such axes, ``t_off``
+converges smoothly and its maximum stays within the reported ``value_error`` down to about
+4e-9 (order 3) and 1e-8 (order 4); thinner, the maximum at ``t_off`` exceeds that error and
+``t_off`` drifts by percents (docs/theory.md section 2.4). Thinner designs are refused."""
+
+
+def _check_resolved(model: AxisModel, t_max: float) -> None:
+    """Refuse an axis whose ``S* = R(t_max)`` is thinner than :data:`THINNEST` allows."""
+    widths = _krylov_widths(model, t_max)[1]
+    thin = float(np.min(widths) / np.max(widths))
+    if thin < THINNEST[model.n]:
+        spin = float(np.max(np.abs(model.lam))) * t_max
+        key = {"ball": "alpha", "box": "limits"}.get(model.region.describe()["kind"], "scales")
+        raise ModelError(
+            f"W is too small for this axis's dynamics: S* (R(t_max), t_max = {t_max:.3g} s, |lam| t_max = "
+            f"{spin:.2g}) is {thin:.1e} of its size thin along A^{model.n - 1} B, thinner than the design "
+            f"resolves for order {model.n} ({THINNEST[model.n]:g}); enlarge W or lower umax", key)
 
 
 def _reach(gap: Callable[[float], float], t_max_used: float) -> float:

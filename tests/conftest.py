@@ -399,6 +399,37 @@ def sphere_max_reference(F, n: int, count: int = 20000, seed: int = 0, starts: i
     return best
 
 
+def design_or_reject(model, *args):
+    """``policies.sets.design``, with an axis refused as too thin to resolve (``THINNEST``) rejected
+    as an example: such axes lie outside what the design computes, and
+    ``test_sets_n.py::test_a_too_thin_S_star_is_refused`` checks the refusal itself."""
+    from policies.sets import design
+
+    try:
+        return design(model, *args)
+    except ModelError as err:
+        if "thinner than the design resolves" not in err.message:
+            raise
+        assume(False)
+
+
+def krylov_frame(model, t: float) -> np.ndarray:
+    """``K`` (rows ``q_k / w_k``): the orthonormal Krylov directions ``q_k`` of ``B``, ``AB``, ...
+    over the widths ``w_k`` of ``R(t)`` along them, each by quadrature of ``|q_k' e^{-A tau} B|``
+    (scipy, independently of ``policies.sets``). Over ``mu`` with ``eta = mu @ K`` a thin ``R(t)``
+    is as wide in every direction, so a reference search there samples its thin directions too."""
+    n = model.n
+    cols = [np.linalg.matrix_power(model.A, k) @ model.B for k in range(n)]
+    Q = np.linalg.qr(np.stack([c / np.linalg.norm(c) for c in cols], axis=1))[0]
+    def width(q, floor):
+        return model.v_max * quad(lambda tau: abs(float(q @ expm(-model.A * tau) @ model.B)), 0.0, t,
+                                  epsabs=floor, epsrel=1e-10, limit=200)[0]
+
+    first = width(Q[:, 0], 0.0)
+    widths = [first] + [width(q, 1e-15 * first) for q in Q.T[1:]]  # thin ones to 1e-15 of the widest
+    return Q.T / np.array(widths)[:, None]
+
+
 def x0_inradius_n(lam, V, b_tilde, v_max: float, count: int = 2000) -> float:
     """Inradius of ``X_0 = R(inf)`` of an axis whose modes are all unstable, any order:
     ``min_eta h_R(inf)(eta)`` over ``count`` fixed random directions (trapezoid rule as

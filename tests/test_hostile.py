@@ -347,3 +347,13 @@ def test_init_into_a_path_below_a_file(tmp_path, capsys):
     (tmp_path / "file.txt").write_text("a file, not a folder")
     line = refused(capsys, ["init", "fleet-10", tmp_path / "file.txt" / "x.toml"])
     assert "error: FILE: cannot write" in line
+
+
+def test_a_W_too_small_for_the_design_to_resolve(tmp_path, capsys):
+    """A 3-state axis whose W is tiny against its dynamics (S* thinner than the design resolves,
+    policies.sets.THINNEST): exit status 2 naming the file and W's key, with the width ratio."""
+    lag = (ROOT / "scenarios" / "quadrotor-actuator-lag.toml").read_text()
+    path = write(tmp_path, "needle.toml", changed(lag, "scales = [1.5, 2.0, 100.0]         # W:",
+                                                   "scales = [1e-6, 1e-5, 1e-3]         # W:"))
+    line = refused(capsys, ["design", path])
+    assert f"{path}: axes.north.scales: " in line and "thinner than the design resolves" in line

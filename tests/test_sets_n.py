@@ -18,7 +18,9 @@ from scipy.linalg import expm
 
 from conftest import (
     arc_integral,
+    design_or_reject,
     examples,
+    krylov_frame,
     make_system,
     quad_abs,
     quadrotor_axis,
@@ -28,6 +30,7 @@ from conftest import (
 )
 from policies.model import AxisModel, ModelError
 from policies.sets import (
+    THINNEST,
     Sampling,
     _Support,
     abs_exp_integral,
@@ -176,7 +179,7 @@ def test_R_t_max_is_inside_W_and_touches_it(s):
     max_eta h_R(t_max)/h_W = 1 (to 1e-8: the search's own accuracy on a peak) and never more than
     1 + 1e-9; R(1.01 t_max) leaves W. The design reports the same maximum (its accuracy entry) to
     within its stated value_error, and t_max to 1e-9."""
-    d = design(s.model)
+    d = design_or_reject(s.model)
     ref, _ = sphere_max_reference(ratio_to_W(s.model, d.t_max), s.model.n)
     if s.model.region.kind == "box":  # the maximum of h_R / h_W sits at a face normal, on a kink of h_W
         ref = max(ref, float(np.max(ratio_to_W(s.model, d.t_max)(np.eye(s.model.n)))))
@@ -231,7 +234,7 @@ def test_R_t_max_is_inside_a_long_W_and_touches_it(case):
     scales[axis] *= 10.0 ** digits
     m = AxisModel.build(s.A, s.B, s.umax, s.dmax, scales=scales.tolist())
     try:
-        d = design(m)
+        d = design_or_reject(m)
     except ModelError as err:  # R(t) may grow along the long axis alone for longer than the design looks
         assert err.key == "alpha"
         assume(False)
@@ -268,8 +271,24 @@ _TINY_FAST_CASES = [
 ]
 
 
+# Kept counterexample of the exploring profile, order 4: all modes unstable (0.36 to 2.7 1/s)
+# and a ball W of 0.14, so S* is 1.5e-7 of its size thin along A^3 B. Searched over plain
+# directions the peak of h_A_D - h_S* was missed: t_off came out 0.339 t_max instead of 0.205,
+# A_D(t_off) leaving S* by 70 % of its support there (seen only by the reference search over
+# the Krylov frame). With alpha 30 times smaller the same axis is refused (THINNEST).
+_THIN_ORDER_4 = dict(
+    lam=[0.3605526593746238, 0.5613877997731374, 1.9, 2.7030709105043633],
+    V=[[0.9416787692265073, 0.0, -0.33269865741561533, 0.005552643503461389],
+       [0.05843244889125964, 0.9963890383258158, -0.4063981294201547, 0.6858096484338845],
+       [0.0, 0.005560623462384991, 0.8509713060718593, 0.4708316855940684],
+       [0.3314011836198245, 0.08472286451050504, 0.0, 0.5549340664491266]],
+    b_tilde=[-2.8948022479343978, -2.828184067972142, -2.41784427579023, 0.7806742815618228],
+    umax=2.41784427579023, dmax=0.6655006842202462, region={"alpha": 0.1428131830686076})
+
+
 @settings(max_examples=examples(10), deadline=None)
 @given(orders.flatmap(systems_n))
+@example(make_system(**_THIN_ORDER_4))
 @example(make_system(**_SMALL_S_STAR))
 @example(make_system(**_TINY_FAST_CASES[0]))
 @example(make_system(**_TINY_FAST_CASES[1]))
@@ -277,8 +296,9 @@ _TINY_FAST_CASES = [
 def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     """Eq. 14, order 3 and 4: max_eta (h_A_D(t_off) - h_S*)(eta) = 0 (to 1e-8 of the size of S*) by the
     independent search, never above 1e-9 of it; A_D(1.01 t_off) leaves S*; eta_star is a touching
-    direction."""
-    d = design(s.model)
+    direction; the same by a reference search over the frame of R(t_max)'s Krylov directions
+    (krylov_frame), relative to the support of S* where it looks."""
+    d = design_or_reject(s.model)
     if d.t_off is None:
         return
     m = s.model
@@ -290,6 +310,14 @@ def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     ref, _ = sphere_max_reference(gap(d.t_off_ideal), m.n)
     assert ref == pytest.approx(0.0, abs=1e-8 * size)
     assert ref <= 1e-9 * size
+    K = krylov_frame(m, d.t_max)
+
+    def framed(mu):
+        eta = mu @ K
+        return eta / np.linalg.norm(eta, axis=-1, keepdims=True)
+
+    ref, mu = sphere_max_reference(lambda mu: gap(d.t_off_ideal)(framed(mu)), m.n, count=8000, starts=4)
+    assert ref <= 1e-6 * float(support_R(m, framed(mu[None]), d.t_max)[0]) + 1e-13 * size
     assert sphere_max_reference(gap(1.01 * d.t_off_ideal), m.n, count=4000)[0] > 0
     e_star = d.eta_star / np.linalg.norm(d.eta_star)
     assert float(gap(d.t_off_ideal)(e_star[None])[0]) == pytest.approx(0.0, abs=1e-10 * size)
@@ -299,6 +327,25 @@ def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     # when the switching function vanishes near t_off in the touching direction (seen: 3e-6 t_off)
     assert acc["t_error"] <= 1e-5 * d.t_off_ideal
     assert acc["peaks_refined"] >= 1 and acc["covering_radius"] < 0.2
+
+
+@pytest.mark.parametrize("case, key", [
+    (dict(_THIN_ORDER_4, region={"alpha": 0.1428131830686076 / 30}), "alpha"),
+    (dict(_TINY_FAST_CASES[0], region={"limits": [2e-4, 2e-4, 2e-4]}), "limits"),
+], ids=["order-4-ball", "order-3-box"])
+def test_a_too_thin_S_star_is_refused(case, key):
+    """An axis whose S* = R(t_max) is thinner (least over greatest width along its Krylov directions,
+    by quadrature: krylov_frame) than THINNEST allows is refused with a ModelError naming W's key
+    (a scenario file: exit status 2); one three times wider in W's size is designed."""
+    s = make_system(**case)
+    with pytest.raises(ModelError) as err:
+        design(s.model)
+    assert err.value.key == key and "thinner than the design resolves" in err.value.message
+    t_max = float(err.value.message.split("t_max = ")[1].split(" s")[0])
+    widths = 1.0 / np.linalg.norm(krylov_frame(s.model, t_max), axis=1)
+    assert np.min(widths) / np.max(widths) < THINNEST[s.model.n]
+    wider = {k: (np.asarray(v) * 10).tolist() if k == "limits" else v * 30 for k, v in case["region"].items()}
+    assert design(make_system(**dict(case, region=wider)).model).t_off is not None
 
 
 @settings(max_examples=examples(6), deadline=None)
@@ -312,7 +359,7 @@ def test_hurwitz_axis_needs_feedback_iff_A_D_infinity_leaves_W(s, factor):
     ratio, _ = sphere_max_reference(lambda e: support_AD(unit.model, e, np.inf) / W.support(e), 3, count=4000)
     dmax = factor / ratio
     scaled = make_system(s.lam, s.V, s.b_tilde, max(2.0, 2 * dmax), dmax, s.region)
-    d = design(scaled.model)
+    d = design_or_reject(scaled.model)
     assert d.feedback_needed == (factor > 1.0)
     if not d.feedback_needed:
         assert d.t_off is None and d.duty == 0.0
@@ -388,7 +435,7 @@ def test_sampled_design_of_the_quadrotor_axis(sampling):
 def test_sampled_design_sets_are_nested(s):
     """A sampled design (a period of 1 % of t_max) on random third-order axes: t_max_used <= t_max,
     t_off_used <= t_off*, and the robust guarantee holds by the independent search."""
-    ideal = design(s.model)
+    ideal = design_or_reject(s.model)
     if ideal.t_off is None:
         return
     sampling = Sampling(period=0.01 * ideal.t_max)
