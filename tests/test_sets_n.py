@@ -329,10 +329,27 @@ def test_A_D_t_off_is_inside_S_star_and_touches_it(s):
     assert acc["peaks_refined"] >= 1 and acc["covering_radius"] < 0.2
 
 
+# Counterexamples of the exploring profile, order 4 (stable, a box W of 2.5 to 9.7 cm):
+# R(t_max) 1.5e-8 and 1.0e-8 of its size thin; over plain directions A_D(t_off) left S*
+# by 2.3e-9 of its size, and the maximum at t_off exceeded its value_error 500 times.
+# Refused (THINNEST), like the order-4 and order-3 axes with a tiny W next to them.
+_STABLE_BOX_4 = dict(lam=[-4.99337836, -2.8745057, -2.08228592, -0.1], umax=2.1199768454099033,
+                     dmax=0.5156983367232283,
+                     region={"limits": [0.06586728896745422, 0.025, 0.0971004293700606, 0.025]})
+
+
 @pytest.mark.parametrize("case, key", [
     (dict(_THIN_ORDER_4, region={"alpha": 0.1428131830686076 / 30}), "alpha"),
     (dict(_TINY_FAST_CASES[0], region={"limits": [2e-4, 2e-4, 2e-4]}), "limits"),
-], ids=["order-4-ball", "order-3-box"])
+    (dict(_STABLE_BOX_4, V=[[0.89207956, 0.31099884, -0.33335561, 0.24167867],
+                            [-0.19630863, 0.76316363, 0.31845672, 0.08853518],
+                            [0.40700981, -0.30735707, 0.65706052, 0.4943892],
+                            [0.0, -0.47580734, 0.59643174, 0.83026035]],
+          b_tilde=[-2.28797014, -2.0, -0.58216094, -2.08228592]), "limits"),
+    (dict(_STABLE_BOX_4, V=[[0.89207956, 0.37738048, -0.45244527, 0.29271131], [-0.19630863, 0.9260583, 0.0, 0.0],
+                            [0.40700981, 0.0, 0.89179217, 0.0], [0.0, 0.0, 0.0, 0.95620086]],
+          b_tilde=[2.28797014, -2.0, -0.58216094, -2.08228592]), "limits"),
+], ids=["order-4-ball", "order-3-box", "order-4-stable-box", "order-4-stable-box-2"])
 def test_a_too_thin_S_star_is_refused(case, key):
     """An axis whose S* = R(t_max) is thinner (least over greatest width along its Krylov directions,
     by quadrature: krylov_frame) than THINNEST allows is refused with a ModelError naming W's key
