@@ -158,7 +158,9 @@ class ChannelSpec:
         SET_POSITION_TARGET_LOCAL_NED per sample carries the whole plan, executed on
         board), ``"at-samples"`` (one per sample; the plan's switch and arrival take
         effect at the next sample tick, which the design's margins include) or
-        ``"exact"`` (also one at each switch and arrival between samples).
+        ``"exact"`` (also one at each switch and arrival between samples). Not given,
+        ``"plan"``, or ``"exact"`` for a fleet with an axis of order 3 or 4 (whose plans
+        a plan frame cannot carry).
     """
 
     sample_rate: float
@@ -437,6 +439,11 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
         axes = {n: _with_linear(a, timing, policy, file) for n, a in axes.items()}
     fleet = _fleet(top.sub("fleet"), axes)
     deep = [a for a in fleet.axes if axes[a].model.n > 2]
+    chosen = "commands" in (data.get("channel") or {})
+    if channel.commands == "plan" and deep and policy.kind not in ("continuous", "continuous-linear") and not chosen:
+        # The default for plans a frame cannot carry: the same control, a command at each switch
+        # and arrival (the sampling is that of "plan": nothing else changes).
+        channel = replace(channel, commands="exact")
     if channel.commands == "plan" and deep and policy.kind != "continuous-linear":
         raise InputError(f"'plan' sends a plan in one SET_POSITION_TARGET_LOCAL_NED, one switch per axis; axis "
                          f"model {deep[0]!r} has n = {axes[deep[0]].model.n} and plans with "

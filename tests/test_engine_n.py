@@ -272,13 +272,17 @@ def test_latency_with_a_three_state_axis():
 
 def test_plan_frames_do_not_carry_three_arc_plans():
     """A plan frame holds one switch per axis: "plan" is refused for a 3-state axis (on the
-    key to change), and "exact" counts up to n frames more per axis and sample."""
+    key to change), "exact" is the default then, and it counts up to n frames more per axis and
+    sample."""
     from fleet_sim.commands import mode_costs
     from fleet_sim.errors import InputError
 
     with pytest.raises(InputError) as info:
         scenario({"north": LAG, "down": DOWN}, 1, 0.1, channel={"commands": "plan"})
     assert info.value.key == "channel.commands" and "'north' has n = 3" in info.value.message
+    default = parse_scenario({"name": "lag", "duration": 0.1, "dt": 1e-3, "axes": {"north": copy.deepcopy(LAG)},
+                              "fleet": {"drones": 1, "axes": ["north"]}})
+    assert default.channel.commands == "exact"  # the default where a plan frame cannot carry the plans
     costs = mode_costs(scenario({"north": LAG, "down": DOWN}, 1, 0.1))
     assert costs["exact"]["command_frames_per_sample"] == 1 + 3 + 2
     assert "one switch per axis" in costs["plan"]["refused"]
