@@ -359,8 +359,6 @@ class Engine:
         self.intervals, self.links, self.misses = IntervalLog(), LinkLog(), MissLog(D)
         self.gauges = GaugeHistogram()
         self.early_wakes = np.zeros(D, dtype=np.int64)
-        # links whose stop lies ahead, recorded at the tick's end (phases.update_links), and their starts (s)
-        self.stopping, self.stop_since = np.zeros(D, dtype=bool), np.zeros(D)
         self.recorder = Recorder(self.record, self.drone_of, steps, self.dt, self.tab.order)
         self.recorder.start(x0, st.on)
         ticks = -(-steps // m)

@@ -106,22 +106,22 @@ def update_links(run, t0: float, tick_end: bool = False) -> None:
     started, first, stopped, since, last = link_changes(st.on, st.link_on, st.phase_start, st.link_start, t0, run.S,
                                                         run.Ts)
     if started.size:  # at the earliest switch-on of its axes
-        kept = run.stopping[started]
+        kept = st.stopping[started]
         if kept.any():  # it was to stop ahead: it goes on
-            st.link_start[started[kept]] = run.stop_since[started[kept]]
-            run.stopping[started[kept]] = False
+            st.link_start[started[kept]] = st.stop_since[started[kept]]
+            st.stopping[started[kept]] = False
             started, first = started[~kept], first[~kept]
         run.ledger.link_switch(started, first, on=True)
     if stopped.size and not tick_end:
         ahead = last > t0
-        run.stopping[stopped[ahead]] = True
-        run.stop_since[stopped[ahead]] = since[ahead]
+        st.stopping[stopped[ahead]] = True
+        st.stop_since[stopped[ahead]] = since[ahead]
         stopped, since, last = stopped[~ahead], since[~ahead], last[~ahead]
-    if tick_end and run.stopping.any():
-        later = np.flatnonzero(run.stopping)
-        run.stopping[later] = False
+    if tick_end and st.stopping.any():
+        later = np.flatnonzero(st.stopping)
+        st.stopping[later] = False
         stopped = np.concatenate([later, stopped])
-        since = np.concatenate([run.stop_since[later], since])
+        since = np.concatenate([st.stop_since[later], since])
         last = np.concatenate([st.link_start[later], last])
     if stopped.size:  # at the latest switch-off of its axes
         run.links.add(stopped, since, last)

@@ -137,6 +137,9 @@ class FleetState(NamedTuple):
     link_on, link_start, last_ok, miss_from : (D,)
         Per drone: link on, since when (while off: when it stopped), the last good
         sample, and the deadline of a running deadline miss (``nan``: none).
+    stopping, stop_since : bool (D,), (D,)
+        Per drone: a link stop that lies ahead of the tick, recorded at the tick's end
+        (:func:`fleet_sim.phases.update_links`), and the start (s) of that link phase.
     """
 
     xi: np.ndarray
@@ -168,6 +171,8 @@ class FleetState(NamedTuple):
     link_start: np.ndarray
     last_ok: np.ndarray
     miss_from: np.ndarray
+    stopping: np.ndarray
+    stop_since: np.ndarray
 
     @classmethod
     def initial(cls, xi0: np.ndarray, drones: int) -> "FleetState":
@@ -190,6 +195,7 @@ class FleetState(NamedTuple):
             time_outside=full(0.0), worst_excess=full(0.0), outside_prev=full(False, bool),
             link_on=full(False, bool, drones), link_start=full(0.0, size=drones),
             last_ok=full(-math.inf, size=drones), miss_from=full(math.nan, size=drones),
+            stopping=full(False, bool, drones), stop_since=full(0.0, size=drones),
         )
 
 
