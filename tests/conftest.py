@@ -416,13 +416,18 @@ def design_or_reject(model, *args):
 def krylov_frame(model, t: float) -> np.ndarray:
     """``K`` (rows ``q_k / w_k``): the orthonormal Krylov directions ``q_k`` of ``B``, ``AB``, ...
     over the widths ``w_k`` of ``R(t)`` along them, each by quadrature of ``|q_k' e^{-A tau} B|``
-    (scipy, independently of ``policies.sets``). Over ``mu`` with ``eta = mu @ K`` a thin ``R(t)``
-    is as wide in every direction, so a reference search there samples its thin directions too."""
+    (scipy, independently of ``policies.sets``; ``e^{-A tau} B`` from the eigen-decomposition
+    ``A = P diag(lam) P^-1``). Over ``mu`` with ``eta = mu @ K`` a thin ``R(t)`` is as wide in every
+    direction, so a reference search there samples its thin directions too: ``K`` is a change of
+    variables of that search, which needs the widths only roughly."""
     n = model.n
     cols = [np.linalg.matrix_power(model.A, k) @ model.B for k in range(n)]
     Q = np.linalg.qr(np.stack([c / np.linalg.norm(c) for c in cols], axis=1))[0]
+    b = np.linalg.solve(model.P, model.B)
+
     def width(q, floor):
-        return model.v_max * quad(lambda tau: abs(float(q @ expm(-model.A * tau) @ model.B)), 0.0, t,
+        c = (q @ model.P) * b
+        return model.v_max * quad(lambda tau: abs(float(c @ np.exp(-model.lam * tau))), 0.0, t,
                                   epsabs=floor, epsrel=1e-10, limit=200)[0]
 
     first = width(Q[:, 0], 0.0)

@@ -15,6 +15,7 @@ from scipy.linalg import expm
 from conftest import (
     arc_integral,
     examples,
+    krylov_frame,
     lp_min_time,
     make_system,
     plan_state_n,
@@ -202,13 +203,33 @@ def test_X0_is_given_by_the_unstable_modes(s, seed):
     assert_X0_is_the_strip(s, int(unstable[0]), rng.uniform(-2, 2, (30, 3)), 1e-3)
 
 
+# Kept counterexample of the exploring profile: three close unstable modes (2.16, 2.53, 2.81 1/s)
+# make X_0 thin (widths 0.84, 0.096, 0.0047 along the Krylov directions of B), and the reference
+# search over plain directions missed where two states leave it (by 14 % and 25 % of the inradius):
+# it called them inside while the planner (rightly) found them outside.
+_THIN_X0 = dict(lam=[2.1649377834596932, 2.532805368673624, 2.814337015677781],
+                V=[[1.0, -0.26384147516827866, 0.0], [6.999999999999998e-10, 0.9645660557893517, 0.01409840662537044],
+                   [0.0, 0.0, 0.9999006125263779]],
+                b_tilde=[-1.0274392871286624, -0.7, -1.9], umax=1.682599098170162, dmax=0.6652904960127352,
+                region={"alpha": 0.0003637171322184899})
+
+
 @settings(max_examples=examples(10), deadline=None)
 @given(systems_n(3, kinds=("unstable",)), st.integers(0, 2**32 - 1))
+@example(make_system(**_THIN_X0), 0)
 def test_X0_with_three_unstable_modes_is_R_infinity(s, seed):
     """All eigenvalues > 0: x in X_0 iff max_eta (eta.x - h_R(inf)(eta)) < 0. The excess is taken over
     2000 directions and, where that does not already show x outside, refined by the independent
-    sphere search (the maximum can be a sharp peak); tested 1e-2 of the inradius away from the edge."""
+    sphere search over plain directions and over the frame of R(inf)'s Krylov directions
+    (krylov_frame: a thin X_0 hides its peak from plain directions); tested 1e-2 of the inradius
+    away from the edge."""
     fb = MinMaxFeedback(s.model)
+    K = krylov_frame(s.model, np.inf)
+
+    def framed(mu):
+        e = mu @ K
+        return e / np.linalg.norm(e, axis=-1, keepdims=True)
+
     rng = np.random.default_rng(seed)
     eta = rng.standard_normal((2000, 3))
     eta /= np.linalg.norm(eta, axis=1, keepdims=True)
@@ -218,8 +239,11 @@ def test_X0_with_three_unstable_modes_is_R_infinity(s, seed):
     x *= rng.uniform(0.4, 3.0, (12, 1)) * size / np.linalg.norm(x, axis=1, keepdims=True)
     excess = np.max(x @ eta.T - h, axis=1)
     for k in np.flatnonzero(excess <= 1e-2 * size):
-        excess[k] = sphere_max_reference(lambda e: e @ x[k] - support_R(s.model, e, np.inf), 3, count=2000,
-                                         starts=3)[0]
+        def gap(e):
+            return e @ x[k] - support_R(s.model, e, np.inf)
+
+        excess[k] = max(sphere_max_reference(gap, 3, count=2000, starts=3)[0],
+                        sphere_max_reference(lambda mu: gap(framed(mu)), 3, count=2000, starts=3)[0])
     clear = np.abs(excess) > 1e-2 * size
     assume(clear.sum() >= 4)
     np.testing.assert_array_equal(fb.in_X0(x)[clear], excess[clear] < 0)
