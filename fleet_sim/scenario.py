@@ -552,20 +552,54 @@ def _axis(t: Table, name: str, sampling: Sampling) -> AxisSpec:
     component = t.choice("component", COMPONENTS, "none")
     default_drag = max(-float(A[1, 1]), 0.0)  # the velocity's own decay (state [position, velocity, ...])
     drag = t.number("drag", default_drag, unit="1/s", minimum=0)
-    if "arrival_samples" in t:
-        k = t.integer("arrival_samples", minimum=1)
-    else:  # the default, or the largest below it that the margins allow
-        k = ARRIVAL_SAMPLES[model.n]
-        while k > 1 and not _designs(model, replace(sampling, arrival_samples=k)):
-            k -= 1
+    k = t.integer("arrival_samples", minimum=1) if "arrival_samples" in t else default_arrival_samples(model, sampling)
     t.finish(known=REGION_KEYS)
     return AxisSpec(name, model, component, drag, _axis_design(t, model, replace(sampling, arrival_samples=k), region))
 
 
-ARRIVAL_SAMPLES = {2: 1, 3: 3, 4: 4}
-"""The default ``arrival_samples`` by axis order: a plan that arrives within this many
-sample periods ends the on-phase and runs open loop (docs/theory.md Step 5). Chosen by
-measurement in turbulence (README, "Axes of order 3 and 4"); 1 for order 2."""
+OFF_TIME_KEPT = {3: 0.25, 4: 0.1}
+"""By axis order, the share of an axis's off-time with final plans of one period that
+the default ``arrival_samples`` keeps (chosen by measurement in turbulence: README,
+"Axes of order 3 and 4")."""
+
+
+def default_arrival_samples(model: AxisModel, sampling: Sampling) -> int:
+    """The default ``arrival_samples`` of an axis: 1 for order 2; for order 3 and 4 the
+    largest ``k`` whose design keeps an off-time of at least ``OFF_TIME_KEPT[n]`` times the
+    off-time with ``k = 1`` (a plan that arrives within ``k`` sample periods ends the
+    on-phase and runs open loop, docs/theory.md Step 5; each period of it costs a period
+    of off-time or more). 1 when the design with ``k = 1`` fails (it reports why) or
+    needs no feedback."""
+    if model.n == 2:
+        return 1
+    try:
+        one = _design(model, replace(sampling, arrival_samples=1)).t_off
+    except (ValueError, ArithmeticError, TypeError):  # ModelError is a ValueError
+        return 1
+    if one is None:
+        return 1
+    keep = OFF_TIME_KEPT[model.n] * one
+
+    def keeps(k: int) -> bool:
+        try:
+            t_off = _design(model, replace(sampling, arrival_samples=k)).t_off
+        except (ValueError, ArithmeticError, TypeError):
+            return False
+        return t_off is not None and t_off >= keep
+
+    # The off-time falls by a period per period of final plan (E = A_D(k Ts + 2 latency):
+    # docs/theory.md Steps 5 and 6; faster with switches deferred to the ticks, whose C(k Ts)
+    # E adds): start from the k of that count.
+    k = 1 + int((one - keep) / sampling.period + 1e-9)
+    if keeps(k):
+        while keeps(k + 1):
+            k += 1
+        return k
+    low, high = 1, k  # keeps(low), not keeps(high): halve the range
+    while high - low > 1:
+        mid = (low + high) // 2
+        low, high = (mid, high) if keeps(mid) else (low, mid)
+    return low
 
 
 def _with_linear(spec: AxisSpec, timing: Timing, policy: PolicySpec, file: str | None) -> AxisSpec:

@@ -4,6 +4,7 @@ worst case, fleets that mix 2- and 3-state axes, the frames and tables of such a
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from fleet_sim import mavlink
 from fleet_sim.engine import Engine
 from fleet_sim.metrics import intervals_frame, summary, timeseries_frame
 from fleet_sim.records import Record
-from fleet_sim.scenario import parse_scenario
+from fleet_sim.scenario import default_arrival_samples, parse_scenario
 from policies.time_optimal import MinMaxFeedback
 
 # A horizontal quadrotor axis whose acceleration follows the command with a lag
@@ -71,15 +72,17 @@ def test_worst_case_cycles_of_an_axis_with_actuator_lag(axis, rate, k):
     initial state (less up to k periods: the final plan is the nominal one), every off-phase
     the used t_off, every later on-phase about t_reach (at most t_max_used and the wait for
     the first command), and W is never left; with final plans of k periods
-    (``arrival_samples``, default 3 for order 3 and 4 for order 4) as with 1, and the axis
-    is sampled until its final plan only: k - 1 samples fewer per on-phase."""
+    (``arrival_samples``, by default the largest that keeps a quarter of the off-time with 1
+    for order 3, a tenth for order 4: 6 and 14 here) as with 1, and the axis is sampled
+    until its final plan only: k - 1 samples fewer per on-phase."""
     if k is not None:
         axis = dict(axis, arrival_samples=k)
     base = scenario({"lag": axis}, 1, 0.1, rate=rate)
     spec = base.axes["lag"]
     d, Ts = spec.design, 1.0 / rate
     k = d.sampling.arrival_samples
-    assert k == (k if "arrival_samples" in axis else {3: 3, 4: 4}[spec.model.n])
+    assert k == (axis["arrival_samples"] if "arrival_samples" in axis else {3: 6, 4: 14}[spec.model.n])
+    assert k == (k if "arrival_samples" in axis else default_arrival_samples(spec.model, replace(d.sampling, arrival_samples=1)))
     drones = 6
     n = spec.model.n
     t0 = np.linspace(0.3, 0.9, drones) * d.t_max_used
@@ -145,7 +148,7 @@ def test_off_phase_adversary_flips_at_the_zeros_of_its_switching_function():
 
 def test_turbulence_on_phases_of_the_example_end_within_t_max_used():
     """scenarios/quadrotor-actuator-lag.toml in its light Dryden turbulence (5 s of the 20): with final
-    plans of 3 periods (the default for order 3) the 3-state on-phases end within t_max_used, against 40 %
+    plans of 3 periods (the example's arrival_samples) the 3-state on-phases end within t_max_used, against 40 %
     longer with final plans of one period (67 % with the min-max final plan of before the nominal one); no
     state leaves W, and the link duty falls (each drone's link intervals apart)."""
     from fleet_sim.scenario import load_scenario

@@ -231,16 +231,20 @@ def test_worst_case_adversary_finds_no_violation_and_arrivals_in_E(commands):
     assert _excess(model, samp, points, _directions(2, 1440), samp.arrival_horizon, sc.dt) <= 1e-9
 
 
-def test_order_3_final_plans_under_the_worst_case_adversary():
-    """An axis of order 3 (Newton's plans, the nominal one with the full umax; final plans of 3
-    periods, the default for order 3): no violation under the worst-case adversary, and every
-    arrival in E = A_D(3 Ts + 2 latency) (checked in 4000 directions)."""
-    sc, result = _arrival_run(ORDER_3, {"model": "worst-case"}, "exact", 4.0, sample_rate=200, loss=0.0,
-                              lost_frames=0, latency=0.0)
+@pytest.mark.parametrize("commands, rate, k", [("exact", 200, 6), ("at-samples", 500, 3)])
+def test_order_3_final_plans_under_the_worst_case_adversary(commands, rate, k):
+    """An axis of order 3 (Newton's plans, the nominal one with the full umax; final plans of the
+    default k periods: 6 at 200 Hz, 3 at 500 Hz with switches and arrivals at the ticks, where each
+    period of final plan costs about 5 periods of off-time): no violation under the worst-case
+    adversary, and every arrival in E = A_D(k Ts + 2 latency) ⊕ C(k Ts) (checked in 4000 directions).
+    (With switches at the ticks the adversary's drift keeps most on-phases going well beyond
+    t_max_used, median about 0.4 s here: the run is longer to see as many arrivals.)"""
+    sc, result = _arrival_run(ORDER_3, {"model": "worst-case"}, commands, 4.0 if rate == 200 else 6.0,
+                              sample_rate=rate, loss=0.0, lost_frames=0, latency=0.0)
     assert int(np.sum(result.per_axis["excursions"])) == 0
     assert max(result.per_axis["max_gauge"]) <= 1 + 1e-9
     model, samp = sc.axes["x"].model, sc.axes["x"].design.sampling
-    assert samp.arrival_samples == 3
+    assert samp.arrival_samples == k and samp.deferred == (commands == "at-samples")
     points = _arrival_states(result)
     assert len(points) > 20
     assert _excess(model, samp, points, _directions(3, 4000), samp.arrival_horizon, sc.dt) <= 1e-9

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ import pytest
 from fleet_sim.cli import main
 from fleet_sim.errors import InputError
 from fleet_sim.scenario import parse_scenario, read_toml
+from policies.model import ModelError
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper-example.toml"
@@ -141,23 +143,43 @@ def test_cli_refuses_a_bad_arrival_samples_with_status_2(tmp_path, capsys):
 
 
 def test_arrival_samples_defaults_by_order_and_reaches_the_design():
-    """1 for a 2-state axis, the measured default for 3 states (``scenario.ARRIVAL_SAMPLES``), or the
-    largest below it that the margins allow (with switches deferred to the ticks); a given value is used."""
-    from fleet_sim.scenario import ARRIVAL_SAMPLES
+    """1 for a 2-state axis; for 3 states the largest k whose off-time keeps ``OFF_TIME_KEPT[3]`` of the
+    off-time with k = 1 (6 at 200 Hz, where each period of final plan costs a period of off-time; 17
+    at 500 Hz), lowered where the margins shrink faster (switches deferred to the ticks: 3 at 500 Hz,
+    1 at 200 Hz, where 2 periods leave no off-time); a given value is used."""
+    from fleet_sim.scenario import OFF_TIME_KEPT, _design
 
     lag = {"A": [[0.0, 1.0, 0.0], [0.0, -0.3, 1.0], [0.0, 0.0, -20.0]], "B": [0.0, 0.0, 20.0], "umax": 5.0,
            "dmax": 1.7, "scales": [1.5, 2.0, 100.0], "component": "north"}
     data = copy.deepcopy(base())
     data["axes"]["lag"] = lag
-    data["channel"] = {"sample_rate": 200.0, "commands": "exact"}
-    sc = parse_scenario(data)
-    assert sc.axes["paper"].design.sampling.arrival_samples == 1
-    assert sc.axes["lag"].design.sampling.arrival_samples == ARRIVAL_SAMPLES[3] == 3
+
+    def chosen(rate, commands):
+        data["channel"] = {"sample_rate": rate, "commands": commands}
+        sc = parse_scenario(data)
+        assert sc.axes["paper"].design.sampling.arrival_samples == 1
+        design = sc.axes["lag"].design
+        k, sampling = design.sampling.arrival_samples, design.sampling
+        model = sc.axes["lag"].model
+        one = _design(model, replace(sampling, arrival_samples=1)).t_off
+        keep = OFF_TIME_KEPT[3] * one
+        assert design.t_off >= keep  # k keeps the share, k + 1 does not or is refused
+        try:
+            above = _design(model, replace(sampling, arrival_samples=k + 1)).t_off
+        except ModelError:  # the margins leave no off-time
+            above = None
+        assert above is None or above < keep
+        return k, one, design.t_off, sampling.period
+
+    k, one, t_off, Ts = chosen(200.0, "exact")
+    assert k == 6 and t_off == pytest.approx(one - (k - 1) * Ts, rel=1e-6)
+    assert chosen(500.0, "exact")[0] == 17
+    k, one, t_off, Ts = chosen(500.0, "at-samples")
+    assert k == 3 and t_off < one - 4 * (k - 1) * Ts
+    assert chosen(200.0, "at-samples")[0] == 1
     data["axes"]["lag"]["arrival_samples"] = 2
+    data["channel"]["commands"] = "exact"
     assert parse_scenario(data).axes["lag"].design.sampling.arrival_samples == 2
-    del data["axes"]["lag"]["arrival_samples"]
-    data["channel"]["commands"] = "at-samples"  # C(k Ts) in E: 3 periods leave no off-time, 1 does
-    assert parse_scenario(data).axes["lag"].design.sampling.arrival_samples == 1
 
 
 def test_cli_syntax_error_and_missing_file(tmp_path, capsys):
