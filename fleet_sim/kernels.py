@@ -779,13 +779,19 @@ def _dot(p, a0, a1, a2, a3, n):
 ORDER = 2  # the axis order of a build of _advance (bound per build by _per_order)
 
 
-def _per_order(fn, order: int):
-    """``fn`` compiled for axes of order ``order``: its global ``ORDER`` bound to it (a
-    compile-time constant), under its own name (numba's cache keys a build by name)."""
-    scope = dict(fn.__globals__, ORDER=order)
-    twin = types.FunctionType(fn.__code__, scope, f"{fn.__name__}_{order}", fn.__defaults__, fn.__closure__)
+def _bound(fn, suffix: str, **names):
+    """A copy of ``fn`` with the globals ``names`` bound to it (compile-time constants
+    or the functions it calls), under its own name ``fn.__name__ + suffix`` (numba's
+    cache keys a build by name)."""
+    twin = types.FunctionType(fn.__code__, dict(fn.__globals__, **names), fn.__name__ + suffix, fn.__defaults__,
+                              fn.__closure__)
     twin.__qualname__ = twin.__name__
-    return njit(cache=True, error_model="numpy")(twin)
+    return twin
+
+
+def _per_order(fn, order: int):
+    """``fn`` compiled for axes of order ``order``: its global ``ORDER`` bound to it."""
+    return njit(cache=True, error_model="numpy")(_bound(fn, f"_{order}", ORDER=order))
 
 
 advance_2, advance_3, advance_4 = (_per_order(_advance, order) for order in (2, 3, 4))
@@ -810,13 +816,35 @@ def _integrate_tick(k0, n_steps, dt, worst, clip, wind, tab, st, rec):
             advance_4(i, k0, n_steps, 0, dt, worst, clip, wind, tab, st, rec)
 
 
-_serial, _parallel = serial_and_parallel(_integrate_tick)
+def _integrate_one_order(k0, n_steps, dt, worst, clip, wind, tab, st, rec):
+    """:func:`_integrate_tick` of a fleet whose axes all have the same order: its
+    build ``ADVANCE`` of :func:`_advance` (bound per build) is the only one compiled."""
+    for i in prange(st.xi.shape[0]):
+        ADVANCE(i, k0, n_steps, 0, dt, worst, clip, wind, tab, st, rec)  # noqa: F821
+
+
+_KERNELS = {0: serial_and_parallel(_integrate_tick)}
+"""The builds (one thread, all cores) of the tick's dynamics, by the order of every
+axis (0: mixed orders). numba compiles a build at its first call, so a run compiles
+only the builds of its own fleet."""
+for _order, _build in ((2, advance_2), (3, advance_3), (4, advance_4)):
+    _KERNELS[_order] = serial_and_parallel(_bound(_integrate_one_order, f"_{_order}", ADVANCE=_build))
 PARALLEL_WORK = 20000  # axis-steps per tick from which threads pay for their start-up
+
+
+def fleet_order(tab) -> int:
+    """The order of every axis of the fleet of ``tab``, or 0 if the orders differ."""
+    order = tab.order
+    if tab.lam.shape[1] == 2:  # no axis has more than two states
+        return 2
+    low = int(order.min())
+    return low if low == int(order.max()) else 0
 
 
 def integrate_tick(k0, n_steps, dt, worst, clip, wind, tab, st, rec, threads: bool = True):
     """See :func:`_integrate_tick`; large ticks run on all cores (``threads``)."""
-    kernel = _parallel if threads and st.xi.shape[0] * n_steps >= PARALLEL_WORK else _serial
+    serial, parallel = _KERNELS[fleet_order(tab)]
+    kernel = parallel if threads and st.xi.shape[0] * n_steps >= PARALLEL_WORK else serial
     kernel(k0, n_steps, dt, worst, clip, wind, tab, st, rec)
 
 

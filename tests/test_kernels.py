@@ -14,7 +14,7 @@ from policies.model import AxisModel
 from policies.time_optimal import MinMaxFeedback, PlanTable
 
 ROOT = Path(__file__).resolve().parents[1]
-PAIRS = [(_kernels._plan_serial, _kernels._plan_parallel), (kernels._serial, kernels._parallel),
+PAIRS = [(_kernels._plan_serial, _kernels._plan_parallel), *kernels._KERNELS.values(),
          (wind._dryden_serial, wind._dryden_parallel)]
 
 
@@ -26,6 +26,8 @@ def test_threaded_builds_have_their_own_cache_entries():
         assert threaded.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
         assert serial.py_func.__qualname__ != threaded.py_func.__qualname__
         assert serial.py_func.__code__ is threaded.py_func.__code__  # one implementation
+    names = [kernel.py_func.__qualname__ for pair in PAIRS for kernel in pair]
+    assert len(set(names)) == len(names)  # the builds of the dynamics by fleet order too
 
 
 def test_threaded_plans_equal_one_thread():
@@ -48,7 +50,8 @@ def test_threaded_plans_equal_one_thread():
 
 def test_threaded_dynamics_equal_one_thread():
     """A tick of a 100-drone run in Dryden turbulence, from the state the run had half-way:
-    every output array of the threaded build equals the one-thread build's."""
+    every output array of the threaded build equals the one-thread build's, and the
+    builds for fleets of order 2 (the one this run uses) equal those for mixed orders."""
     seen = []
     eng = Engine(load_scenario(ROOT / "scenarios" / "fleet-100.toml", {"duration": 0.5}),
                  observers=[lambda v: seen.append(v.state._replace(**{k: a.copy() for k, a in
@@ -57,14 +60,16 @@ def test_threaded_dynamics_equal_one_thread():
     state = seen[len(seen) // 2]
     wind = np.random.default_rng(3).normal(0.0, 2.0, (eng.period_steps, eng.D, 3))
     runs = []
-    for kernel in PAIRS[1]:
+    for kernel in (*kernels._KERNELS[0], *kernels._KERNELS[2]):
         st = state._replace(**{k: a.copy() for k, a in state._asdict().items()})
         rec = eng.recorder.arrays._replace(x=eng.recorder.arrays.x.copy(),
                                            index=np.full(eng.period_steps, 1, dtype=np.int64))
         kernel(eng.period_steps * 12, eng.period_steps, eng.dt, False, True, wind, eng.tab, st, rec)
         runs.append((st, rec))
-    (st1, rec1), (st2, rec2) = runs
-    for name in st1._fields:
-        np.testing.assert_array_equal(getattr(st1, name), getattr(st2, name), err_msg=name)
-    np.testing.assert_array_equal(rec1.x, rec2.x)
+    (st1, rec1), *others = runs
+    for st2, rec2 in others:
+        for name in st1._fields:
+            np.testing.assert_array_equal(getattr(st1, name), getattr(st2, name), err_msg=name)
+        np.testing.assert_array_equal(rec1.x, rec2.x)
+    assert kernels.fleet_order(eng.tab) == 2
     assert not np.array_equal(st1.xi, state.xi)  # the tick moved the fleet
