@@ -86,16 +86,28 @@ def _uniform(s0, s1, s2, s3):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def next_normal(s0, s1, s2, s3, K, W, F):
-    """One standard normal number and the next state (``K, W, F``: the ziggurat tables)."""
+    """One standard normal number and the next state (``K, W, F``: the ziggurat tables).
+
+    Inlined where it is called, but only the first draw: the rest (:func:`_normal_rest`,
+    about 1 % of the draws) is a call, so a kernel that draws five normals a step does
+    not compile the tail and the wedge five times."""
+    r, s0, s1, s2, s3 = _next(s0, s1, s2, s3)
+    idx = np.int64(r & np.uint64(0xFF))
+    rabs = np.int64(r >> np.uint64(12))
+    x = float(rabs) * W[idx]
+    if (r >> np.uint64(8)) & np.uint64(1):
+        x = -x
+    if rabs < K[idx]:  # inside the layer's rectangle: about 99 % of draws
+        return x, s0, s1, s2, s3
+    return _normal_rest(x, idx, s0, s1, s2, s3)
+
+
+@njit(cache=True, error_model="numpy")
+def _normal_rest(x, idx, s0, s1, s2, s3):
+    """:func:`next_normal` after a draw ``x`` of layer ``idx`` outside the layer's
+    rectangle (the tables are the module's: scalars only cross the call)."""
+    K, W, F = ZIG_K, ZIG_W, ZIG_F
     while True:
-        r, s0, s1, s2, s3 = _next(s0, s1, s2, s3)
-        idx = np.int64(r & np.uint64(0xFF))
-        rabs = np.int64(r >> np.uint64(12))
-        x = float(rabs) * W[idx]
-        if (r >> np.uint64(8)) & np.uint64(1):
-            x = -x
-        if rabs < K[idx]:  # inside the layer's rectangle: about 99 % of draws
-            return x, s0, s1, s2, s3
         if idx == 0:  # the tail beyond r (Marsaglia 1964), on the side of x
             while True:
                 u1, s0, s1, s2, s3 = _uniform(s0, s1, s2, s3)
@@ -106,6 +118,14 @@ def next_normal(s0, s1, s2, s3, K, W, F):
                     return (-(_R + xx) if x < 0.0 else _R + xx), s0, s1, s2, s3
         u, s0, s1, s2, s3 = _uniform(s0, s1, s2, s3)
         if F[idx] + u * (F[idx - 1] - F[idx]) < math.exp(-0.5 * x * x):  # the wedge
+            return x, s0, s1, s2, s3
+        r, s0, s1, s2, s3 = _next(s0, s1, s2, s3)  # a new draw
+        idx = np.int64(r & np.uint64(0xFF))
+        rabs = np.int64(r >> np.uint64(12))
+        x = float(rabs) * W[idx]
+        if (r >> np.uint64(8)) & np.uint64(1):
+            x = -x
+        if rabs < K[idx]:
             return x, s0, s1, s2, s3
 
 
