@@ -28,7 +28,7 @@ import types
 import numpy as np
 from numba import njit, prange
 
-from policies._kernels import _plan_one, serial_and_parallel
+from policies._kernels import INNER, _plan_one, serial_and_parallel
 from policies.link import wants_off, wants_on
 
 __all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "control_level", "PARALLEL_WORK",
@@ -41,7 +41,7 @@ WAKE_TOL = 1e-12  # s: an off-time that ends this close after a tick ends at it
 PHASE_OFF, PHASE_ON = 0, 1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _psi(lam, h):
     if lam == 0.0:
         return h
@@ -82,7 +82,7 @@ def write_plan(plan_u, plan_t, r, u, c):
         plan_u[r, 3], plan_t[r, 3] = u[3], c[3]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _level(t, u, c, n):
     """Planned control at the absolute time ``t`` (s) of the ``n``-arc plan with levels ``u``
     (input units) and segment ends ``c`` (absolute s; 4-tuples, :func:`segments`):
@@ -107,13 +107,13 @@ def control_level(t, plan_u, plan_t, r, n):
     return _level(t, u, c, n)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _closer(best, lo, cut):
     """``cut`` if it lies in ``(lo, best)``, else ``best``."""
     return cut if lo < cut < best else best
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _next_cut(c, t0, lo, span, n):
     """The first instant after ``lo`` (s from ``t0``, at most ``span``) where a segment of
     the ``n``-arc plan with ends ``c`` ends: the smallest ``c[k] - t0``, clamped to
@@ -157,7 +157,7 @@ def state_into(P, r, xi, q, n, out):
 
 
 # ---------------------------------------------------------------------------- the ground station
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _follow(x, lam, u, c, n, d, t0, t1, e_span, psi_span):
     """Eigen-mode ``x`` (eigenvalue ``lam``, 1/s) carried from ``t0`` to ``t1`` (s) along
     the ``n``-arc plan ``u``, ``c`` (:func:`segments`) under a constant disturbance ``d``:
@@ -176,7 +176,7 @@ def _follow(x, lam, u, c, n, d, t0, t1, e_span, psi_span):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def predict_one(r, xi, order, lam, u, c, d, t0, t1, e_span, psi_span, out):
     """Eigen-state (into ``out``, (M,)) of axis ``r`` at ``t1`` from ``xi[r]`` at ``t0`` along
     its plan ``u``, ``c`` (:func:`segments`) under the constant disturbance ``d`` (see
@@ -200,7 +200,7 @@ def predict(rows, xi, order, lam, plan_u, plan_t, d, t0, t1, e_span, psi_span):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def estimate_d_one(r, xi, gs_xi, gs_t, order, lam, dmax, u, c, e_Ts, psi_Ts, psi_sq, t0, Ts):
     """The ground station's disturbance estimate of axis ``r``, whose plan over the last
     period was ``u``, ``c`` (:func:`segments`; see :func:`estimate_d`)."""
@@ -244,7 +244,7 @@ EXACT, AT_SAMPLES, PLAN = 0, 1, 2
 switches and arrival at the next sample tick; the whole plan in one frame."""
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def _next_tick(t, Ts):
     """``t`` (s after a command acts, >= 0) rounded up to the tick grid: when a switch
     or an arrival at ``t`` takes effect with commands at the sample ticks only."""
@@ -362,7 +362,7 @@ def settle_plans(rows, sign, switches, t_go, nominal, order, umax, Ts, final_spa
 
 
 # ---------------------------------------------------------------------------- plans taking effect
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def install_one(r, t_end, final, off_time, entered, on, phase_start, off_until, on_from):
     """The plan just stored for axis ``r`` (:func:`write_plan`), arriving at ``t_end`` (s),
     takes effect; returns True when its on-phase ends at the arrival (``final``, with an
@@ -409,7 +409,7 @@ def end_on_phase(r, phase_start, on_from):
 
 
 # ---------------------------------------------------------------------------- the link policy
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def _due(i, t0, on, off_until, trigger, gauge, rule):
     """Does the off axis ``i`` switch on at the tick ``t0`` (s): its off-time is over, its
     onboard trigger fired, or the policy (``rule``, a :class:`policies.link.LinkRule`) says so?"""
@@ -417,7 +417,7 @@ def _due(i, t0, on, off_until, trigger, gauge, rule):
         t0, gauge[i], rule.threshold[i], rule.window_phase[i], rule.window_on, rule.window_period))
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def wake_drone(d, S, on, off_until, trigger, gauge, rule, link_on, together, t0, phase_start, rows, at, n):
     """Axes of drone ``d`` that switch on at the tick ``t0`` (s), appended to ``rows``
     and ``at`` (when, s, at most ``t0``) from index ``n``; returns the new count.
@@ -459,7 +459,7 @@ def closing_axes(on, rule, t0):
     return rows[:n]
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def wake_one(r, at, on, phase_start, off_until, trigger, on_from):
     """Switch axis ``r`` on at ``at`` (s). Returns the phases that end: ``(on_start,
     off_start)``, the on-phase that a final plan ended at its arrival ``off_start`` (when
@@ -492,7 +492,7 @@ def wake_rows(rows, at, on, phase_start, off_until, trigger, on_from):
     return on_start, off_start
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def link_change(d, S, on, link_on, phase_start, link_start, t0, Ts):
     """Does drone ``d``'s link switch at the tick ``t0`` (s)? A link is on while any of
     its ``S`` axes is, and until the period ``Ts`` (s) of its last sample is over.
@@ -551,7 +551,7 @@ def link_changes(on, link_on, phase_start, link_start, t0, S, Ts):
 
 
 # ---------------------------------------------------------------------------- dynamics
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _adversary(t, u, c, n, dmax, flips, sign0):
     """Worst-case disturbance at ``t`` (s) against the ``n``-arc plan ``u``, ``c``
     (:func:`segments`): ``f_d* = -dmax sign(u)`` along the plan, after its arrival
@@ -569,7 +569,7 @@ def _adversary(t, u, c, n, dmax, flips, sign0):
     return dmax * (sign0 if flipped % 2 == 0 else -sign0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _next_event(c, n, t, lo, dt, flips):
     """The first instant after ``lo`` (s from ``t``, at most ``dt``) where the control (a
     segment end of the ``n``-arc plan with ends ``c``) or the worst-case adversary (the
@@ -583,7 +583,7 @@ def _next_event(c, n, t, lo, dt, flips):
     return best
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _stretch(t, u, c, n, flips):
     """The control of the ``n``-arc plan ``u``, ``c`` at ``t`` (s) and the next instant after
     ``t`` where the control or the worst-case adversary (``flips``) switches (``inf``:
@@ -602,7 +602,7 @@ def _stretch(t, u, c, n, flips):
     return _level(t, u, c, n), nxt
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _bang(u, c, n):
     """Is the ``n``-arc plan ``u``, ``c`` bang-bang (one ``|u|`` on every non-empty arc), and
     that ``|u|`` (input units). Its effort over a step ``[t, t + dt)`` is then
@@ -617,7 +617,7 @@ def _bang(u, c, n):
     return bang, level
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _effort(u, c, n, t, dt):
     """``int |u|`` (input units x s) of the ``n``-arc plan ``u``, ``c`` over the step
     ``[t, t + dt)``, summed over its arcs."""
@@ -765,7 +765,7 @@ def _advance(i, k0, n_steps, j0, dt, worst, clip, wind, tab, st, rec):
     st.time_outside[i], st.worst_excess[i], st.outside_prev[i], st.trigger[i] = t_out, excess, was_out, trig
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _dot(p, a0, a1, a2, a3, n):
     """``sum_k p[k] a_k`` over the first ``n`` modes, left to right (a row of ``x = P xi``)."""
     x = p[0] * a0 + p[1] * a1
@@ -791,7 +791,7 @@ def _bound(fn, suffix: str, **names):
 
 def _per_order(fn, order: int):
     """``fn`` compiled for axes of order ``order``: its global ``ORDER`` bound to it."""
-    return njit(cache=True, error_model="numpy")(_bound(fn, f"_{order}", ORDER=order))
+    return njit(cache=True, error_model="numpy", **INNER)(_bound(fn, f"_{order}", ORDER=order))
 
 
 advance_2, advance_3, advance_4 = (_per_order(_advance, order) for order in (2, 3, 4))

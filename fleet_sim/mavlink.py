@@ -143,6 +143,8 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink2
 
+from policies._kernels import INNER
+
 from .errors import InputError
 from .geo import DEFAULT_HOME, check_home, grid_offsets, ned_to_geodetic
 
@@ -724,7 +726,7 @@ def _lengths_from_payload(raw: np.ndarray, signed: bool) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def _sent_bytes(payload):
     """Payload bytes a MAVLink 2 frame carries: up to the last non-zero one, at least one."""
     for j in range(payload.size - 1, 0, -1):
@@ -777,7 +779,7 @@ def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = Fals
     return _frame_lengths(_TELEMETRY_DTYPE, k, values, signed)
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def telemetry_length(words, p, v, overhead):
     """Bytes of one LOCAL_POSITION_NED frame with position ``p`` and velocity ``v`` ((3,)
     each, m and m/s, float64), ``overhead`` bytes of header, CRC and signature; ``words``

@@ -23,6 +23,8 @@ import math
 import numpy as np
 from numba import njit
 
+from policies._kernels import INNER
+
 __all__ = ["DroneStreams", "next_normal", "ZIG_K", "ZIG_W", "ZIG_F"]
 
 _LAYERS = 256
@@ -102,7 +104,7 @@ def next_normal(s0, s1, s2, s3, K, W, F):
     return _normal_rest(x, idx, s0, s1, s2, s3)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _normal_rest(x, idx, s0, s1, s2, s3):
     """:func:`next_normal` after a draw ``x`` of layer ``idx`` outside the layer's
     rectangle (the tables are the module's: scalars only cross the call)."""

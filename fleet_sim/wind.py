@@ -66,7 +66,7 @@ from numba import njit, prange
 
 from fleet_sim.streams import ZIG_F, ZIG_K, ZIG_W, DroneStreams, next_normal
 from fleet_sim.tables import Table
-from policies._kernels import serial_and_parallel
+from policies._kernels import INNER, serial_and_parallel
 
 __all__ = [
     "WIND_MODELS",
@@ -1118,7 +1118,7 @@ _dryden_serial, _dryden_parallel = serial_and_parallel(_dryden_steps)
 DRYDEN_PARALLEL_WORK = 4000  # drone-steps per call from which threads pay for their start-up
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **INNER)
 def _ned_into(u, qv, qw, pv, pw, c_z, axes, mean, out):
     """Wind (m/s, NED) of one drone from its filter state into ``out`` (3,)."""
     v = c_z[0, 0] * pv + c_z[0, 1] * qv

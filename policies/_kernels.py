@@ -21,6 +21,17 @@ def njit(fn):
     return _njit(cache=True, error_model="numpy")(fn)
 
 
+INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+"""Options of a function that only compiled code calls: numba then builds no wrappers
+to call it from Python or C, which a fresh install would otherwise compile for
+every such function (the most for tuples of arrays, as the engine's state)."""
+
+
+def inner(fn):
+    """:func:`njit` for a function that only compiled code calls (see :data:`INNER`)."""
+    return _njit(cache=True, error_model="numpy", **INNER)(fn)
+
+
 def serial_and_parallel(fn):
     """``fn`` (a loop over ``prange``) compiled twice: one thread, and all cores.
 
@@ -34,10 +45,10 @@ def serial_and_parallel(fn):
     return njit(fn), _njit(cache=True, error_model="numpy", parallel=True)(twin)
 
 
-__all__ = ["sign_array", "inside_array", "plan_array"]
+__all__ = ["sign_array", "inside_array", "plan_array", "INNER", "inner"]
 
 
-@njit
+@inner
 def _phi_inv(lam, y):
     """Inverse of phi for lam != 0 (nan past its range)."""
     arg = -lam * y
@@ -46,7 +57,7 @@ def _phi_inv(lam, y):
     return -math.log1p(arg) / lam
 
 
-@njit
+@inner
 def _phi_b_of_phi_a_inv(la, lb, y):
     """phi_b(phi_a^-1(y)) for y >= 0 (nan past the range of phi_a)."""
     arg = -la * y
@@ -58,7 +69,7 @@ def _phi_b_of_phi_a_inv(la, lb, y):
     return -math.expm1((lb / la) * u) / lb
 
 
-@njit
+@inner
 def _side(za, zb, la, lb, orient):
     """First-arc sign: +1, -1, 0 at the origin; nan past X_0 in coordinate a."""
     g = _phi_b_of_phi_a_inv(la, lb, abs(za))
@@ -76,7 +87,7 @@ def _side(za, zb, la, lb, orient):
     return 0.0
 
 
-@njit
+@inner
 def _inside(za, zb, side, la, lb, orient):
     """Membership in X_0 (Hu & Lin: unstable modes bounded, stable ones free)."""
     if la > 0 and not abs(za) * la < 1.0:
@@ -91,7 +102,7 @@ def _inside(za, zb, side, la, lb, orient):
     return True
 
 
-@njit
+@inner
 def _t1(T, em_a, wa, la):
     """The switch time ``t_1(T)`` of the plan that arrives at ``T`` (``0 <= t_1 <= T``)
     and ``e^{-lam_a t_1}``, from ``em_a = e^{-lam_a T} - 1``: ``t_1 = phi_a^-1(y)``,
@@ -106,7 +117,7 @@ def _t1(T, em_a, wa, la):
     return 0.0, 1.0  # also where phi_a^-1 is undefined (nan)
 
 
-@njit
+@inner
 def _eval(T, wa, wb, la, lb, orient):
     """``H(T)``, ``dH/dT`` and ``t_1(T)`` with four transcendental calls:
     ``dH/dT = orient (e^{-lam_b T} - e^{-lam_a T} e^{-lam_b t_1} / e^{-lam_a t_1})``
@@ -125,7 +136,7 @@ def _eval(T, wa, wb, la, lb, orient):
     return h, dh, t1
 
 
-@njit
+@inner
 def _plan_one(za, zb, la, lb, orient, span):
     """(sign, t_switch, t_go) of one state; t_go = inf outside X_0."""
     side = _side(za, zb, la, lb, orient)
@@ -147,7 +158,7 @@ def _plan_one(za, zb, la, lb, orient, span):
     return _newton(side, wa, wb, la, lb, orient, span, lo, h_lo)
 
 
-@njit
+@inner
 def _neutral_root(wa, wb, la):
     """``T`` with ``H(T) = 0`` in closed form for ``lam_b = 0`` and ``lam_a < 0`` (a drag
     axis: a neutral mode beside the velocity's stable one); nan where it has none.
@@ -165,7 +176,7 @@ def _neutral_root(wa, wb, la):
     return -2.0 * math.log1p(math.sqrt(g)) / la - wb
 
 
-@njit
+@inner
 def _newton(side, wa, wb, la, lb, orient, span, lo, h_lo):
     """(sign, t_switch, t_go) by a safeguarded Newton iteration on ``H(T)`` from the
     bracket's low end ``lo`` (where ``H = h_lo < 0``)."""

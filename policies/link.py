@@ -25,6 +25,8 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numba import njit
 
+from ._kernels import INNER
+
 __all__ = ["LinkPolicy", "LinkRule", "RulePolicy", "in_window", "wants_on", "wants_off"]
 
 
@@ -52,13 +54,13 @@ class LinkRule(NamedTuple):
     window_period: float
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def in_window(t, phase, on_time, period):
     """Is ``t`` (s) inside an on-window ``[phase + k period, phase + k period + on_time)``?"""
     return (t - phase) % period < on_time
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def wants_on(t, gauge, threshold, phase, on_time, period):
     """Does the policy switch an off axis on at ``t`` (s), besides its off-time running
     out: its gauge reached the trigger, or a window is open?"""
@@ -67,7 +69,7 @@ def wants_on(t, gauge, threshold, phase, on_time, period):
     return period < math.inf and in_window(t, phase, on_time, period)
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def wants_off(t, phase, on_time, period):
     """Does the policy switch an on axis off at ``t`` (s), wherever it is (a window closed)?"""
     return period < math.inf and not in_window(t, phase, on_time, period)
