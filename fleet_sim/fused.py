@@ -23,9 +23,9 @@ from policies._kernels import serial_and_parallel
 from policies.link import wants_off
 
 from . import mavlink
-from .kernels import (advance_2, advance_3, advance_4, count_gauges, end_on_phase, estimate_d_one, install_one,
-                      link_change, plan_one, predict_one, segments, settle_one, state_of, wake_drone, wake_one,
-                      write_plan)
+from .kernels import (advance_2, advance_3, advance_4, count_gauges, end_on_phase, estimate_d_one, fleet_order,
+                      install_one, link_change, plan_one, predict_one, segments, settle_one, state_of, wake_drone,
+                      wake_one, with_globals, write_plan)
 from .ledger import heartbeats_in
 from .phases import Clock
 
@@ -210,7 +210,20 @@ def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, wors
                 ok[0] = False
 
 
-_chunk_serial, _chunk_parallel = serial_and_parallel(_chunk)
+def _one_order(order: int):
+    """The builds of :func:`_chunk` for a fleet whose axes all have order ``order``: its
+    :func:`_drone_ticks` calls that order's build of ``_advance`` for every name of one
+    (the others would never run), so only that build is compiled."""
+    build = {2: advance_2, 3: advance_3, 4: advance_4}[order]
+    ticks = njit(cache=True, error_model="numpy")(with_globals(_drone_ticks.py_func, f"_{order}", advance_2=build,
+                                                               advance_3=build, advance_4=build))
+    return serial_and_parallel(with_globals(_chunk, f"_{order}", _drone_ticks=ticks))
+
+
+_CHUNKS = {0: serial_and_parallel(_chunk), 2: _one_order(2), 3: _one_order(3), 4: _one_order(4)}
+"""The builds (one thread, all cores) of a chunk, by the order of every axis (0: mixed
+orders; :func:`fleet_sim.kernels.fleet_order`). numba compiles a build at its first
+call, so a run compiles only its own."""
 
 
 def run_fused(run, progress=None) -> None:
@@ -238,7 +251,8 @@ def run_fused(run, progress=None) -> None:
     overhead = mavlink.HEADER_LEN + mavlink.CRC_LEN + (mavlink.SIGNATURE_LEN if run.signed else 0)
     ok = np.ones(1, dtype=np.bool_)
     threads = run.threads and N * m * per_chunk >= 20000
-    kernel = _chunk_parallel if threads else _chunk_serial
+    serial, parallel = _CHUNKS[fleet_order(tab)]
+    kernel = parallel if threads else serial
     for c0 in range(0, ticks, per_chunk):
         n_ticks = min(per_chunk, ticks - c0)
         k_base = c0 * m

@@ -779,7 +779,7 @@ def _dot(p, a0, a1, a2, a3, n):
 ORDER = 2  # the axis order of a build of _advance (bound per build by _per_order)
 
 
-def _bound(fn, suffix: str, **names):
+def with_globals(fn, suffix: str, **names):
     """A copy of ``fn`` with the globals ``names`` bound to it (compile-time constants
     or the functions it calls), under its own name ``fn.__name__ + suffix`` (numba's
     cache keys a build by name)."""
@@ -791,7 +791,7 @@ def _bound(fn, suffix: str, **names):
 
 def _per_order(fn, order: int):
     """``fn`` compiled for axes of order ``order``: its global ``ORDER`` bound to it."""
-    return njit(cache=True, error_model="numpy", **INNER)(_bound(fn, f"_{order}", ORDER=order))
+    return njit(cache=True, error_model="numpy", **INNER)(with_globals(fn, f"_{order}", ORDER=order))
 
 
 advance_2, advance_3, advance_4 = (_per_order(_advance, order) for order in (2, 3, 4))
@@ -828,7 +828,7 @@ _KERNELS = {0: serial_and_parallel(_integrate_tick)}
 axis (0: mixed orders). numba compiles a build at its first call, so a run compiles
 only the builds of its own fleet."""
 for _order, _build in ((2, advance_2), (3, advance_3), (4, advance_4)):
-    _KERNELS[_order] = serial_and_parallel(_bound(_integrate_one_order, f"_{_order}", ADVANCE=_build))
+    _KERNELS[_order] = serial_and_parallel(with_globals(_integrate_one_order, f"_{_order}", ADVANCE=_build))
 PARALLEL_WORK = 20000  # axis-steps per tick from which threads pay for their start-up
 
 

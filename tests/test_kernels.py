@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet_sim import kernels, wind
+from fleet_sim import fused, kernels, wind
 from fleet_sim.engine import Engine
 from fleet_sim.scenario import load_scenario
 from policies import _kernels
@@ -15,7 +15,7 @@ from policies.time_optimal import MinMaxFeedback, PlanTable
 
 ROOT = Path(__file__).resolve().parents[1]
 PAIRS = [(_kernels._plan_serial, _kernels._plan_parallel), *kernels._KERNELS.values(),
-         (wind._dryden_serial, wind._dryden_parallel)]
+         (wind._dryden_serial, wind._dryden_parallel), *fused._CHUNKS.values()]
 
 
 def test_threaded_builds_have_their_own_cache_entries():
@@ -27,7 +27,7 @@ def test_threaded_builds_have_their_own_cache_entries():
         assert serial.py_func.__qualname__ != threaded.py_func.__qualname__
         assert serial.py_func.__code__ is threaded.py_func.__code__  # one implementation
     names = [kernel.py_func.__qualname__ for pair in PAIRS for kernel in pair]
-    assert len(set(names)) == len(names)  # the builds of the dynamics by fleet order too
+    assert len(set(names)) == len(names)  # the builds by fleet order too
 
 
 def test_threaded_plans_equal_one_thread():
