@@ -44,7 +44,6 @@ def chunk_ticks(drones: int, period_steps: int, ticks: int, observers: bool) -> 
     return int(max(1, min(ticks, CHUNK_BYTES // max(per_tick, 1))))
 
 
-@njit(cache=True, error_model="numpy")
 def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip, overhead,
                  ned_slots, wind, tab, rule, st, rec, plans, out):
     """Drone ``d`` through the ticks ``c0 .. c0 + n_ticks - 1`` of a chunk whose wind row 0
@@ -210,26 +209,20 @@ def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, wors
                 ok[0] = False
 
 
-def _one_order(order: int):
-    """The builds of :func:`_chunk` for a fleet whose axes all have order ``order``: its
-    :func:`_drone_ticks` calls that order's build of ``_advance`` for every name of one
-    (the others would never run), so only that build is compiled."""
-    build = {2: advance_2, 3: advance_3, 4: advance_4}[order]
-    ticks = njit(cache=True, error_model="numpy")(with_globals(_drone_ticks.py_func, f"_{order}", advance_2=build,
-                                                               advance_3=build, advance_4=build))
-    return serial_and_parallel(with_globals(_chunk, f"_{order}", _drone_ticks=ticks))
-
-
-_CHUNKS = {0: serial_and_parallel(_chunk), 2: _one_order(2), 3: _one_order(3), 4: _one_order(4)}
-"""The builds (one thread, all cores) of a chunk, by the order of every axis (0: mixed
-orders; :func:`fleet_sim.kernels.fleet_order`). numba compiles a build at its first
-call, so a run compiles only its own."""
+_drone_ticks_2 = njit(cache=True, error_model="numpy")(
+    with_globals(_drone_ticks, "_2", advance_3=advance_2, advance_4=advance_2))
+"""The build of :func:`_drone_ticks` that the pass runs: it takes fleets whose axes all
+have order 2 (:class:`~fleet_sim.engine.Engine`), so the builds of ``_advance`` for
+orders 3 and 4 would never run and are not compiled."""
+_chunk_serial, _chunk_parallel = serial_and_parallel(with_globals(_chunk, "_2", _drone_ticks=_drone_ticks_2))
 
 
 def run_fused(run, progress=None) -> None:
     """Run the whole scenario of ``run`` (an :class:`~fleet_sim.engine.Engine` whose state
     is set up) in chunks of ticks (see the module docstring)."""
     sc, st, tab = run.sc, run.st, run.tab
+    if fleet_order(tab) != 2:
+        raise ValueError("the compiled pass runs fleets whose axes all have order 2")
     steps, m, dt, D, S, N = sc.steps, run.period_steps, run.dt, run.D, run.S, run.N
     ticks = -(-steps // m)
     per_chunk = chunk_ticks(D, m, ticks, bool(run.observers))
@@ -251,8 +244,7 @@ def run_fused(run, progress=None) -> None:
     overhead = mavlink.HEADER_LEN + mavlink.CRC_LEN + (mavlink.SIGNATURE_LEN if run.signed else 0)
     ok = np.ones(1, dtype=np.bool_)
     threads = run.threads and N * m * per_chunk >= 20000
-    serial, parallel = _CHUNKS[fleet_order(tab)]
-    kernel = parallel if threads else serial
+    kernel = _chunk_parallel if threads else _chunk_serial
     for c0 in range(0, ticks, per_chunk):
         n_ticks = min(per_chunk, ticks - c0)
         k_base = c0 * m

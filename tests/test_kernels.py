@@ -15,7 +15,7 @@ from policies.time_optimal import MinMaxFeedback, PlanTable
 
 ROOT = Path(__file__).resolve().parents[1]
 PAIRS = [(_kernels._plan_serial, _kernels._plan_parallel), *kernels._KERNELS.values(),
-         (wind._dryden_serial, wind._dryden_parallel), *fused._CHUNKS.values()]
+         (wind._dryden_serial, wind._dryden_parallel), (fused._chunk_serial, fused._chunk_parallel)]
 
 
 def test_threaded_builds_have_their_own_cache_entries():
