@@ -440,7 +440,7 @@ def waking_axes(on, off_until, trigger, gauge, rule, link_on, together, t0, S, p
     drones (see :func:`wake_drone`). Arrays over all axes (``link_on`` over drones)."""
     rows = np.empty(on.size, dtype=np.int64)
     at = np.empty(on.size)
-    n = 0
+    n = np.int64(0)  # not the literal 0: numba would build wake_drone for it too
     for d in range(link_on.size):
         n = wake_drone(d, S, on, off_until, trigger, gauge, rule, link_on, together, t0, phase_start, rows, at, n)
     return rows[:n], at[:n]
