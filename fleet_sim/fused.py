@@ -23,9 +23,9 @@ from policies._kernels import serial_and_parallel
 from policies.link import wants_off
 
 from . import mavlink
-from .kernels import (advance_2, advance_3, advance_4, count_gauges, end_on_phase, estimate_d_one, install_one,
-                      link_change, plan_one, predict_one, segments, settle_one, state_of, wake_drone, wake_one,
-                      write_plan)
+from .kernels import (advance_2, advance_3, advance_4, count_gauges, end_on_phase, estimate_d_one, fleet_order,
+                      install_one, link_change, plan_one, predict_one, segments, settle_one, state_of, wake_drone,
+                      wake_one, with_globals, write_plan)
 from .ledger import heartbeats_in
 from .phases import Clock
 
@@ -44,7 +44,6 @@ def chunk_ticks(drones: int, period_steps: int, ticks: int, observers: bool) -> 
     return int(max(1, min(ticks, CHUNK_BYTES // max(per_tick, 1))))
 
 
-@njit(cache=True, error_model="numpy")
 def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip, overhead,
                  ned_slots, wind, tab, rule, st, rec, plans, out):
     """Drone ``d`` through the ticks ``c0 .. c0 + n_ticks - 1`` of a chunk whose wind row 0
@@ -210,13 +209,20 @@ def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, wors
                 ok[0] = False
 
 
-_chunk_serial, _chunk_parallel = serial_and_parallel(_chunk)
+_drone_ticks_2 = njit(cache=True, error_model="numpy")(
+    with_globals(_drone_ticks, "_2", advance_3=advance_2, advance_4=advance_2))
+"""The build of :func:`_drone_ticks` that the pass runs: it takes fleets whose axes all
+have order 2 (:class:`~fleet_sim.engine.Engine`), so the builds of ``_advance`` for
+orders 3 and 4 would never run and are not compiled."""
+_chunk_serial, _chunk_parallel = serial_and_parallel(with_globals(_chunk, "_2", _drone_ticks=_drone_ticks_2))
 
 
 def run_fused(run, progress=None) -> None:
     """Run the whole scenario of ``run`` (an :class:`~fleet_sim.engine.Engine` whose state
     is set up) in chunks of ticks (see the module docstring)."""
     sc, st, tab = run.sc, run.st, run.tab
+    if fleet_order(tab) != 2:
+        raise ValueError("the compiled pass runs fleets whose axes all have order 2")
     steps, m, dt, D, S, N = sc.steps, run.period_steps, run.dt, run.D, run.S, run.N
     ticks = -(-steps // m)
     per_chunk = chunk_ticks(D, m, ticks, bool(run.observers))
