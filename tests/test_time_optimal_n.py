@@ -296,14 +296,26 @@ def test_theorem_11_no_disturbance_beats_the_worst_case(s, seed, scale):
         assert worst <= T * (1 + 1e-7)
 
 
+# Kept counterexample of the exploring profile: at sample 943 of 1000, on the last arc, rounding
+# moved the state off M_1 and the plan gained a wiggle of two switches 2.4e-5 s apart at its end:
+# t + t_go jumped by 4.9e-5 s, 1.1e-4 of T (dmax / umax = 0.5).
+_WIGGLE = dict(lam=[-4.312438190621226, -1.5546594960190183, 0.0],
+               V=[[0.9827273875912755, 0.0, 0.0], [0.0, 0.9094310719533126, -0.18788790418989598],
+                  [-0.18505913022065903, -0.41585469261010943, 0.9821904781961229]],
+               b_tilde=[-2.0, -1.885213910924529, 1.9], umax=2.309421610137634, dmax=1.154710805068817,
+               region={"alpha": 0.5})
+
+
 @settings(max_examples=examples(4), deadline=None)
 @given(systems_n(3), st.integers(0, 2**32 - 1), st.floats(0.5, 0.95))
+@example(make_system(**_WIGGLE), 0, 0.8472768493542808)
 def test_theorem_11_sampled_on_phase(s, seed, scale):
     """The sampled re-planning controller (1000 samples per on-phase) from a state of R(t) with two
     real switches. Worst case f_d* = -dmax sign(f_v*), switching with u inside each sample: the
-    on-phase takes the min-max time T (t + t_go stays T to 1e-4: rounding moves the state off the
-    lower switching surfaces, where t* is only Hoelder-1/2 (M_2) and -1/3 (M_1), by ~1e-16 per
-    sample; seen: 1e-5). Random disturbances, constant per sample: the state comes within 10 samples
+    on-phase takes the min-max time T to within one sample (t + t_go stays T to 1e-3: rounding moves
+    the state off the lower switching surfaces, where t* is only Hoelder-1/2 (M_2) and -1/3 (M_1),
+    by ~1e-16 per sample of the state's size, and an offset delta from M_1 costs about delta^(1/3);
+    seen: 1e-5, and 1.1e-4 once, _WIGGLE). Random disturbances, constant per sample: the state comes within 10 samples
     of the origin by 1.05 T. (Sampled, the switches planned for the worst case overshoot the surface
     when d is weaker, and on the far side t* is larger by about the square root of the overshoot:
     1 % late at 1600 samples, 3 % at 400 were seen; t_go may then hover at a few samples, so the
@@ -317,8 +329,8 @@ def test_theorem_11_sampled_on_phase(s, seed, scale):
     assume(np.isfinite(T) and np.min(np.diff(np.concatenate([[0.0], p.switches, [T]]))) > 0.05 * T)
     dt = T / 1000
     arrival, worst, best = sampled_on_phase(s, fb, x0, dt, lambda sg: -sg * s.dmax)
-    assert arrival == pytest.approx(T, rel=1e-4)
-    assert worst == pytest.approx(T, rel=1e-4) and best == pytest.approx(T, rel=1e-4)
+    assert arrival == pytest.approx(T, abs=dt)
+    assert worst == pytest.approx(T, abs=dt) and best == pytest.approx(T, abs=dt)
     arrival, _, _ = sampled_on_phase(s, fb, x0, dt, lambda sg: rng.uniform(-s.dmax, s.dmax), near=10.0)
     assert arrival <= 1.05 * T + 10 * dt
 
