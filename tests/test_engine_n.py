@@ -120,14 +120,18 @@ def test_worst_case_cycles_of_an_axis_with_actuator_lag(axis, rate, k):
     assert later.max() <= d.t_max_used + d.sampling.reaction + 1e-9
     assert later.median() >= 0.7 * d.t_reach
     # Samples at the ticks of each on-phase until (and with) the one whose plan is final, at most k Ts
-    # before the arrival: ceil(length / Ts - k) + 1 per on-phase, one fewer when the on-phase begins
-    # between two ticks (at the end of an off-time); a run's last on-phase, unfinished, all its ticks.
+    # before the arrival: max(ceil(length / Ts - k), 0) + 1 per on-phase (an on-phase shorter than
+    # k Ts has its final plan at its first sample), one fewer when the on-phase begins between two
+    # ticks (at the end of an off-time); a run's last on-phase, unfinished, at most all its ticks
+    # and at least as many (its final plan, if any, arrives after the run's end). Every drone.
     iv = intervals_frame(result)
-    phases = iv[(iv.drone == 0) & (iv.phase == "on")]
-    length = (phases.end - phases.start).to_numpy()
-    done = phases.end.to_numpy() < result.totals["duration"] - 1e-12
-    expected = np.sum(np.ceil(length[done] / Ts - k + 1e-9) + 1) + np.sum(np.ceil(length[~done] / Ts))
-    assert expected - length.size <= result.per_drone["samples"][0] <= expected
+    for drone in range(drones):
+        phases = iv[(iv.drone == drone) & (iv.phase == "on")]
+        length = (phases.end - phases.start).to_numpy()
+        done = phases.end.to_numpy() < result.totals["duration"] - 1e-12
+        final = np.maximum(np.ceil(length / Ts - k + 1e-9), 0.0) + 1
+        most = np.sum(np.where(done, final, np.ceil(length / Ts)))
+        assert np.sum(final) - length.size <= result.per_drone["samples"][drone] <= most
 
 
 def test_off_phase_adversary_flips_at_the_zeros_of_its_switching_function():
