@@ -883,8 +883,9 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     if t_max is None:
         raise ModelError(f"no finite t_max below {limit:g} s: W is too large for this model", "alpha")
     note("t_max", lambda t: ratio(R(t)), t_max, dirs, w_frame)
-    if n > 2:
-        _check_resolved(model, t_max)
+    if n > 2:  # the widths of S* along its Krylov directions: how thin it is, and the frame of a thin one
+        krylov = _krylov_widths(model, t_max)
+        _check_resolved(model, t_max, krylov[1])
     # An unstable mode bounds X_0; S* = R(t) approaches its edge like e^{-lam_u t}. Beyond
     # lam_u t = 25 a state on ∂S* can hardly be told from one outside X_0 in floating
     # point, so the S* actually used stops there. The shrink is below 1e-10 only in the
@@ -906,7 +907,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
             h = _Combine("+", h, lift)
         return _Combine("/", h, _Norm())
 
-    s_frame = _S_frame(model, t_max) if n > 2 else None
+    s_frame = _S_frame(*krylov) if n > 2 else None
 
     def off_margin(t_star: float, t: float, lift=None, refine=True, starts=None) -> tuple[float, np.ndarray]:
         objective = off_objective(t_star, t, None if lift is None else lift(t))
@@ -1035,9 +1036,10 @@ def _krylov_widths(model: AxisModel, t: float) -> tuple[np.ndarray, np.ndarray]:
     return Q.T, support_R(model, Q.T, t)
 
 
-def _S_frame(model: AxisModel, t: float) -> np.ndarray | None:
-    """``K`` with ``eta = mu @ K`` in which ``R(t)`` is about as wide in every direction;
-    ``None`` when its widths along the frame are within ``_THIN`` of each other.
+def _S_frame(Qt: np.ndarray, widths: np.ndarray) -> np.ndarray | None:
+    """``K`` with ``eta = mu @ K`` in which ``R(t)`` is about as wide in every direction, from
+    its Krylov directions ``Qt`` and its ``widths`` along them (:func:`_krylov_widths`);
+    ``None`` when the widths are within ``_THIN`` of each other.
 
     Over a short horizon (``|lam| t`` small) ``R(t)`` is all but the set of
     ``sum_k m_k (-A)^k B`` with moments ``m_k = int_0^t u tau^k / k! dtau`` of order
@@ -1050,7 +1052,6 @@ def _S_frame(model: AxisModel, t: float) -> np.ndarray | None:
     found a lower peak or did not converge. Over ``mu = w * (eta @ Q)`` (``K`` the rows
     ``q_k / w_k``) every width of ``R(t)`` is 1.
     """
-    Qt, widths = _krylov_widths(model, t)
     if np.max(widths) <= _THIN * np.min(widths):
         return None
     return Qt / widths[:, None]
@@ -1062,13 +1063,13 @@ over the greatest width of ``R(t_max)`` along its Krylov directions (:func:`_kry
 The widths fall like ``(|lam| t_max)^k``: a ``W`` tiny against how far ``umax`` moves the
 state in the model's time constants. Shrinking ``W`` step by step towards such axes, ``t_off``
 converges smoothly and its maximum stays within the reported ``value_error`` down to about
-4e-9 (order 3) and 1e-8 (order 4); thinner, the maximum at ``t_off`` exceeds that error and
+2e-9 (order 3) and 1e-8 (order 4); thinner, the maximum at ``t_off`` exceeds that error and
 ``t_off`` drifts by percents (docs/theory.md section 2.4). Thinner designs are refused."""
 
 
-def _check_resolved(model: AxisModel, t_max: float) -> None:
-    """Refuse an axis whose ``S* = R(t_max)`` is thinner than :data:`THINNEST` allows."""
-    widths = _krylov_widths(model, t_max)[1]
+def _check_resolved(model: AxisModel, t_max: float, widths: np.ndarray) -> None:
+    """Refuse an axis whose ``S* = R(t_max)`` (``widths`` along its Krylov directions) is
+    thinner than :data:`THINNEST` allows."""
     thin = float(np.min(widths) / np.max(widths))
     if thin < THINNEST[model.n]:
         spin = float(np.max(np.abs(model.lam))) * t_max
