@@ -23,12 +23,11 @@ order ``n = tab.order[i]`` uses the first ``n`` entries of its rows. Times in s.
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 from numba import njit, prange
 
-from policies._kernels import INNER, _plan_one, serial_and_parallel
+from policies._kernels import INNER, _plan_one, serial_and_parallel, with_globals
 from policies.link import wants_off, wants_on
 
 __all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "control_level", "PARALLEL_WORK",
@@ -777,16 +776,6 @@ def _dot(p, a0, a1, a2, a3, n):
 
 
 ORDER = 2  # the axis order of a build of _advance (bound per build by _per_order)
-
-
-def with_globals(fn, suffix: str, **names):
-    """A copy of ``fn`` with the globals ``names`` bound to it (compile-time constants
-    or the functions it calls), under its own name ``fn.__name__ + suffix`` (numba's
-    cache keys a build by name)."""
-    twin = types.FunctionType(fn.__code__, dict(fn.__globals__, **names), fn.__name__ + suffix, fn.__defaults__,
-                              fn.__closure__)
-    twin.__qualname__ = twin.__name__
-    return twin
 
 
 def _per_order(fn, order: int):

@@ -32,6 +32,17 @@ def inner(fn):
     return _njit(cache=True, error_model="numpy", **INNER)(fn)
 
 
+def with_globals(fn, suffix: str, **names):
+    """A copy of ``fn`` with the globals ``names`` bound to it (compile-time constants
+    or the functions it calls), under its own name ``fn.__name__ + suffix`` (numba's
+    cache keys a build by name). Without ``names`` the copy shares ``fn``'s module globals
+    (functions defined later in the module included); with them, a snapshot taken now."""
+    scope = dict(fn.__globals__, **names) if names else fn.__globals__
+    twin = types.FunctionType(fn.__code__, scope, fn.__name__ + suffix, fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = twin.__name__
+    return twin
+
+
 def serial_and_parallel(fn):
     """``fn`` (a loop over ``prange``) compiled twice: one thread, and all cores.
 
@@ -39,10 +50,7 @@ def serial_and_parallel(fn):
     the threaded build is made from a renamed copy; otherwise whichever build ran
     first would be loaded for both.
     """
-    twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_parallel",
-                              fn.__defaults__, fn.__closure__)
-    twin.__qualname__ = fn.__qualname__ + "_parallel"
-    return njit(fn), _njit(cache=True, error_model="numpy", parallel=True)(twin)
+    return njit(fn), _njit(cache=True, error_model="numpy", parallel=True)(with_globals(fn, "_parallel"))
 
 
 __all__ = ["sign_array", "inside_array", "plan_array", "INNER", "inner"]

@@ -32,12 +32,11 @@ on a face (to rounding) takes the face's plan rather than Newton's (see
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 from numba import prange
 
-from ._kernels import _plan_one, njit, serial_and_parallel
+from ._kernels import _plan_one, njit, serial_and_parallel, with_globals
 
 __all__ = ["plan_n_array", "OUTSIDE", "PLANNED", "FAR"]
 
@@ -513,21 +512,19 @@ def _plan_level(z, lam, k, out, ws):
     return OUTSIDE, 0.0  # the arc leaves X_0 of the modes k+1.. before it meets the surface
 
 
-def _with_sub_level(fn, name, sub_level):
-    """``fn`` compiled as ``name``, its sub-level plan ``_sub_level`` bound to ``sub_level``.
+def _with_sub_level(fn, order, sub_level):
+    """``fn`` compiled for order ``order`` as ``_plan_level<order>``, its sub-level plan
+    ``_sub_level`` bound to ``sub_level``.
 
     numba's on-disk cache cannot hold a recursive function (a cached one crashed when
     loaded), so each order gets its own build of the one source: ``_plan_level3``
     plans through the order-2 kernel, ``_plan_level4`` through ``_plan_level3``.
     """
-    scope = dict(fn.__globals__, _sub_level=sub_level)
-    twin = types.FunctionType(fn.__code__, scope, name, fn.__defaults__, fn.__closure__)
-    twin.__qualname__ = name
-    return njit(twin)
+    return njit(with_globals(fn, str(order), _sub_level=sub_level))
 
 
-_plan_level3 = _with_sub_level(_plan_level, "_plan_level3", _plan2)
-_plan_level4 = _with_sub_level(_plan_level, "_plan_level4", _plan_level3)
+_plan_level3 = _with_sub_level(_plan_level, 3, _plan2)
+_plan_level4 = _with_sub_level(_plan_level, 4, _plan_level3)
 
 
 @njit
