@@ -10,7 +10,9 @@ unconstrained channel) it prints
   in a fresh process (start-up, design, simulation, every output file and plot),
   its axis-steps per second and peak memory (max RSS);
 * **per axis-step, start-up excluded**: the difference of two whole runs that differ
-  only in duration (the fixed costs cancel), for comparing fleet sizes;
+  only in duration (the fixed costs cancel; at least ``PER_STEP_SPAN`` axis-steps
+  apart, so a small fleet runs longer there), for comparing fleet sizes, and each
+  size's figure against that of 1000 drones;
 * **engine alone**: ``Engine(scenario).run()`` in this process (no start-up, no outputs);
 * the **fused reference** (``benchmarks/fused_reference.py``: the bare minimum per
   axis-step, compiled and threaded), measured in the same run, and each figure's
@@ -25,6 +27,7 @@ compiled (or loaded) once before anything is timed.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import resource
 import subprocess
@@ -84,6 +87,19 @@ def cpu_hog():
         hog.wait()
 
 
+PER_STEP_SPAN = 2e7
+"""Axis-steps between the two runs whose difference gives the cost per axis-step: at
+least this many (a small fleet runs longer), so that the difference is not noise."""
+
+
+def marginal(repeat: int, tmp: Path, drones: int, duration: float) -> float:
+    """Whole-process ns per axis-step with the fixed costs cancelled: the difference of a
+    run of ``duration`` s and one of a quarter of it, each the fastest of ``repeat``."""
+    wall = best(repeat, whole, scenario_file(tmp, drones, duration), tmp / "out")[0]
+    wall_short = best(repeat, whole, scenario_file(tmp, drones, duration / 4), tmp / "out")[0]
+    return (wall - wall_short) / (drones * 3 * round(duration / 0.001) * 0.75) * 1e9
+
+
 def best(repeat: int, fn, *args, **kwargs):
     runs = [fn(*args, **kwargs) for _ in range(repeat)]
     return min(runs, key=lambda r: r[0] if isinstance(r, tuple) else r)
@@ -106,17 +122,17 @@ def main() -> None:
         print(f"{'drones':>6} {'axis-steps':>11} {'whole s':>8} {'whole /s':>9} {'ratio':>6} {'MiB':>5} "
               f"{'ns/step excl. start-up':>22} {'engine /s':>10} {'ratio':>6}" + (
                   f" {'busy, threads':>13} {'busy, 1 thread':>14}" if args.busy else ""))
+        per_step = {}
         for drones in sizes:
             duration = long if drones <= 2000 else long / 4
             axis_steps = drones * 3 * round(duration / 0.001)
             path = scenario_file(tmp, drones, duration)
-            short = scenario_file(tmp, drones, duration / 4)
             wall, mib = best(args.repeat, whole, path, tmp / "out")
-            wall_short, _ = best(args.repeat, whole, short, tmp / "out")
-            per_step = (wall - wall_short) / (axis_steps * 0.75) * 1e9
+            span = max(duration, math.ceil(PER_STEP_SPAN / (drones * 3e3)))  # s
+            per_step[drones] = marginal(args.repeat, tmp, drones, span)
             engine = min(engine_alone(path) for _ in range(args.repeat))
             line = (f"{drones:>6} {axis_steps:>11.3g} {wall:>8.2f} {axis_steps / wall:>9.3g} "
-                    f"{axis_steps / wall / reference:>6.2f} {mib:>5.0f} {per_step:>22.1f} "
+                    f"{axis_steps / wall / reference:>6.2f} {mib:>5.0f} {per_step[drones]:>22.1f} "
                     f"{axis_steps / engine:>10.3g} {axis_steps / engine / reference:>6.2f}")
             if args.busy:
                 with cpu_hog():
@@ -124,6 +140,9 @@ def main() -> None:
                     one, _ = best(args.repeat, whole, path, tmp / "out", env={"NUMBA_NUM_THREADS": "1"})
                 line += f" {threads:>12.2f}s {one:>13.2f}s"
             print(line, flush=True)
+        if 1000 in per_step:
+            print("ns/step excl. start-up against 1000 drones: " + ", ".join(
+                f"{d} drones {v / per_step[1000]:.2f}x" for d, v in per_step.items()))
 
 
 if __name__ == "__main__":

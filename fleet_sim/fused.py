@@ -17,6 +17,7 @@ import math
 import time
 
 import numpy as np
+import numba
 from numba import njit, parallel_chunksize, prange
 
 from policies._kernels import serial_and_parallel
@@ -29,10 +30,10 @@ from .kernels import (advance_2, advance_3, advance_4, count_gauges, end_on_phas
 from .ledger import heartbeats_in
 from .phases import Clock
 
-__all__ = ["run_fused", "chunk_ticks"]
+__all__ = ["run_fused", "chunk_ticks", "block_size"]
 
 CHUNK_BYTES = 16 << 20  # wind of one chunk, at most (bytes)
-BLOCK = 16  # drones per parallel work item
+BLOCK = 16  # drones per parallel work item, at most
 
 
 def chunk_ticks(drones: int, period_steps: int, ticks: int, observers: bool) -> int:
@@ -42,6 +43,12 @@ def chunk_ticks(drones: int, period_steps: int, ticks: int, observers: bool) -> 
         return 1
     per_tick = drones * 3 * 8 * period_steps
     return int(max(1, min(ticks, CHUNK_BYTES // max(per_tick, 1))))
+
+
+def block_size(drones: int, threads: int) -> int:
+    """Drones per parallel work item: ``BLOCK``, or fewer so that a small fleet still
+    makes about four items per thread (10 drones on one block would run on one core)."""
+    return int(min(BLOCK, max(1, drones // (4 * threads))))
 
 
 def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip, overhead,
@@ -195,15 +202,15 @@ def _link(d, S, t0, Ts, key, st, n, keys, starts, ends, counts):
 
 
 def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip, overhead, ned_slots,
-           wind, tab, rule, st, rec, plans, out, block_hist, ok):
-    """Every drone through a chunk of ticks, blocks of ``BLOCK`` drones in parallel."""
+           wind, tab, rule, st, rec, plans, out, block, block_hist, ok):
+    """Every drone through a chunk of ticks, blocks of ``block`` drones in parallel."""
     D = st.link_on.size
-    n_blocks = (D + BLOCK - 1) // BLOCK
+    n_blocks = (D + block - 1) // block
     for b in prange(n_blocks):
         iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev_u, prev_t, rows, at = out
         mine = (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, block_hist[b], prev_u, prev_t,
                 rows, at)
-        for d in range(b * BLOCK, min(D, (b + 1) * BLOCK)):
+        for d in range(b * block, min(D, (b + 1) * block)):
             if not _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip,
                                 overhead, ned_slots, wind, tab, rule, st, rec, plans, mine):
                 ok[0] = False
@@ -232,7 +239,9 @@ def run_fused(run, progress=None) -> None:
     ln_n, ln_key = np.zeros(D, dtype=np.int64), np.zeros((D, cap), dtype=np.int64)
     ln_start, ln_end = np.zeros((D, cap)), np.zeros((D, cap))
     counts = np.zeros((D, 4), dtype=np.int64)
-    n_blocks = -(-D // BLOCK)
+    threads = run.threads and N * m * per_chunk >= 20000
+    block = block_size(D, numba.get_num_threads() if threads else 1)
+    n_blocks = -(-D // block)
     block_hist = np.zeros((n_blocks, run.gauges.counts.size), dtype=np.int64)
     prev_u, prev_t = np.zeros_like(st.plan_u), np.zeros_like(st.plan_t)  # the plans of the last period
     rows, at = np.zeros(N, dtype=np.int64), np.zeros(N)
@@ -243,7 +252,6 @@ def run_fused(run, progress=None) -> None:
     ned = np.asarray(run.ned_slots, dtype=np.int64)
     overhead = mavlink.HEADER_LEN + mavlink.CRC_LEN + (mavlink.SIGNATURE_LEN if run.signed else 0)
     ok = np.ones(1, dtype=np.bool_)
-    threads = run.threads and N * m * per_chunk >= 20000
     kernel = _chunk_parallel if threads else _chunk_serial
     for c0 in range(0, ticks, per_chunk):
         n_ticks = min(per_chunk, ticks - c0)
@@ -259,7 +267,7 @@ def run_fused(run, progress=None) -> None:
         counts[:] = 0
         with parallel_chunksize(1):
             kernel(c0, n_ticks, m, steps, k_base, dt, run.Ts, S, run.delay_ticks, run.mode, run.together,
-                   run.worst, run.clip, overhead, ned, wind, tab, run.rule, st, rec, plans, out, block_hist, ok)
+                   run.worst, run.clip, overhead, ned, wind, tab, run.rule, st, rec, plans, out, block, block_hist, ok)
         run.timing["dynamics"] += time.perf_counter() - started
         if not ok[0]:
             raise ValueError("LOCAL_POSITION_NED: a state value exceeds float32: the fleet diverged")
@@ -290,9 +298,7 @@ def _collect(run, c0, n_ticks, m, steps, dt, out) -> None:
     ledger.count_samples(counts[:, 0], counts[:, 1])
     ledger.count_plan_commands(counts[:, 2])
     ledger.count_link_switches(counts[:, 3])
-    hb = np.zeros(run.D + 1, dtype=np.int64)
-    for tick in range(c0, c0 + n_ticks):
-        k0 = tick * m
-        t0 = k0 * dt
-        hb += heartbeats_in(t0, t0 + min(m, steps - k0) * dt, run.hb_phase)
-    ledger.count_heartbeats(hb)
+    k0 = np.arange(c0, c0 + n_ticks) * m  # the first step of every tick of the chunk
+    t0 = k0 * dt
+    t1 = t0 + np.minimum(m, steps - k0) * dt  # as the tick-by-tick run computes them
+    ledger.count_heartbeats(heartbeats_in(t0[:, None], t1[:, None], run.hb_phase).sum(0))

@@ -41,7 +41,8 @@ TYPES = ("LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", 
 
 
 def heartbeats_in(t0: float, t1: float, phase: np.ndarray) -> np.ndarray:
-    """Heartbeats each system sends in ``[t0, t1)`` (s): 1 Hz at ``phase + k`` s, k >= 0."""
+    """Heartbeats each system sends in ``[t0, t1)`` (s): 1 Hz at ``phase + k`` s, k >= 0
+    (``t0``, ``t1`` broadcast against ``phase``: a column of intervals gives a row each)."""
     return np.ceil(t1 - phase - 1e-9).astype(np.int64) - np.ceil(t0 - phase - 1e-9).astype(np.int64)
 
 

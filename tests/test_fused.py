@@ -125,3 +125,15 @@ def test_large_interval_tables_go_to_parquet(tmp_path, monkeypatch):
     assert not (tmp_path / "small" / "intervals.parquet").exists()
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "small" / "intervals.csv").astype(text),
                                   result.intervals.astype(text))
+
+
+def test_a_small_fleet_gives_every_thread_work():
+    """Drone blocks shrink for a small fleet (about four per thread) and never exceed
+    ``BLOCK``: 10 drones on one block of 16 ran on one core."""
+    from fleet_sim.fused import BLOCK, block_size
+
+    for drones, threads in [(10, 2), (30, 2), (100, 4), (7, 2), (1, 8)]:
+        block = block_size(drones, threads)
+        assert 1 <= block <= BLOCK
+        assert -(-drones // block) >= min(drones, 4 * threads)
+    assert block_size(2000, 2) == BLOCK
