@@ -429,7 +429,13 @@ def entry() -> None:
     machine, with nothing left to save: every output file is closed and every
     worker stopped before :func:`main` returns. So the standard streams are flushed
     and the process exits without it.
+
+    OpenBLAS (numpy's and scipy's linear algebra) runs on one thread unless
+    ``OPENBLAS_NUM_THREADS`` says otherwise: fleet-sim's matrices are 2 x 2 to 4 x 4,
+    and the library's idle threads spin after each call, taking CPU from the
+    simulation's threads (0.3-0.8 s of CPU in a 2000-drone run on 2 cores).
     """
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads its BLAS
     status = main()
     for stream in (sys.stdout, sys.stderr):
         try:
