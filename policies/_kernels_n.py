@@ -527,15 +527,39 @@ _plan_level3 = _with_sub_level(_plan_level, 3, _plan2)
 _plan_level4 = _with_sub_level(_plan_level, 4, _plan_level3)
 
 
+_WARM_SHORTEST = 1e-5
+"""A warm plan with an arc shorter than this share of its ``T``, but not empty, is planned
+cold instead (an empty arc, a padded switch, is a face's plan as it stands).
+
+Where two switches (or a switch and the start or the arrival) nearly meet, the state is
+near a face of fewer switches: the plan equations are singular there and Newton's answer
+is fixed only to about ``sqrt(_ACCEPT) T`` (a kept counterexample: a last arc of 3.6e-7
+``T`` where the plan has none, ``T`` 7e-7 long). The cold plan resolves such states face
+by face, so a warm start changes the speed of planning, never the plan."""
+
+
+@njit
+def _shortest_arc(t, n):
+    """The shortest non-empty arc of the plan times ``t`` (s), the first one and the last
+    included (``inf`` if none)."""
+    prev, short = 0.0, math.inf
+    for q in range(n):
+        if t[q] > prev:
+            short = min(short, t[q] - prev)
+        prev = t[q]
+    return short
+
+
 @njit
 def _plan_state(z, lam, s0, t0, warm, out, ws):
     """Plan of the whole axis (level 0): Newton from ``(s0, t0)`` when ``warm``, else
-    (or if it fails) the cold plan of :func:`_plan_level`. ``(status, sign)``."""
+    (or if it fails, or its plan has a non-empty arc shorter than :data:`_WARM_SHORTEST`
+    of its length) the cold plan of :func:`_plan_level`. ``(status, sign)``."""
     n = lam.shape[0]
     if warm and s0 != 0.0:
         for q in range(n):
             out[q] = t0[q]
-        if _newton(z, lam, 0, s0, out, 8, ws[1]):
+        if _newton(z, lam, 0, s0, out, 8, ws[1]) and _shortest_arc(out, n) > _WARM_SHORTEST * out[n - 1]:
             return PLANNED, s0
     if n == 3:
         return _plan_level3(z, lam, 0, out, ws)

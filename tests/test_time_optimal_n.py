@@ -357,8 +357,16 @@ def test_theorem_11_on_the_quadrotor_axis():
 # ----------------------------------------------------------------------------
 
 
+_NEAR_FACE = dict(lam=[-0.25, 0.96875, 2.75, 4.125], V=np.eye(4), b_tilde=[-1.0] * 4, umax=1.0, dmax=0.5,
+                  region={"alpha": 1.0})
+"""Kept counterexample: from a perturbed start Newton found a last arc of 3.6e-7 ``T`` where the
+plan has none (``T`` 7e-7 long); near such a face the plan is planned cold
+(``policies._kernels_n._WARM_SHORTEST``)."""
+
+
 @settings(max_examples=examples(15), deadline=None)
 @given(st.sampled_from([3, 4]).flatmap(systems_n), st.integers(0, 2**32 - 1))
+@example(make_system(**_NEAR_FACE), 0)
 def test_warm_start_gives_the_cold_plan(s, seed):
     """Along the worst-case trajectory the advanced previous plan, a perturbed one, one of the wrong
     sign and garbage all give the cold plan (a start changes speed, never the plan)."""
