@@ -98,12 +98,26 @@ def test_boundary_points_are_the_bang_bang_integrals(s, seed, rel):
         assert np.all(others @ x <= h(s.model, others, t) + 1e-10 * value * np.linalg.norm(others, axis=1))
 
 
+_STEEP_HESSIAN = dict(
+    lam=[-3.5625, -2.875, -2.09765625, -1.5],
+    V=[[0.7583863404102624, 0.0, -0.2741688855314422, 0.0],
+       [0.5623565470407684, 0.9624765369904056, 0.19473486239471952, 0.0],
+       [0.32840374132672323, 0.27136491251257266, 0.9417527908639721, 0.8272212333347778],
+       [-0.027500097492997037, 0.0, -0.0033817856934347888, 0.5618763486035776]],
+    b_tilde=[2.0693665246814446, -0.33060493830446036, -2.5032561226714742, 1.9567752373954315],
+    umax=1.0, dmax=0.5, region={"alpha": 1.0})
+"""Kept counterexample (seed 256, rel 1, forward): the plain central difference with h = 1e-6 is
+3e-5 off the Hessian (456.107 against 456.094; the extrapolated one, 456.0936100, agrees to 1e-8)."""
+
+
 @settings(max_examples=examples(15), deadline=None)
 @given(orders.flatmap(systems_n), st.integers(0, 2**32 - 1), st.floats(0.1, 2.0), st.booleans())
+@example(make_system(**_STEEP_HESSIAN), 256, 1.0, True)
 def test_support_hessian_is_the_derivative_of_the_boundary_point(s, seed, rel, forward):
     """The closed-form Hessian of a support function (2 bound sum_z v_z v_z' / |g'(tau_z)|, used by the
-    design's Newton steps on the sphere) equals the central difference of its gradient, the boundary
-    point, to 1e-5 (the difference's own error)."""
+    design's Newton steps on the sphere) equals the derivative of its gradient, the boundary point,
+    to 1e-5: central differences with h and h/2, extrapolated (Richardson: error O(h^4); the plain
+    difference's O(h^2) error reached 3e-5 where the gradient turns fast)."""
     n = s.model.n
     eta = unit_vector(seed, n)
     node = _Support(s.model, horizon(s, rel), forward)
@@ -111,9 +125,13 @@ def test_support_hessian_is_the_derivative_of_the_boundary_point(s, seed, rel, f
     bp = boundary_point_AD if forward else boundary_point_R
     np.testing.assert_allclose(grad[0], bp(s.model, eta, node.t) * (1 if forward else 1), rtol=1e-12,
                                atol=1e-14 * np.linalg.norm(grad))
+
+    def central(h):
+        return np.array([(node.derivs((eta + h * e)[None], False)[1][0]
+                          - node.derivs((eta - h * e)[None], False)[1][0]) / (2 * h) for e in np.eye(n)])
+
     h = 1e-6
-    fd = np.array([(node.derivs((eta + h * e)[None], False)[1][0] - node.derivs((eta - h * e)[None], False)[1][0])
-                   / (2 * h) for e in np.eye(n)])
+    fd = (4 * central(h / 2) - central(h)) / 3
     # a zero of the switching function within h of the horizon's ends or of another makes the
     # difference jump: skip those
     z = sign_changes(s.g_forward(eta) if forward else s.g(eta), 0.0, node.t)
