@@ -24,9 +24,9 @@ from policies._kernels import serial_and_parallel
 from policies.link import wants_off
 
 from . import mavlink
-from .kernels import (advance_2, advance_3, advance_4, count_gauges, end_on_phase, estimate_d_one, fleet_order,
-                      install_one, link_change, plan_one, predict_one, segments, settle_one, state_of, wake_drone,
-                      wake_one, with_globals, write_plan)
+from .kernels import (PARALLEL_WORK, advance_2, advance_3, advance_4, end_on_phase, estimate_d_one,
+                      fleet_order, install_one, link_change, plan_one, predict_one, segments, settle_one, state_of,
+                      wake_drone, wake_one, with_globals, write_plan)
 from .ledger import heartbeats_in
 from .phases import Clock
 
@@ -239,7 +239,7 @@ def run_fused(run, progress=None) -> None:
     ln_n, ln_key = np.zeros(D, dtype=np.int64), np.zeros((D, cap), dtype=np.int64)
     ln_start, ln_end = np.zeros((D, cap)), np.zeros((D, cap))
     counts = np.zeros((D, 4), dtype=np.int64)
-    threads = run.threads and N * m * per_chunk >= 20000
+    threads = run.threads and N * m * per_chunk >= PARALLEL_WORK
     block = block_size(D, numba.get_num_threads() if threads else 1)
     n_blocks = -(-D // block)
     block_hist = np.zeros((n_blocks, run.gauges.counts.size), dtype=np.int64)

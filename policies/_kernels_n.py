@@ -534,7 +534,7 @@ cold instead (an empty arc, a padded switch, is a face's plan as it stands).
 Where two switches (or a switch and the start or the arrival) nearly meet, the state is
 near a face of fewer switches: the plan equations are singular there and Newton's answer
 is fixed only to about ``sqrt(_ACCEPT) T`` (a kept counterexample: a last arc of 3.6e-7
-``T`` where the plan has none, ``T`` 7e-7 long). The cold plan resolves such states face
+``T`` where the plan has none, and ``T`` 7e-7 of itself too long). The cold plan resolves such states face
 by face, so a warm start changes the speed of planning, never the plan."""
 
 

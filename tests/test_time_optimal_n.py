@@ -360,7 +360,7 @@ def test_theorem_11_on_the_quadrotor_axis():
 _NEAR_FACE = dict(lam=[-0.25, 0.96875, 2.75, 4.125], V=np.eye(4), b_tilde=[-1.0] * 4, umax=1.0, dmax=0.5,
                   region={"alpha": 1.0})
 """Kept counterexample: from a perturbed start Newton found a last arc of 3.6e-7 ``T`` where the
-plan has none (``T`` 7e-7 long); near such a face the plan is planned cold
+plan has none (and ``T`` 7e-7 of itself too long); near such a face the plan is planned cold
 (``policies._kernels_n._WARM_SHORTEST``)."""
 
 
