@@ -93,15 +93,23 @@ def next_normal(s0, s1, s2, s3, K, W, F):
     Inlined where it is called, but only the first draw: the rest (:func:`_normal_rest`,
     about 1 % of the draws) is a call, so a kernel that draws five normals a step does
     not compile the tail and the wedge five times."""
+    x, idx, inside, s0, s1, s2, s3 = _draw(s0, s1, s2, s3, K, W)
+    if inside:
+        return x, s0, s1, s2, s3
+    return _normal_rest(x, idx, s0, s1, s2, s3)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _draw(s0, s1, s2, s3, K, W):
+    """One ziggurat draw: ``x``, its layer ``idx``, whether it lies inside the layer's
+    rectangle (about 99 % of draws; ``x`` is then the normal number), and the next state."""
     r, s0, s1, s2, s3 = _next(s0, s1, s2, s3)
     idx = np.int64(r & np.uint64(0xFF))
     rabs = np.int64(r >> np.uint64(12))
     x = float(rabs) * W[idx]
     if (r >> np.uint64(8)) & np.uint64(1):
         x = -x
-    if rabs < K[idx]:  # inside the layer's rectangle: about 99 % of draws
-        return x, s0, s1, s2, s3
-    return _normal_rest(x, idx, s0, s1, s2, s3)
+    return x, idx, rabs < K[idx], s0, s1, s2, s3
 
 
 @njit(cache=True, error_model="numpy", **INNER)
@@ -121,13 +129,8 @@ def _normal_rest(x, idx, s0, s1, s2, s3):
         u, s0, s1, s2, s3 = _uniform(s0, s1, s2, s3)
         if F[idx] + u * (F[idx - 1] - F[idx]) < math.exp(-0.5 * x * x):  # the wedge
             return x, s0, s1, s2, s3
-        r, s0, s1, s2, s3 = _next(s0, s1, s2, s3)  # a new draw
-        idx = np.int64(r & np.uint64(0xFF))
-        rabs = np.int64(r >> np.uint64(12))
-        x = float(rabs) * W[idx]
-        if (r >> np.uint64(8)) & np.uint64(1):
-            x = -x
-        if rabs < K[idx]:
+        x, idx, inside, s0, s1, s2, s3 = _draw(s0, s1, s2, s3, K, W)  # a new draw
+        if inside:
             return x, s0, s1, s2, s3
 
 
