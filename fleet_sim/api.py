@@ -256,7 +256,8 @@ class Result:
 
         return timeseries_frame(self.raw, drones)
 
-    def save(self, folder, *, intervals: str = "auto", command: Sequence[str] | None = None) -> dict:
+    def save(self, folder, *, intervals: str = "auto", command: Sequence[str] | None = None,
+             workers: int = 1) -> dict:
         """Write the outputs of ``fleet-sim run`` into ``folder``.
 
         ``summary.json``, ``intervals.csv`` (or ``.parquet``), ``axes.csv``,
@@ -272,6 +273,11 @@ class Result:
             The interval table's form (``auto``: CSV up to 200,000 phases).
         command : sequence of str, optional
             The command line, for ``metadata.json`` (``null`` from Python).
+        workers : int, optional
+            Processes drawing the figures, this one included (default 1). More are
+            forked on platforms that fork (:mod:`fleet_sim.figwriter`): only where
+            this process's own threads need not run in a fork (``fleet-sim run``
+            uses every core); the files are the same for any number.
 
         Returns
         -------
@@ -287,7 +293,8 @@ class Result:
         from .runner import write_outputs, write_record
 
         out = check_out_dir(folder, key="folder")
-        written = write_outputs(self.raw, out, self.elapsed, intervals=intervals, summ=self.summary)
+        written = write_outputs(self.raw, out, self.elapsed, intervals=intervals, summ=self.summary,
+                                workers=workers)
         write_record(out, self.scenario, self._clock, None if command is None else list(command), self.seed)
         return written
 

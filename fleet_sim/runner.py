@@ -109,35 +109,45 @@ def run_summary(result, elapsed: float | None = None) -> dict:
 
 
 def write_outputs(result, out: Path, elapsed: float | None = None, intervals: str = "auto",
-                  summ: dict | None = None) -> dict:
+                  summ: dict | None = None, workers: int = 1) -> dict:
     """Write every output file of a run into ``out``; returns the summary.
 
     ``intervals``: the interval table's form, ``"csv"``, ``"parquet"`` or ``"auto"``
     (CSV for small runs, Parquet for large ones: :mod:`fleet_sim.outputs`); ``summ``:
-    the run's :func:`run_summary` when the caller has it (a copy gets ``intervals_file``).
+    the run's :func:`run_summary` when the caller has it (a copy gets ``intervals_file``);
+    ``workers``: processes drawing the figures, the calling one included
+    (:class:`fleet_sim.figwriter.FigureWriter`; the files are the same for any number).
     """
     from . import plots
+    from .figwriter import FigureWriter
     from .report import run_report, timeseries_view
 
     out.mkdir(parents=True, exist_ok=True)
     summ = run_summary(result, elapsed) if summ is None else dict(summ)
-    summ["intervals_file"] = write_table(intervals_frame(result), out, "intervals", intervals).name
-    axes = axes_frame(result)
-    axes.to_csv(out / "axes.csv", index=False)
-    drones_frame(result, axes).to_csv(out / "drones.csv", index=False)
-    plots.save_figure(plots.plot_trajectory(result), out / "trajectory.png")
-    view = timeseries_view(result)
+    with FigureWriter(_figures(result, out, plots, timeseries_view(result)), workers):
+        summ["intervals_file"] = write_table(intervals_frame(result), out, "intervals", intervals).name
+        axes = axes_frame(result)
+        axes.to_csv(out / "axes.csv", index=False)
+        drones_frame(result, axes).to_csv(out / "drones.csv", index=False)
+        (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
+        (out / "report.md").write_text(run_report(result, summ))
+    return summ
+
+
+def _figures(result, out: Path, plots, view) -> list:
+    """The figures of a run: ``(draw, path)`` pairs, the slowest to draw first (so
+    that, drawn on several cores, none is left to draw alone at the end)."""
+    jobs = []
     if view is not None:
         drone, end = view
-        plots.save_figure(plots.plot_timeseries(timeseries_frame(result, drone), result.scenario, drones=drone,
-                                                t_range=(0.0, end)), out / "timeseries.png")
-    plots.save_figure(plots.plot_timeline(result), out / "timeline.png")
-    plots.save_figure(plots.plot_gauge(result), out / "gauge.png")
+        jobs.append((lambda: plots.plot_timeseries(timeseries_frame(result, drone), result.scenario, drones=drone,
+                                                   t_range=(0.0, end)), out / "timeseries.png"))
+    jobs.append((lambda: plots.plot_trajectory(result), out / "trajectory.png"))
     if result.channel["constrained"]:
-        plots.save_figure(plots.plot_channel(result), out / "channel.png")
-    (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
-    (out / "report.md").write_text(run_report(result, summ))
-    return summ
+        jobs.append((lambda: plots.plot_channel(result), out / "channel.png"))
+    jobs.append((lambda: plots.plot_timeline(result), out / "timeline.png"))
+    jobs.append((lambda: plots.plot_gauge(result), out / "gauge.png"))
+    return jobs
 
 
 def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True, intervals: str = "auto",
@@ -152,6 +162,7 @@ def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True, in
     from contextlib import ExitStack
 
     from .api import run
+    from .figwriter import usable_cores
     from .scenario import load_scenario
 
     clock = Clock()
@@ -169,7 +180,7 @@ def run_scenario(path, out=None, seed=None, tlog=None, progress: bool = True, in
 
             stream = stack.enter_context(open_stream(mavlink, scenario, 1.0 if speed is None else speed))
         result = run(scenario, seed=seed, progress=progress, tlog=tlog, live=stream, clock=clock)
-    summ = result.save(out, intervals=intervals, command=command)
+    summ = result.save(out, intervals=intervals, command=command, workers=usable_cores())
     print(terminal_summary(summ, out))
     if stream is not None:
         print(f"live stream: {stream.frames} MAVLink frames ({stream.display_frames} display frames) to {mavlink}"
