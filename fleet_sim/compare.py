@@ -23,7 +23,7 @@ from .provenance import Clock
 from .scenario import POLICIES, Source, load_scenario, source_of
 from .store import Job, RunStore, fingerprint
 
-__all__ = ["compare", "compare_jobs", "policy_overrides", "run_compare"]
+__all__ = ["applicable", "compare", "compare_jobs", "policy_overrides", "run_compare"]
 
 COLUMNS = ["policy", "safety_violations", "deadline_misses", "max_miss_delay_s", "comm_time_s", "link_duty",
            "messages", "bytes", "offered_load_bps", "air_load_bps", "airtime_s", "utilisation_mean", "lost_frames", "energy_j",
@@ -39,7 +39,11 @@ def policy_overrides(base, kind: str) -> dict:
     off for the shortest ``t_off`` (used), a schedule that the theory keeps safe;
     ``event-triggered`` triggers at half of ``W`` (``threshold = 0.5``).
     ``continuous`` sends one command per sample: on a scenario with ``[channel]
-    commands = "exact"`` (refused for it) it runs with ``"plan"``, the same control.
+    commands = "exact"`` it runs with ``"plan"`` (the same control, in one frame) where
+    every axis is of order 2, and otherwise with ``"at-samples"`` (a plan frame cannot
+    carry plans of two or three switches; ``"exact"`` would add a frame at each switch
+    and arrival between the samples, up to six a sample near the origin) and final plans
+    of one period on the axes of order 3 and 4 that set ``arrival_samples``.
     """
     own = dict(base.source.get("policy", {}))
     table = {"kind": kind}
@@ -57,8 +61,22 @@ def policy_overrides(base, kind: str) -> dict:
         table["wake_together"] = own["wake_together"]
     out = {"policy": table}
     if kind == "continuous" and base.channel.commands == "exact":
-        out["channel.commands"] = "plan"
+        deep = [a for a in base.fleet.axes if base.axes[a].model.n > 2]
+        out["channel.commands"] = "at-samples" if deep else "plan"
+        for a in deep:  # final plans of one period: the margins of "at-samples" may not allow longer ones
+            if "arrival_samples" in base.source.get("axes", {}).get(a, {}):
+                out[f"axes.{a}.arrival_samples"] = 1
     return out
+
+
+def applicable(base) -> tuple[list[str], dict[str, str]]:
+    """The link policies that apply to the scenario ``base`` (loaded), and why each other
+    one does not: the saturated linear baseline is designed for axes of order 2 only."""
+    deep = [a for a in base.fleet.axes if base.axes[a].model.n > 2]
+    if not deep:
+        return list(POLICIES), {}
+    why = f"designed for axes of order 2; axis model {deep[0]!r} has n = {base.axes[deep[0]].model.n}"
+    return [k for k in POLICIES if k != "continuous-linear"], {"continuous-linear": why}
 
 
 def _execute(source: Source, kind: str, overrides: dict, seed: int | None) -> dict:
@@ -71,11 +89,14 @@ def _execute(source: Source, kind: str, overrides: dict, seed: int | None) -> di
     return {"policy": kind, **{k: s[k] for k in COLUMNS[1:]}, "wall_time_s": time.perf_counter() - started}
 
 
-def compare_jobs(scenario, policies=POLICIES, seed=None) -> list[Job]:
-    """One run per policy of ``scenario`` (a file, a Scenario, data or a Source), every
-    variant checked (also for memory) before the first run."""
+def compare_jobs(scenario, policies=None, seed=None) -> list[Job]:
+    """One run per policy of ``scenario`` (a file, a Scenario, data or a Source; ``None``:
+    every policy that applies, :func:`applicable`), every variant checked (also for
+    memory) before the first run."""
     source = source_of(scenario)
     base = source.load()
+    if policies is None:
+        policies = applicable(base)[0]
     jobs = []
     for kind in policies:
         if kind not in POLICIES:
@@ -89,7 +110,7 @@ def compare_jobs(scenario, policies=POLICIES, seed=None) -> list[Job]:
     return jobs
 
 
-def compare(scenario, policies=POLICIES, seed: int | None = None, out=None, *, store: RunStore | None = None,
+def compare(scenario, policies=None, seed: int | None = None, out=None, *, store: RunStore | None = None,
             command=None) -> pd.DataFrame:
     """Run a scenario under each link policy (same wind, same seed); one row per policy.
 
@@ -98,7 +119,9 @@ def compare(scenario, policies=POLICIES, seed: int | None = None, out=None, *, s
     scenario : Scenario, str, Path or mapping
         The scenario (:func:`fleet_sim.load`), a scenario file or its data.
     policies : sequence of str, optional
-        Link policies (default all of :data:`~fleet_sim.scenario.POLICIES`); the
+        Link policies (default every one of :data:`~fleet_sim.scenario.POLICIES` that
+        applies to the scenario, :func:`applicable`: the others are named with their
+        reason in ``attrs["not_run"]``, ``compare.md`` and on the terminal); the
         baselines take their parameters from the scenario's design
         (:func:`policy_overrides`).
     seed : int, optional
@@ -124,13 +147,17 @@ def compare(scenario, policies=POLICIES, seed: int | None = None, out=None, *, s
     """
     clock = Clock()
     source = source_of(scenario)
+    not_run = applicable(source.load())[1] if policies is None else {}
     jobs = compare_jobs(source, policies, seed)  # every variant valid and in memory before the folder is made
     if out is None:
-        return _table(jobs, store)
+        table = _table(jobs, store)
+        table.attrs["not_run"] = not_run
+        return table
     out = check_out_dir(out)
     with RunStore(out / "runs", _execute, workers=0) as kept:
         table = _table(jobs, kept)
     table.attrs["tally"] = kept.tally
+    table.attrs["not_run"] = not_run
     _write_folder(table, source, out, clock, command, seed)
     return table
 
@@ -176,6 +203,8 @@ def _write_folder(table: pd.DataFrame, source: Source, out: Path, clock: Clock, 
                   f"{int(ref.loc['intermittent', 'deadline_misses'])} deadline miss(es) against "
                   f"{int(ref.loc[other, 'safety_violations'])} and "
                   f"{int(ref.loc[other, 'deadline_misses'])}.", ""]
+    lines += [f"Not run: `{kind}` ({why})." for kind, why in table.attrs["not_run"].items()]
+    lines += [""] if table.attrs["not_run"] else []
     lines += ["![comparison](compare.png)", "", f"Runs: {table.attrs['tally'].sentence()}.", ""]
     (out / "compare.md").write_text("\n".join(lines))
     write_record(out, scenario, clock, command, scenario.seed if seed is None else seed)
@@ -191,6 +220,8 @@ def run_compare(path, out=None, seed=None, command=None) -> int:
     table = compare(path, seed=seed, out=out, command=command)
     tally = table.attrs["tally"]
     print(markdown_table(SHOWN, table[SHOWN].values.tolist()))
+    for kind, why in table.attrs["not_run"].items():
+        print(f"not run: {kind} ({why})")
     print(f"\n{tally.sentence()}")
     for warning in tally.warnings:
         print(f"fleet-sim: warning: {warning}", file=sys.stderr)

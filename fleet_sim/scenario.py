@@ -160,7 +160,8 @@ class ChannelSpec:
         effect at the next sample tick, which the design's margins include) or
         ``"exact"`` (also one at each switch and arrival between samples). Not given,
         ``"plan"``, or ``"exact"`` for a fleet with an axis of order 3 or 4 (whose plans
-        a plan frame cannot carry).
+        a plan frame cannot carry). ``continuous`` feedback refuses ``"exact"`` where
+        ``"plan"`` carries the same control, on a fleet whose axes are all of order 2.
     """
 
     sample_rate: float
@@ -419,10 +420,6 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
 
     channel = _channel(top.sub("channel", {}), dt)
     policy = _policy(top.sub("policy", {}))
-    if policy.kind == "continuous" and channel.commands == "exact":
-        raise InputError("continuous feedback sends one command per sample: with 'exact' it would re-plan a switch "
-                         "and an arrival between the samples near the origin; use 'plan' (the same control, "
-                         "executed on board) or 'at-samples'", file=file, key="channel.commands")
     deferred = channel.commands == "at-samples" and policy.kind != "continuous-linear"
     timing = resolve_timing(channel.sample_rate, dt, latency=channel.latency, constrained=channel.constrained,
                             lost_frames=policy.lost_frames, arrival_tolerance=policy.arrival_tolerance,
@@ -440,7 +437,13 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
     fleet = _fleet(top.sub("fleet"), axes)
     deep = [a for a in fleet.axes if axes[a].model.n > 2]
     chosen = "commands" in (data.get("channel") or {})
-    if channel.commands == "plan" and deep and policy.kind not in ("continuous", "continuous-linear") and not chosen:
+    if policy.kind == "continuous" and channel.commands == "exact" and not deep:
+        # With plans of one switch, "plan" carries the same control in one frame a sample; with
+        # more ("exact" is then every policy's default) nothing else does.
+        raise InputError("continuous feedback sends one command per sample: with 'exact' it would re-plan a switch "
+                         "and an arrival between the samples near the origin; use 'plan' (the same control, "
+                         "executed on board) or 'at-samples'", file=file, key="channel.commands")
+    if channel.commands == "plan" and deep and policy.kind != "continuous-linear" and not chosen:
         # The default for plans a frame cannot carry: the same control, a command at each switch
         # and arrival (the sampling is that of "plan": nothing else changes).
         channel = replace(channel, commands="exact")

@@ -319,6 +319,42 @@ def test_compare_runs_continuous_with_plan_frames_on_an_exact_scenario():
     assert "channel.commands" not in policy_overrides(shared(), "continuous")
 
 
+LAG = ROOT / "scenarios" / "quadrotor-actuator-lag.toml"
+
+
+def test_continuous_feedback_on_axes_of_order_3_takes_exact_or_at_samples():
+    """A plan frame cannot carry plans of two switches: under continuous feedback such a
+    fleet keeps every policy's default, "exact" (not refused, since nothing else carries
+    the same control), and "at-samples"; "plan" is refused with the one left that fits."""
+    assert load_scenario(LAG, {"policy.kind": "continuous"}).channel.commands == "exact"
+    assert load_scenario(LAG, {"policy.kind": "continuous", "channel.commands": "at-samples",
+                               "axes.north.arrival_samples": 1, "axes.east.arrival_samples": 1}
+                         ).channel.commands == "at-samples"
+    with pytest.raises(InputError) as info:
+        load_scenario(LAG, {"policy.kind": "continuous", "channel.commands": "plan"})
+    assert info.value.key == "channel.commands" and "'exact'" in str(info.value)
+
+
+def test_compare_on_axes_of_order_3_runs_continuous_one_command_a_sample(tmp_path):
+    """``fleet-sim compare`` of the actuator-lag example: continuous feedback at the samples
+    (one command frame a sample, final plans of one period where the file sets longer
+    ones), and the linear baseline, designed for order 2, named as not run."""
+    from fleet_sim.compare import applicable, compare, policy_overrides
+
+    base = load_scenario(LAG)
+    overrides = policy_overrides(base, "continuous")
+    assert overrides["channel.commands"] == "at-samples"
+    assert overrides["axes.north.arrival_samples"] == overrides["axes.east.arrival_samples"] == 1
+    assert "axes.down.arrival_samples" not in overrides  # the 2-state axis keeps its own
+    kinds, why = applicable(base)
+    assert "continuous-linear" not in kinds and "n = 3" in why["continuous-linear"]
+    table = compare(load_scenario(LAG, {"duration": 1.0}), out=tmp_path / "cmp").set_index("policy")
+    assert list(table.index) == kinds
+    assert table.loc["continuous", "command_frames_per_sample"] == 1.0
+    assert (table["safety_violations"] == 0).all()
+    assert "Not run: `continuous-linear`" in (tmp_path / "cmp" / "compare.md").read_text()
+
+
 def test_summary_says_the_mode_and_what_a_sample_cost():
     s = run(channel__commands="exact", duration=1.0)
     assert s["commands"] == "exact"
