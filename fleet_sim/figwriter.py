@@ -82,13 +82,14 @@ class FigureWriter:
     def __init__(self, jobs: Sequence[Job], workers: int = 1):
         self.jobs = list(jobs)
         self.workers = max(1, min(int(workers), len(self.jobs)))
-        self._next = None
+        self._next = None  # the next job to take: shared with the workers, once forked
+        self._alone = 0  # the same without workers
         self._children: list = []
 
     def __enter__(self) -> "FigureWriter":
         if self.workers > 1 and "fork" in multiprocessing.get_all_start_methods():
             ctx = multiprocessing.get_context("fork")
-            self._next = ctx.Value("i", 0)  # the next job to take, shared with the workers
+            self._next = ctx.Value("i", 0)
             for _ in range(self.workers - 1):
                 reader, writer = ctx.Pipe(duplex=False)
                 child = ctx.Process(target=self._work, args=(writer,), daemon=True)
@@ -100,7 +101,8 @@ class FigureWriter:
     def _take(self) -> int | None:
         """The index of the next job nobody has taken, or ``None``."""
         if self._next is None:
-            return None
+            i, self._alone = self._alone, self._alone + 1
+            return i if i < len(self.jobs) else None
         with self._next.get_lock():
             i = self._next.value
             if i >= len(self.jobs):
@@ -125,12 +127,7 @@ class FigureWriter:
                 reader.close()
             return
         errors: list[BaseException] = []
-        if self._next is None:
-            indices = iter(range(len(self.jobs)))
-            take = lambda: next(indices, None)  # noqa: E731
-        else:
-            take = self._take
-        while (i := take()) is not None:
+        while (i := self._take()) is not None:
             try:
                 _draw(self.jobs[i])
             except Exception as exc:

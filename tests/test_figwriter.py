@@ -86,3 +86,24 @@ def test_an_error_of_the_block_stops_the_workers_and_goes_on(tmp_path):
 def test_workers_are_capped_by_the_jobs():
     assert FigureWriter([(_line_figure, Path("x.png"))], workers=8).workers == 1
     assert FigureWriter([], workers=8).workers == 1
+
+
+@pytest.mark.skipif(not FORKS, reason="workers are forked processes")
+def test_what_is_buffered_before_the_workers_is_written_once(tmp_path):
+    """Output still buffered in this process when the workers are forked is not written
+    again by them (a pipe is block-buffered; multiprocessing flushes the standard streams
+    before it forks)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from pathlib import Path; from fleet_sim.figwriter import FigureWriter; "
+            "from tests.test_figwriter import _line_figure; "
+            "print('before', end=''); "
+            f"jobs = [(_line_figure, Path({str(tmp_path)!r}) / f'{{i}}.png') for i in range(3)]\n"
+            "with FigureWriter(jobs, workers=3): pass\n"
+            "print(' after')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300,
+                         env={**os.environ, "PYTHONUNBUFFERED": ""})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == "before after\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0.png", "1.png", "2.png"]
