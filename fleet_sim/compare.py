@@ -43,7 +43,9 @@ def policy_overrides(base, kind: str) -> dict:
     every axis is of order 2, and otherwise with ``"at-samples"`` (a plan frame cannot
     carry plans of two or three switches; ``"exact"`` would add a frame at each switch
     and arrival between the samples, up to six a sample near the origin) and final plans
-    of one period on the axes of order 3 and 4 that set ``arrival_samples``.
+    of one period on the axes of order 3 and 4 that set ``arrival_samples``. A fleet
+    that starts ``"staggered"`` (the intermittent policy's first off-phases spread)
+    starts ``"together"`` under the other policies, which have no such off-phases.
     """
     own = dict(base.source.get("policy", {}))
     table = {"kind": kind}
@@ -60,6 +62,8 @@ def policy_overrides(base, kind: str) -> dict:
     elif kind == "intermittent" and "wake_together" in own:
         table["wake_together"] = own["wake_together"]
     out = {"policy": table}
+    if base.fleet.start == "staggered" and kind != "intermittent":  # only its off-phases start staggered
+        out["fleet.start"] = "together"
     if kind == "continuous" and base.channel.commands == "exact":
         deep = [a for a in base.fleet.axes if base.axes[a].model.n > 2]
         out["channel.commands"] = "at-samples" if deep else "plan"

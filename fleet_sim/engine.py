@@ -74,7 +74,7 @@ from .loss import GilbertElliott
 from .records import GaugeHistogram, IntervalLog, LinkLog, MissLog, Record, Recorder
 from .scenario import Scenario
 from .scheduler import make_scheduler
-from .state import NED, FleetState, axis_table
+from .state import NED, FleetState, axis_table, start_off
 
 __all__ = ["Engine", "RunResult", "TickView", "make_policy"]
 
@@ -356,6 +356,9 @@ class Engine:
         self.st = st = FleetState.initial(self.batch.to_eigen(x0), D)
         st.entered[:] = self._entered(x0)
         st.gauge[:] = self._gauge(x0)
+        if sc.fleet.start == "staggered":  # the axes at the origin off, drone d's first off-phase (d + 1) / D of it
+            rows = np.flatnonzero(np.all(x0 == 0.0, axis=1))
+            start_off(st, rows, self.tab.off_time[rows] * (self.drone_of[rows] + 1) / D)
         self.intervals, self.links, self.misses = IntervalLog(), LinkLog(), MissLog(D)
         self.gauges = GaugeHistogram()
         self.early_wakes = np.zeros(D, dtype=np.int64)

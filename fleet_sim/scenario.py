@@ -54,6 +54,9 @@ COMPONENTS = ("north", "east", "down", "none")
 
 POLICIES = ("intermittent", "continuous", "continuous-linear", "periodic", "event-triggered")
 COMMANDS = ("plan", "at-samples", "exact")
+STARTS = ("together", "staggered")
+"""``[fleet] start``: every link on at ``t = 0``, or the fleet's first off-phases spread
+(:class:`FleetSpec`)."""
 """How plans travel to the drones (``[channel] commands``; the first is the default):
 ``plan``, one frame per sample carrying the whole plan, executed on board;
 ``at-samples``, one frame per sample, the plan's switch and arrival taking effect at
@@ -109,12 +112,19 @@ class FleetSpec:
     scenario seed). ``home`` is ``(lat_deg, lon_deg, alt_m)`` (WGS-84 degrees, m above
     mean sea level), where a live MAVLink stream puts the fleet on a ground station's
     map (:class:`fleet_sim.mavlink.LiveStream`); it has no effect on the simulation.
+    ``start`` (one of :data:`STARTS`): ``"together"``, every link on at ``t = 0`` for
+    a first sample; ``"staggered"`` (intermittent feedback), every axis that starts at
+    the origin starts in its off-phase, drone ``d``'s (of ``D``) ending after
+    ``(d + 1) / D`` of its off-time, so that the first contacts spread over one
+    off-time (an off-phase from the origin keeps the state in ``S*``; ending it early
+    is an early wake-up, docs/theory.md Section 6.4).
     """
 
     drones: int
     axes: tuple[str, ...]
     initial_state: Mapping[str, Any]
     home: tuple[float, float, float] = DEFAULT_HOME
+    start: str = "together"
 
 
 @dataclass(frozen=True)
@@ -452,6 +462,9 @@ def parse_scenario(data: Mapping[str, Any], *, file: str | None = None) -> Scena
                          f"model {deep[0]!r} has n = {axes[deep[0]].model.n} and plans with "
                          f"{axes[deep[0]].model.n - 1} switches: set commands = 'exact' (a command at each switch "
                          "and arrival, the same control) or 'at-samples'", file=file, key="channel.commands")
+    if fleet.start == "staggered" and policy.kind != "intermittent":  # it would have no effect: refuse
+        raise InputError(f"'staggered' spreads the first off-phases of the intermittent policy; policy "
+                         f"{policy.kind!r} has none from the origin: remove it", file=file, key="fleet.start")
     wind = _wind(top.sub("wind", {}), dt, file)
     scheduler = _scheduler(top.sub("scheduler", {}))
     if "scheduler" in data and not channel.constrained:  # it would have no effect: refuse, never ignore
@@ -763,8 +776,19 @@ def _fleet(t: Table, axes: Mapping[str, AxisSpec]) -> FleetSpec:
             home = check_home(home)
         except ValueError as exc:
             raise t.error("home", str(exc)) from None
+    start = t.choice("start", STARTS, "together")
+    if start == "staggered" and not any(_at_origin(initial.get(a, "origin")) for a in names):
+        raise t.error("start", "'staggered' starts the axes at the origin in their off-phase, and no axis of the "
+                               "fleet starts there (initial_state): remove it")
     t.finish()
-    return FleetSpec(drones, tuple(names), initial, home)
+    return FleetSpec(drones, tuple(names), initial, home, start)
+
+
+def _at_origin(value) -> bool:
+    """Whether an ``initial_state`` value puts some drone's axis at the origin."""
+    if isinstance(value, str):
+        return value == "origin"
+    return bool(np.any(np.all(np.asarray(value) == 0.0, axis=-1)))
 
 
 def _wind(t: Table, dt: float, file: str | None) -> dict:

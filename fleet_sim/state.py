@@ -199,6 +199,16 @@ class FleetState(NamedTuple):
         )
 
 
+def start_off(st: "FleetState", rows: np.ndarray, ends: np.ndarray) -> None:
+    """The axes ``rows`` start in an off-phase from the origin (their state at ``t = 0``),
+    ending at ``ends`` (s): as if their plans had arrived at ``t = 0`` (no on-phase to
+    record; the origin is in ``S*``)."""
+    st.on[rows] = False
+    st.phase_start[rows] = 0.0
+    st.off_until[rows] = ends
+    st.entered[rows] = True
+
+
 class Recording(NamedTuple):
     """Recorded time series of some axes (see :class:`fleet_sim.records.Recorder`).
 

@@ -1,0 +1,79 @@
+"""``[fleet] start = "staggered"``: the first off-phases of a fleet at the origin spread over
+one off-time, safely; refused where it would have no effect."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import shared_scenario
+from fleet_sim.engine import Engine
+from fleet_sim.errors import InputError
+from fleet_sim.metrics import summary
+
+
+def _first_phases(result):
+    iv = result.intervals
+    return iv.sort_values("start").groupby(["drone", "axis"], sort=True).first()
+
+
+def test_a_staggered_start_spreads_the_first_wakes_over_one_off_time():
+    sc = shared_scenario(1.0, fleet__start="staggered")
+    D = sc.fleet.drones
+    first = _first_phases(Engine(sc).run())
+    assert (first["phase"] == "off").all() and (first["start"] == 0.0).all()
+    for axis, spec in sc.axes.items():
+        ends = first.xs(axis, level="axis")["end"].to_numpy()
+        # each first off-phase ends when its timer does, or at the tick after (the fleet-wide grid)
+        planned = spec.design.t_off * (np.arange(D) + 1) / D
+        assert np.all(ends >= planned - 1e-12) and np.all(ends <= planned + sc.timing.Ts + 1e-12)
+
+
+def test_together_every_link_is_on_at_the_start():
+    first = _first_phases(Engine(shared_scenario(1.0)).run())
+    assert (first["phase"] == "on").all() and (first["start"] == 0.0).all()
+
+
+def test_a_staggered_start_has_no_first_burst_and_stays_safe():
+    """All 30 drones ask at t = 0 when they start together; staggered, the first tick
+    carries a sample of only the drones whose first off-phase ends within it. Under the
+    worst-case adversary the state never leaves W."""
+    together = Engine(shared_scenario(1.0)).run()
+    staggered = Engine(shared_scenario(1.0, fleet__start="staggered")).run()
+    assert together.channel["drones_on"][0] == 30
+    assert staggered.channel["drones_on"][0] <= 2
+    worst = summary(Engine(shared_scenario(3.0, fleet__start="staggered", wind={"model": "worst-case"})).run())
+    assert worst["safety_violations"] == 0 and worst["deadline_misses"] == 0
+
+
+def test_the_compiled_pass_equals_tick_by_tick_with_a_staggered_start():
+    from fleet_sim.scenario import parse_scenario
+
+    data = dict(shared_scenario(1.0, fleet__start="staggered").source)  # on an unconstrained channel
+    data.pop("scheduler")
+    data["channel"] = {k: v for k, v in data["channel"].items() if k not in ("bitrate", "packet_overhead")}
+    sc = parse_scenario(data, file="free")
+    a, b = Engine(sc).run(), Engine(sc, fused=False).run()
+    assert _first_phases(a)["phase"].eq("off").all()
+    assert summary(a) == summary(b)
+    assert a.intervals.equals(b.intervals)
+
+
+@pytest.mark.parametrize("overrides, words", [
+    ({"policy.kind": "continuous"}, "policy 'continuous' has none"),
+    ({"fleet.initial_state": {"north": "random", "east": "random"}}, "no axis of the fleet starts there"),
+    ({"fleet.start": "later"}, "later"),
+])
+def test_a_start_without_effect_or_unknown_is_refused(overrides, words):
+    with pytest.raises(InputError) as info:
+        shared_scenario(1.0, **{"fleet__start": "staggered",
+                                **{k.replace(".", "__"): v for k, v in overrides.items()}})
+    assert info.value.key == "fleet.start" and words in str(info.value)
+
+
+def test_the_other_policies_of_compare_start_together():
+    from fleet_sim.compare import policy_overrides
+
+    base = shared_scenario(1.0, fleet__start="staggered")
+    assert policy_overrides(base, "continuous")["fleet.start"] == "together"
+    assert "fleet.start" not in policy_overrides(base, "intermittent")
