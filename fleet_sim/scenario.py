@@ -54,13 +54,13 @@ COMPONENTS = ("north", "east", "down", "none")
 
 POLICIES = ("intermittent", "continuous", "continuous-linear", "periodic", "event-triggered")
 COMMANDS = ("plan", "at-samples", "exact")
-STARTS = ("together", "staggered")
-"""``[fleet] start``: every link on at ``t = 0``, or the fleet's first off-phases spread
-(:class:`FleetSpec`)."""
 """How plans travel to the drones (``[channel] commands``; the first is the default):
 ``plan``, one frame per sample carrying the whole plan, executed on board;
 ``at-samples``, one frame per sample, the plan's switch and arrival taking effect at
 the next sample tick; ``exact``, a frame at each plan switch and arrival too."""
+STARTS = ("together", "staggered")
+"""``[fleet] start``: every link on at ``t = 0``, or the fleet's first off-phases spread
+(:class:`FleetSpec`)."""
 SCHEDULERS = ("edf", "stagger", "round-robin", "tdma", "fifo")
 WIND_KINDS = ("none", "constant", "uniform", "dryden", "gust", "worst-case")
 MIN_DT = 1e-9
