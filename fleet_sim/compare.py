@@ -65,7 +65,7 @@ def policy_overrides(base, kind: str) -> dict:
     if base.fleet.start == "staggered" and kind != "intermittent":  # only its off-phases start staggered
         out["fleet.start"] = "together"
     if kind == "continuous" and base.channel.commands == "exact":
-        deep = [a for a in base.fleet.axes if base.axes[a].model.n > 2]
+        deep = _deep_axes(base)
         out["channel.commands"] = "at-samples" if deep else "plan"
         for a in deep:  # final plans of one period: the margins of "at-samples" may not allow longer ones
             if "arrival_samples" in base.source.get("axes", {}).get(a, {}):
@@ -73,10 +73,15 @@ def policy_overrides(base, kind: str) -> dict:
     return out
 
 
+def _deep_axes(base) -> list[str]:
+    """The axis models of the fleet of ``base`` (loaded) of order 3 or 4."""
+    return [a for a in base.fleet.axes if base.axes[a].model.n > 2]
+
+
 def applicable(base) -> tuple[list[str], dict[str, str]]:
     """The link policies that apply to the scenario ``base`` (loaded), and why each other
     one does not: the saturated linear baseline is designed for axes of order 2 only."""
-    deep = [a for a in base.fleet.axes if base.axes[a].model.n > 2]
+    deep = _deep_axes(base)
     if not deep:
         return list(POLICIES), {}
     why = f"designed for axes of order 2; axis model {deep[0]!r} has n = {base.axes[deep[0]].model.n}"
