@@ -98,12 +98,12 @@ def _execute(source: Source, kind: str, overrides: dict, seed: int | None) -> di
     return {"policy": kind, **{k: s[k] for k in COLUMNS[1:]}, "wall_time_s": time.perf_counter() - started}
 
 
-def compare_jobs(scenario, policies=None, seed=None) -> list[Job]:
+def compare_jobs(scenario, policies=None, seed=None, *, base=None) -> list[Job]:
     """One run per policy of ``scenario`` (a file, a Scenario, data or a Source; ``None``:
     every policy that applies, :func:`applicable`), every variant checked (also for
-    memory) before the first run."""
+    memory) before the first run; ``base``: the scenario loaded, when the caller has it."""
     source = source_of(scenario)
-    base = source.load()
+    base = source.load() if base is None else base
     if policies is None:
         policies = applicable(base)[0]
     jobs = []
@@ -156,18 +156,20 @@ def compare(scenario, policies=None, seed: int | None = None, out=None, *, store
     """
     clock = Clock()
     source = source_of(scenario)
-    not_run = applicable(source.load())[1] if policies is None else {}
-    jobs = compare_jobs(source, policies, seed)  # every variant valid and in memory before the folder is made
+    base = source.load()
+    policies, not_run = applicable(base) if policies is None else (policies, {})
+    # every variant valid and in memory before the folder is made
+    jobs = compare_jobs(source, policies, seed, base=base)
     if out is None:
         table = _table(jobs, store)
-        table.attrs["not_run"] = not_run
-        return table
-    out = check_out_dir(out)
-    with RunStore(out / "runs", _execute, workers=0) as kept:
-        table = _table(jobs, kept)
-    table.attrs["tally"] = kept.tally
+    else:
+        out = check_out_dir(out)
+        with RunStore(out / "runs", _execute, workers=0) as kept:
+            table = _table(jobs, kept)
+        table.attrs["tally"] = kept.tally
     table.attrs["not_run"] = not_run
-    _write_folder(table, source, out, clock, command, seed)
+    if out is not None:
+        _write_folder(table, source, base, out, clock, command, seed)
     return table
 
 
@@ -183,13 +185,13 @@ SHOWN = ["policy", "safety_violations", "deadline_misses", "comm_time_s", "link_
 """The columns of the comparison's report table."""
 
 
-def _write_folder(table: pd.DataFrame, source: Source, out: Path, clock: Clock, command, seed) -> None:
-    """``compare.csv``, ``compare.png``, ``compare.md``, ``scenario.toml`` and ``metadata.json``."""
+def _write_folder(table: pd.DataFrame, source: Source, scenario, out: Path, clock: Clock, command, seed) -> None:
+    """``compare.csv``, ``compare.png``, ``compare.md``, ``scenario.toml`` and ``metadata.json``
+    (``scenario``: ``source`` loaded)."""
     from .plots import plot_compare, save_figure
     from .report import markdown_table
     from .runner import write_record
 
-    scenario = source.load()
     table.to_csv(out / "compare.csv", index=False)
     save_figure(plot_compare(table), out / "compare.png")
     rows = table[SHOWN].values.tolist()

@@ -47,19 +47,6 @@ def _draw(job: Job) -> None:
     save_figure(draw(), path)
 
 
-def _failure(exc: BaseException, path: Path) -> BaseException:
-    """``exc`` with a note naming ``path``, or, if it cannot cross a pipe, a
-    :class:`RuntimeError` that carries its traceback."""
-    import pickle
-
-    try:
-        pickle.loads(pickle.dumps(exc))
-    except Exception:
-        exc = RuntimeError("".join(traceback.format_exception(exc)))
-    exc.add_note(f"while drawing {path}")
-    return exc
-
-
 class FigureWriter:
     """Writes figures by the end of a ``with`` block.
 
@@ -116,7 +103,11 @@ class FigureWriter:
             try:
                 _draw(self.jobs[i])
             except BaseException as exc:  # reported to the parent, which raises it
-                pipe.send(_failure(exc, self.jobs[i][1]))
+                exc.add_note(f"while drawing {self.jobs[i][1]}")
+                try:
+                    pipe.send(exc)
+                except Exception:  # it cannot be pickled: its traceback as text
+                    pipe.send(RuntimeError("".join(traceback.format_exception(exc))))
         pipe.close()
 
     def __exit__(self, kind, exc, tb) -> None:

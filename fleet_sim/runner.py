@@ -118,13 +118,12 @@ def write_outputs(result, out: Path, elapsed: float | None = None, intervals: st
     ``workers``: processes drawing the figures, the calling one included
     (:class:`fleet_sim.figwriter.FigureWriter`; the files are the same for any number).
     """
-    from . import plots
     from .figwriter import FigureWriter
-    from .report import run_report, timeseries_view
+    from .report import run_report
 
     out.mkdir(parents=True, exist_ok=True)
     summ = run_summary(result, elapsed) if summ is None else dict(summ)
-    with FigureWriter(_figures(result, out, plots, timeseries_view(result)), workers):
+    with FigureWriter(_figures(result, out), workers):
         summ["intervals_file"] = write_table(intervals_frame(result), out, "intervals", intervals).name
         axes = axes_frame(result)
         axes.to_csv(out / "axes.csv", index=False)
@@ -134,10 +133,14 @@ def write_outputs(result, out: Path, elapsed: float | None = None, intervals: st
     return summ
 
 
-def _figures(result, out: Path, plots, view) -> list:
+def _figures(result, out: Path) -> list:
     """The figures of a run: ``(draw, path)`` pairs, the slowest to draw first (so
     that, drawn on several cores, none is left to draw alone at the end)."""
+    from . import plots
+    from .report import timeseries_view
+
     jobs = []
+    view = timeseries_view(result)
     if view is not None:
         drone, end = view
         jobs.append((lambda: plots.plot_timeseries(timeseries_frame(result, drone), result.scenario, drones=drone,
