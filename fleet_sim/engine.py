@@ -183,6 +183,8 @@ class Engine:
         self.delay_ticks = scenario.timing.delay_ticks  # ticks until a command acts
 
         self.mode = {"exact": EXACT, "at-samples": AT_SAMPLES, "plan": PLAN}[scenario.channel.commands]
+        # the drones switch their links themselves; only early wake-ups are commanded
+        self.onboard = scenario.channel.switching == "onboard"
         # the saturated linear baseline: per slot its design (gain, Lyapunov matrix, invariant level)
         self.linear = [s.linear for s in specs] if scenario.policy.kind == "continuous-linear" else None
         self.feedback = [MinMaxFeedback(s.model) for s in specs]

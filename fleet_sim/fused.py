@@ -297,7 +297,8 @@ def _collect(run, c0, n_ticks, m, steps, dt, out) -> None:
     ledger = run.ledger
     ledger.count_samples(counts[:, 0], counts[:, 1])
     ledger.count_plan_commands(counts[:, 2])
-    ledger.count_link_switches(counts[:, 3])
+    if not run.onboard:  # (no scheduler here: no early wake-up is commanded)
+        ledger.count_link_switches(counts[:, 3])
     k0 = np.arange(c0, c0 + n_ticks) * m  # the first step of every tick of the chunk
     t0 = k0 * dt
     t1 = t0 + np.minimum(m, steps - k0) * dt  # as the tick-by-tick run computes them

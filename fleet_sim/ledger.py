@@ -17,7 +17,9 @@ Message types and who sends them:
                                               ``"at-samples"`` one at a tick where a stale plan
                                               switches; with ``"plan"`` none), and those of a
                                               final plan (in the tick where each acts)
-``COMMAND_LONG``                   ground     link switch (SET_MESSAGE_INTERVAL)
+``COMMAND_LONG``                   ground     link switch (SET_MESSAGE_INTERVAL; with
+                                              ``[channel] switching = "onboard"`` only an
+                                              early wake-up)
 ``COMMAND_ACK``                    drone      its answer
 ``HEARTBEAT``                      both       1 Hz per system, staggered over the second
 =================================  =========  =============================================
@@ -108,15 +110,19 @@ class Ledger:
         self.frames[HEARTBEAT] += hb[1:]
         self.bytes[HEARTBEAT] += hb[1:] * self.len["HEARTBEAT"]
 
-    def link_switch(self, drones: np.ndarray, times, on: bool) -> None:
-        """COMMAND_LONG down and COMMAND_ACK up for each switched link (airtime in the next tick)."""
+    def link_switch(self, drones: np.ndarray, times, on: bool, frames: bool = True) -> None:
+        """Links of ``drones`` switched on or off at ``times`` (s): with ``frames`` (the
+        ground station commands the switch), a COMMAND_LONG down and a COMMAND_ACK up for
+        each (airtime in the next tick); without, the drones switched themselves."""
         if not drones.size:
+            return
+        if not on:  # a burst of lost samples ends with the link-on phase
+            self.bursts.end(drones)
+        if not frames:
             return
         self.count_link_switches(np.bincount(drones, minlength=self.D))
         self.channel.reserve(up=(drones, self.len["COMMAND_ACK"]), down=(drones, self.len["COMMAND_LONG"]),
                              next_tick=True)
-        if not on:  # a burst of lost samples ends with the link-on phase
-            self.bursts.end(drones)
         if self.log is not None:
             (self.log.link_on if on else self.log.link_off)(drones, times)
 

@@ -78,7 +78,10 @@ messages: the ground station sends COMMAND_LONG with
 message id) and ``param2`` = the interval in microseconds (``1e6 / rate_hz``) to
 switch the stream on, or -1 to switch it off; the drone answers with COMMAND_ACK,
 ``MAV_RESULT_ACCEPTED``. This is how a GCS asks an ArduPilot or PX4 vehicle to
-start or stop a message stream.
+start or stop a message stream. With ``[channel] switching = "onboard"`` the drone
+runs its link policy's timer itself and stops and resumes the stream without these
+frames; only a wake-up that the ground station chooses (a scheduler's early wake-up)
+is sent as ``link_on``.
 
 Commands
 --------

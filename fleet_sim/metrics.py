@@ -277,6 +277,7 @@ def summary(result) -> dict:
         "beyond_dmax_share": float(pa["beyond_dmax_steps"].sum() / (steps * pa["beyond_dmax_steps"].size)),
         "axes": axis_entries,
         "commands": sc.channel.commands,
+        "switching": sc.channel.switching,
     }
     from .commands import sample_costs
 

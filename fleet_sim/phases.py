@@ -96,12 +96,14 @@ def due_of(link_start: np.ndarray, last_ok: np.ndarray, Ts: float) -> np.ndarray
 
 
 # ---------------------------------------------------------------------------- link changes
-def update_links(run, t0: float, tick_end: bool = False) -> None:
+def update_links(run, t0: float, tick_end: bool = False, commanded: bool = False) -> None:
     """A drone's link is on while any of its axes is: record starts and stops (and their frames).
 
     A stop that lies ahead of the tick (the period of the last sample, or a final plan's
     arrival, is not over) is recorded at the tick's end (``tick_end``): a drone woken
-    early in the same tick keeps its link, which never stopped."""
+    early in the same tick keeps its link, which never stopped. Each switch costs a
+    COMMAND_LONG and its COMMAND_ACK, but with ``[channel] switching = "onboard"`` only
+    the starts that the ground station chose (``commanded``: early wake-ups)."""
     st = run.st
     started, first, stopped, since, last = link_changes(st.on, st.link_on, st.phase_start, st.link_start, t0, run.S,
                                                         run.Ts)
@@ -111,7 +113,7 @@ def update_links(run, t0: float, tick_end: bool = False) -> None:
             st.link_start[started[kept]] = st.stop_since[started[kept]]
             st.stopping[started[kept]] = False
             started, first = started[~kept], first[~kept]
-        run.ledger.link_switch(started, first, on=True)
+        run.ledger.link_switch(started, first, on=True, frames=commanded or not run.onboard)
     if stopped.size and not tick_end:
         ahead = last > t0
         st.stopping[stopped[ahead]] = True
@@ -128,7 +130,7 @@ def update_links(run, t0: float, tick_end: bool = False) -> None:
         waiting = ~np.isnan(st.miss_from[stopped])
         if waiting.any():  # the link went off during a deadline miss: it ends with it
             run.misses.end(stopped[waiting], last[waiting], st.miss_from)
-        run.ledger.link_switch(stopped, last, on=False)
+        run.ledger.link_switch(stopped, last, on=False, frames=not run.onboard)
 
 
 def wake(run, rows: np.ndarray, at: np.ndarray) -> None:
@@ -230,7 +232,7 @@ def schedule(run, clock: Clock) -> Grants:
             rows = rows[~st.on[rows]]
             wake(run, rows, np.full(rows.size, t0))
             run.early_wakes[early] += 1
-            update_links(run, t0)
+            update_links(run, t0, commanded=True)
             deadline[early] = t0 + run.slack
         due = due_of(st.link_start[granted], st.last_ok[granted], run.Ts)  # early ones: due now
         offsets = chan.uplink_offsets(granted, tel_len)

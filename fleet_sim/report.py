@@ -115,6 +115,10 @@ def run_report(result, s: dict) -> str:
     return _finish(parts, s)
 
 
+_SWITCHED = {"commanded": "by the ground station (a COMMAND_LONG and its COMMAND_ACK each time)",
+             "onboard": "on board (only the scheduler's early wake-ups commanded)"}
+
+
 def _commands_section(sc, s: dict) -> list[str]:
     """What each ``[channel] commands`` mode costs (the design's bounds) next to what this run
     measured with its own mode."""
@@ -132,7 +136,8 @@ def _commands_section(sc, s: dict) -> list[str]:
     lines = ["## Commands: frames, bits and off-time per mode", "",
              markdown_table(["commands", "command frames / sample (at most)", "bits / sample (at most)",
                              "t_off used (s)", "design duty", "this run: frames / bits per sample"], rows), "",
-             (f"This run used `{s['commands']}`. Bits per sample at most: the longest telemetry frame and the "
+             (f"This run used `{s['commands']}`, its links switched {_SWITCHED[s['switching']]}. "
+              "Bits per sample at most: the longest telemetry frame and the "
               "command frames" + (", one radio packet each" if sc.channel.constrained else "") +
               "; measured: all air bits (heartbeats and link switches included) per delivered sample. "
               "`plan` carries the whole plan in the one command (the control of `exact`); `at-samples` "

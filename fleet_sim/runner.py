@@ -225,7 +225,7 @@ def terminal_summary(s: dict, out: Path) -> str:
                     + ("" if s["air_load_bps"] is None else
                        f", {f(s['air_load_bps'] / 1000, ' kbit/s')} on air with radio overhead")),
         ("commands", f"{s['commands']}: {f(s['command_frames_per_sample'], '', '{:.3g}')} command frame(s) and "
-                     f"{f(s['bits_per_sample'], '', '{:.0f}')} bits per sample"),
+                     f"{f(s['bits_per_sample'], '', '{:.0f}')} bits per sample; links switched {s['switching']}"),
         ("radio energy / effort", f"{f(s['energy_j'], ' J')} / {f(s['control_effort'], ' (units of u) s')}"),
     ]
     if s["scheduler"] is not None:

@@ -45,6 +45,7 @@ __all__ = [
     "dotted_keywords",
     "COMMANDS",
     "COMPONENTS",
+    "SWITCHING",
     "POLICIES",
     "WIND_KINDS",
 ]
@@ -58,6 +59,11 @@ COMMANDS = ("plan", "at-samples", "exact")
 ``plan``, one frame per sample carrying the whole plan, executed on board;
 ``at-samples``, one frame per sample, the plan's switch and arrival taking effect at
 the next sample tick; ``exact``, a frame at each plan switch and arrival too."""
+SWITCHING = ("commanded", "onboard")
+"""How a drone's link switches on and off (``[channel] switching``; the first is the
+default): ``commanded``, the ground station sends each switch (a COMMAND_LONG, answered
+by a COMMAND_ACK); ``onboard``, the drone runs its link policy's timer and stops and
+resumes its telemetry itself, and only the scheduler's early wake-ups are commanded."""
 STARTS = ("together", "staggered")
 """``[fleet] start``: every link on at ``t = 0``, or the fleet's first off-phases spread
 (:class:`FleetSpec`)."""
@@ -172,6 +178,14 @@ class ChannelSpec:
         ``"plan"``, or ``"exact"`` for a fleet with an axis of order 3 or 4 (whose plans
         a plan frame cannot carry). ``continuous`` feedback refuses ``"exact"`` where
         ``"plan"`` carries the same control, on a fleet whose axes are all of order 2.
+    switching : str
+        How a drone's link switches on and off (one of :data:`SWITCHING`):
+        ``"commanded"``, a COMMAND_LONG (SET_MESSAGE_INTERVAL) from the ground station
+        and its COMMAND_ACK at each switch; ``"onboard"``, the drone switches its
+        telemetry stream itself where its link policy decides without the ground
+        station (the end of an off-time, a final plan received, an onboard trigger, a
+        window), and only a wake-up that the ground station chooses (a scheduler's
+        early wake-up) costs the two frames.
     """
 
     sample_rate: float
@@ -184,6 +198,7 @@ class ChannelSpec:
     loss: float = 0.0
     bursty: BurstyLoss | None = None
     commands: str = COMMANDS[0]
+    switching: str = SWITCHING[0]
 
     @property
     def constrained(self) -> bool:
@@ -527,8 +542,10 @@ def _channel(t: Table, dt: float) -> ChannelSpec:
         raise t.error("max_packet", "only matters with packing = true (one packet per frame otherwise)")
     radio["max_packet"] = t.integer("max_packet", ChannelSpec.max_packet, minimum=1)
     commands = t.choice("commands", COMMANDS, COMMANDS[0])
+    switching = t.choice("switching", SWITCHING, SWITCHING[0])
     t.finish(known=("bitrate",))
-    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, bursty=bursty, commands=commands, **radio)
+    return ChannelSpec(sample_rate, latency, bitrate, signing, loss=loss, bursty=bursty, commands=commands,
+                       switching=switching, **radio)
 
 
 def _scheduler(t: Table) -> SchedulerSpec:
