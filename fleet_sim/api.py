@@ -411,7 +411,7 @@ def sweep(study, grid: Mapping[str, Sequence] | None = None, replicates: int = 1
 
 
 def size(scenario, drones=None, policies: Sequence[str] | None = None, seeds: int = 3, tolerance: float = 0.02,
-         duration: float | None = None, out=None, *, bitrates=None, holdout: int = 10,
+         duration: float | None = None, out=None, *, bitrates=None, holdout: int | None = None,
          target_misses: float | None = None, workers: int | None = None, cluster: str | None = None,
          progress: bool = False, command: Sequence[str] | None = None) -> pd.DataFrame:
     """The smallest air bitrate (bit/s) that carries each fleet size with no deadline miss
@@ -436,7 +436,8 @@ def size(scenario, drones=None, policies: Sequence[str] | None = None, seeds: in
         Air bitrates (bit/s; a string as ``--bitrate`` takes it: ``"250k,1M"``): find the
         largest fleet of each instead (then no ``drones``).
     holdout : int, optional
-        Held-out seeds that must pass the answer (0: no validation).
+        Held-out seeds that must pass the answer (0: no validation; default
+        :data:`fleet_sim.sizing.DEFAULT_HOLDOUT`).
     target_misses : float or str, optional
         Deadline misses per drone-hour allowed (default: none at all).
     out : str or Path, optional

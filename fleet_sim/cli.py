@@ -370,8 +370,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                           "250k,1M: find the largest fleet of each")
     p.add_argument("--policies", default=None, help="link policies, a comma list (default: intermittent,continuous)")
     p.add_argument("--seeds", default="3", help="search seeds, seed+0, 1, ... (default: 3)")
-    p.add_argument("--holdout", default="10", help="held-out seeds that must pass the answer, the next ones "
-                                                   "after the search seeds; 0: no validation (default: 10)")
+    p.add_argument("--holdout", default=None,
+                   help="held-out seeds that must pass the answer, the next ones after the search seeds; "
+                        "0: no validation (default: 30, fleet_sim.sizing.DEFAULT_HOLDOUT; all passing bound "
+                        "the share of failing runs below 9.5 %% at 95 %% confidence)")
     p.add_argument("--target-misses", default=None, metavar="RATE",
                    help="deadline misses per drone-hour allowed, e.g. 1/drone-hour (default: none at all)")
     p.add_argument("--tolerance", default="0.02", help="stop when hi/lo <= 1 + tolerance (default: 0.02)")

@@ -190,9 +190,10 @@ def _interval(r, on, start, end, n, phase, starts, ends):
 @njit(cache=True)
 def _link(d, S, t0, Ts, key, st, n, keys, starts, ends, counts):
     """Record drone ``d``'s link switch, if any (``key`` orders the records as the
-    tick-by-tick run makes them); a switch costs a COMMAND_LONG and a COMMAND_ACK."""
+    tick-by-tick run makes them); a switch costs a COMMAND_LONG and a COMMAND_ACK, except
+    a link on when the run starts (``t0 = 0``), which was switched on before it."""
     change, at, since = link_change(d, S, st.on, st.link_on, st.phase_start, st.link_start, t0, Ts)
-    if change > 0:
+    if change > 0 and t0 > 0.0:
         counts[d, 3] += 1
     elif change < 0:
         k = n[d]

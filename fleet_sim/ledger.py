@@ -17,7 +17,8 @@ Message types and who sends them:
                                               ``"at-samples"`` one at a tick where a stale plan
                                               switches; with ``"plan"`` none), and those of a
                                               final plan (in the tick where each acts)
-``COMMAND_LONG``                   ground     link switch (SET_MESSAGE_INTERVAL; with
+``COMMAND_LONG``                   ground     link switch (SET_MESSAGE_INTERVAL; none for
+                                              a link on when the run starts; with
                                               ``[channel] switching = "onboard"`` only an
                                               early wake-up)
 ``COMMAND_ACK``                    drone      its answer

@@ -103,7 +103,9 @@ def update_links(run, t0: float, tick_end: bool = False, commanded: bool = False
     arrival, is not over) is recorded at the tick's end (``tick_end``): a drone woken
     early in the same tick keeps its link, which never stopped. Each switch costs a
     COMMAND_LONG and its COMMAND_ACK, but with ``[channel] switching = "onboard"`` only
-    the starts that the ground station chose (``commanded``: early wake-ups)."""
+    the starts that the ground station chose (``commanded``: early wake-ups); a link on
+    when the run starts (``t0 = 0``, not commanded) was switched on before it and costs
+    nothing."""
     st = run.st
     started, first, stopped, since, last = link_changes(st.on, st.link_on, st.phase_start, st.link_start, t0, run.S,
                                                         run.Ts)
@@ -113,7 +115,10 @@ def update_links(run, t0: float, tick_end: bool = False, commanded: bool = False
             st.link_start[started[kept]] = st.stop_since[started[kept]]
             st.stopping[started[kept]] = False
             started, first = started[~kept], first[~kept]
-        run.ledger.link_switch(started, first, on=True, frames=commanded or not run.onboard)
+        # a link on when the run starts was switched on before it (no frames); later starts
+        # are the ground station's unless the drones switch themselves
+        sent = commanded or (not run.onboard and t0 > 0.0)
+        run.ledger.link_switch(started, first, on=True, frames=sent)
     if stopped.size and not tick_end:
         ahead = last > t0
         st.stopping[stopped[ahead]] = True

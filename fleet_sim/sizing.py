@@ -51,7 +51,8 @@ its deadline misses per drone-hour (all its runs pooled) are at most the target.
    fleet search downwards from ``answer / 1.25``), and its new answer is run on the
    next ``M`` fresh seeds; at most :data:`MAX_ROUNDS` blocks, else the answer is
    reported as not confirmed. A confirmed answer has passed ``M`` seeds it was not
-   chosen on. The held-out block's deadline misses per drone-hour are reported with
+   chosen on, which bounds the share of runs that fail at it (``holdout_fail_share_hi``,
+   :func:`fail_share_bound`: 9.5 % for 30 runs at 95 %). The held-out block's deadline misses per drone-hour are reported with
    a two-sided 95 % interval (Garwood's exact Poisson interval, widened by the
    over-dispersion of the misses across the runs when it exceeds 1).
 
@@ -97,6 +98,7 @@ __all__ = [
     "Study",
     "bounds",
     "format_bitrate",
+    "fail_share_bound",
     "miss_rate",
     "parse_request",
     "run_size",
@@ -109,8 +111,10 @@ __all__ = [
 DEFAULT_POLICIES = ("intermittent", "continuous")
 BASELINES = (("continuous", "ratio_to_continuous"), ("continuous-linear", "ratio_to_continuous_linear"))
 """The continuous baselines and the column of each policy's answer relative to theirs."""
-DEFAULT_HOLDOUT = 10
-"""Held-out seeds that must pass the answer (``--holdout``)."""
+DEFAULT_HOLDOUT = 30
+"""Held-out seeds that must pass the answer (``--holdout``): 30 runs that all pass put the
+share of runs with a deadline miss or a violation at that bitrate below 9.5 % (one-sided
+95 %, :func:`fail_share_bound`); 10 would only put it below 26 %."""
 MAX_ROUNDS = 4
 """Most held-out blocks per answer."""
 CONFIDENCE = 0.95
@@ -132,7 +136,8 @@ FLOOR_BPS = 1000.0
 """bit/s: start of the bracket when the reference runs carry no traffic at all."""
 HOLDOUT_COLUMNS = ["holdout", "holdout_seeds", "holdout_rounds", "holdout_passed",
                    "holdout_misses", "holdout_violations", "holdout_drone_hours", "holdout_miss_rate",
-                   "holdout_rate_lo", "holdout_rate_hi", "confirmed", "seed_band_lo", "seed_band_hi"]
+                   "holdout_rate_lo", "holdout_rate_hi", "holdout_fail_share_hi", "confirmed", "seed_band_lo",
+                   "seed_band_hi"]
 OCCUPANCY = ["drones_on_mean", "drones_on_p99", "drones_on_peak", "samples_granted_mean", "samples_granted_p99",
              "samples_granted_peak", "early_wakes"]
 """Per-tick occupancy figures of a run (``summary.json``), in ``sizing_runs.csv`` and, over the
@@ -257,11 +262,12 @@ def _parse_target(text) -> float:
 
 
 def parse_request(scenario, drones=None, policies=None, seeds=3, tolerance=0.02, duration=None, *,
-                  bitrates=None, holdout=DEFAULT_HOLDOUT, target=None) -> SizeRequest:
+                  bitrates=None, holdout=None, target=None) -> SizeRequest:
     """Check the command-line values (strings or numbers); an :class:`InputError` names the flag.
 
     ``scenario``: a scenario file, or a :class:`~fleet_sim.scenario.Source`. Exactly one of
-    ``drones`` (fleet sizes) and ``bitrates`` (bit/s) is given.
+    ``drones`` (fleet sizes) and ``bitrates`` (bit/s) is given; ``holdout`` None is
+    :data:`DEFAULT_HOLDOUT`.
     """
     if drones is not None and bitrates is not None:
         raise InputError("give fleet sizes (--drones) or bitrates (--bitrate), not both", key="--bitrate")
@@ -277,8 +283,9 @@ def parse_request(scenario, drones=None, policies=None, seeds=3, tolerance=0.02,
         tolerance=_parse_number(tolerance, "--tolerance", float, "a number > 0 (relative width of the bracket)"),
         duration=None if duration is None else _parse_number(duration, "--duration", float, "a duration > 0 (s)"),
         bitrates=() if bitrates is None else _parse_bitrates(bitrates),
-        holdout=_parse_number(holdout, "--holdout", int, f"an integer from 0 to {MAX_SEEDS} (held-out seeds)",
-                              MAX_SEEDS, strict=False),
+        holdout=DEFAULT_HOLDOUT if holdout is None else
+        _parse_number(holdout, "--holdout", int, f"an integer from 0 to {MAX_SEEDS} (held-out seeds)", MAX_SEEDS,
+                      strict=False),
         target=None if target is None else _parse_target(target),
     )
 
@@ -845,8 +852,23 @@ class Study:
             "holdout_violations": sum(r["safety_violations"] for r in rows) if rows else math.nan,
             "holdout_drone_hours": drone_hours(rows) if rows else math.nan,
             "holdout_miss_rate": rate, "holdout_rate_lo": lo, "holdout_rate_hi": hi,
+            "holdout_fail_share_hi": fail_share_bound(len(rows) - sum(run_passed(r) for r in rows), len(rows))
+            if rows else math.nan,
             "confirmed": bool(self.confirmed),
         }
+
+
+def fail_share_bound(failed: int, runs: int, confidence: float = CONFIDENCE) -> float:
+    """Upper ``confidence`` bound (one-sided, Clopper-Pearson) on the share of runs that
+    fail, from ``failed`` of ``runs`` runs: with none failed ``1 - (1 - confidence)^(1/runs)``
+    (0.095 for 30 runs at 95 %)."""
+    if runs <= 0:
+        return math.nan
+    if failed >= runs:
+        return 1.0
+    from scipy.stats import beta
+
+    return float(beta.ppf(confidence, failed + 1, runs - failed))
 
 
 def _reference_figures(rows: list[dict], scenario, target: float | None = None) -> dict:

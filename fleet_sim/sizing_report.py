@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from .sizing import (BASELINES, CONFIDENCE, MAX_ROUNDS, MAX_STEPS, REFERENCE_BITRATE, WIDEN, SizeRequest,
-                     format_bitrate)
+                     fail_share_bound, format_bitrate)
 from .scenario import source_of
 from .store import Tally
 
@@ -20,6 +20,9 @@ def _held_out(r) -> str:
     if not r["found"] or not r["holdout"] or not isinstance(r["holdout_seeds"], str) or not r["holdout_seeds"]:
         return ""
     passed = f"{int(r['holdout_passed'])}/{int(r['holdout'])} held-out runs passed (seeds {r['holdout_seeds']})"
+    bound = r.get("holdout_fail_share_hi", math.nan)
+    if r["confirmed"] and isinstance(bound, float) and math.isfinite(bound):
+        passed += f"; a run fails with probability below {100 * bound:.2g} %, 95 % confidence"
     return f" ({passed})" if r["confirmed"] else f" (not confirmed: {passed})"
 
 
@@ -96,7 +99,8 @@ def _table_rows(sizing: pd.DataFrame) -> tuple[list[str], list[list]]:
                    format_bitrate(r["worst_case_bps"])]
             band = (f"{format_bitrate(r['seed_band_lo'])} - {format_bitrate(r['seed_band_hi'])}"
                     if math.isfinite(r["seed_band_lo"]) else "-")
-        held = (f"{int(r['holdout_passed'])}/{int(r['holdout'])}" if isinstance(r["holdout_seeds"], str)
+        held = (f"{int(r['holdout_passed'])}/{int(r['holdout'])} (failing share < "
+                f"{100 * r['holdout_fail_share_hi']:.2g} %)" if isinstance(r["holdout_seeds"], str)
                 and r["holdout_seeds"] else "-")
         row += [float(r["duty"]), float(r["worst_case_duty"]), float(r["bits_per_sample"]),
                 float(r["command_frames_per_sample"]), _occupancy(r),
@@ -170,7 +174,10 @@ def _method_lines(request: SizeRequest) -> list[str]:
             f"* **Held-out validation**: the answer is run on {request.holdout} seeds the search never saw (the "
             "next ones after the search seeds). If they pass, it is confirmed; if not, that block joins the "
             "search seeds, the search goes on from the answer, and the new answer is run on the next "
-            f"{request.holdout} fresh seeds (at most {MAX_ROUNDS} blocks). The held-out miss rate is the "
+            f"{request.holdout} fresh seeds (at most {MAX_ROUNDS} blocks). A block that passes bounds the "
+            f"share of runs that fail at the answer (one-sided {100 * CONFIDENCE:g} %, Clopper-Pearson: "
+            f"{100 * fail_share_bound(0, request.holdout):.2g} % for {request.holdout} runs). "
+            "The held-out miss rate is the "
             f"block's deadline misses per drone-hour with a two-sided {100 * CONFIDENCE:g} % interval "
             "(Garwood's exact Poisson interval, widened by the over-dispersion of the misses across the runs).")
     lines += [

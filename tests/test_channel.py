@@ -164,9 +164,10 @@ def test_lost_frames_in_tlog_and_summary(tmp_path):
 
 
 def _losses_after_last_frame(records, result) -> int:
-    """Lost frames that no later frame of their system follows in the tlog (a drone loses
-    only telemetry, the ground station only commands): sent frames minus the sequence
-    count up to each system's last logged frame."""
+    """Lost frames that mavloss cannot see: those that no later frame of their system
+    follows in the tlog, and those before its first logged frame (a drone loses only
+    telemetry, the ground station only commands): the frames each system sent minus the
+    sequence count from its first logged frame to its last."""
     from fleet_sim.mavlink import GCS_SYSTEM_ID
 
     frames: dict[int, list] = {}
@@ -175,7 +176,7 @@ def _losses_after_last_frame(records, result) -> int:
     unseen = 0
     for system, recs in frames.items():
         wraps = sum(b.seq < a.seq for a, b in zip(recs, recs[1:]))
-        counted = 256 * wraps + recs[-1].seq + 1  # frames sent up to the last logged one
+        counted = 256 * wraps + recs[-1].seq - recs[0].seq + 1  # frames sent from the first logged one to the last
         if system == GCS_SYSTEM_ID:
             lost = result.lost["SET_POSITION_TARGET_LOCAL_NED"]
         else:

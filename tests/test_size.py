@@ -344,6 +344,22 @@ def test_an_answer_the_held_out_seeds_never_pass_is_not_confirmed():
     assert fig["holdout_passed"] < 4 and fig["holdout_misses"] > 0 and not fig["confirmed"]
 
 
+@pytest.mark.parametrize("failed, runs", [(0, 30), (0, 10), (1, 30), (3, 10)])
+def test_the_failing_share_bound_is_the_exact_one_sided_bound(failed, runs):
+    """Clopper-Pearson: at the bound, seeing ``failed`` or fewer of ``runs`` has probability
+    1 - confidence; with none failed it is 1 - 0.05^(1/runs) (0.095 for the default 30)."""
+    from scipy.stats import binom
+
+    from fleet_sim.sizing import CONFIDENCE, DEFAULT_HOLDOUT, fail_share_bound
+
+    bound = fail_share_bound(failed, runs)
+    assert binom.cdf(failed, runs, bound) == pytest.approx(1 - CONFIDENCE, rel=1e-9)
+    if failed == 0:
+        assert bound == pytest.approx(1 - (1 - CONFIDENCE) ** (1 / runs), rel=1e-12)
+    assert fail_share_bound(runs, runs) == 1.0 and math.isnan(fail_share_bound(0, 0))
+    assert fail_share_bound(0, DEFAULT_HOLDOUT) < 0.1
+
+
 def test_no_holdout_means_no_validation():
     study, history = _forward(lambda seed, n: 100e3, holdout=0)
     assert study.done and study.confirmed is None and not study.validation
@@ -459,6 +475,7 @@ def test_held_out_seeds_confirm_the_answer(validated):
     assert len(held) == 2 and (held.bitrate == row.min_bitrate).all() and held["pass"].all()
     assert row.holdout_passed == 2 and row.holdout_misses == 0 and row.holdout_miss_rate == 0
     assert row.holdout_rate_lo == 0 < row.holdout_rate_hi
+    assert row.holdout_fail_share_hi == pytest.approx(1 - 0.05 ** 0.5)  # none of 2 failed
     assert row.holdout_drone_hours == pytest.approx(2 * 6 * 2.0 / 3600)
     ran = runs[runs.role != "reference"].bitrate
     assert ran.min() <= row.seed_band_lo <= row.seed_band_hi <= ran.max()

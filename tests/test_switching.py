@@ -9,6 +9,7 @@ wake-up) costs the two frames. The control, and so every phase and state, is the
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from conftest import shared_scenario
@@ -107,3 +108,28 @@ def test_an_unknown_switching_is_refused():
         shared_scenario(1.0, channel__switching="sometimes")
     assert info.value.key == "channel.switching"
     assert "one of commanded, onboard" in str(info.value)
+
+
+@pytest.mark.parametrize("policy", ["continuous", "continuous-linear"])
+def test_a_link_on_from_the_start_costs_no_switch_frames(policy):
+    """Continuous feedback's links are on from the start and never switch: not one
+    COMMAND_LONG or COMMAND_ACK, with either switching, on a shared channel."""
+    for switching in ("commanded", "onboard"):
+        s = summary(Engine(shared_scenario(1.0, channel__switching=switching, policy__kind=policy)).run())
+        assert s["messages_by_type"].get("COMMAND_LONG", 0) == s["messages_by_type"].get("COMMAND_ACK", 0) == 0
+        assert s["messages_by_type"]["LOCAL_POSITION_NED"] > 0
+
+
+def test_intermittent_links_pay_for_every_switch_but_the_first():
+    """Every link on at t = 0 (start together) was switched on before the run; each later
+    switch on and each switch off costs a COMMAND_LONG and its ACK: per link-on phase two,
+    less one for each phase that began at t = 0 and one for each still on at the end."""
+    sc = free(channel__switching="commanded")
+    result = Engine(sc).run()
+    s = summary(result)
+    links = np.array(result.link_intervals)
+    from_start = int((links[:, 1] == 0.0).sum())
+    to_end = int((links[:, 2] == sc.duration).sum())
+    assert from_start == sc.fleet.drones
+    frames = s["messages_by_type"]["COMMAND_LONG"]
+    assert frames == s["messages_by_type"]["COMMAND_ACK"] == 2 * len(links) - from_start - to_end > 0
