@@ -68,7 +68,7 @@ from policies.sets import (MEMBER_TOL, Design, Sampling, boundary_point_R, desig
 from .kernels import GAUGE_TOL
 
 __all__ = ["Probe", "Bracket", "Measurement", "CRITERIA", "aim_direction", "probe_off_times", "measure_axis", "measure",
-           "decompose", "AIMS"]
+           "decompose", "first_off_time", "AIMS"]
 
 AIMS = ("reach", "margin")
 """Directions the off-phase adversary is aimed at (see the module docstring)."""
@@ -522,6 +522,18 @@ def decompose(model, sampling: Sampling) -> dict:
     cause = max(causes, key=lambda c: sum(terms[m][c] for m in terms))
     return {"t_off_ideal": full.t_off_ideal, "t_off_used": full.t_off, "terms": terms, "alone": alone,
             "dominant": {"term": term, "cause": cause}}
+
+
+def first_off_time(d: Design) -> float | None:
+    """The longest off-phase from the origin itself (s): ``A_D(t + reaction) ⊆ S*_used``,
+    eq. (14) with ``S*_used`` for ``S*``, less the reaction time (``docs/theory.md``
+    Section 6.4). At least the design's ``t_off``, which holds from anywhere in the
+    arrival set ``E``, the origin included; an axis whose state at ``t = 0`` is the
+    origin may start in such an off-phase (``[fleet] start = "staggered"``). None where
+    the design has no off-time."""
+    if d.t_off is None:
+        return None
+    return max(d.t_off, _off_time_from_origin(d, d.t_max_used) - (d.t_contact - d.t_off))
 
 
 def _off_time_from_origin(d: Design, t_star: float) -> float:

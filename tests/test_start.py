@@ -17,16 +17,36 @@ def _first_phases(result):
     return iv.sort_values("start").groupby(["drone", "axis"], sort=True).first()
 
 
-def test_a_staggered_start_spreads_the_first_wakes_over_one_off_time():
-    sc = shared_scenario(1.0, fleet__start="staggered")
+@pytest.mark.parametrize("k", [1, 8])
+def test_a_staggered_start_spreads_the_first_wakes_over_the_off_time_from_the_origin(k):
+    """Drone d's first off-phase lasts (d + 1) / D of the longest off-phase from the origin
+    itself, longer than the design's t_off (which holds from anywhere in the arrival set E,
+    and shrinks with longer final plans) and the same for any k."""
+    from fleet_sim.margins import first_off_time
+
+    sc = shared_scenario(1.0, fleet__start="staggered", **{f"axes.{a}.arrival_samples": k for a in ("north", "east")})
     D = sc.fleet.drones
     first = _first_phases(Engine(sc).run())
     assert (first["phase"] == "off").all() and (first["start"] == 0.0).all()
     for axis, spec in sc.axes.items():
+        longest = first_off_time(spec.design)
+        assert longest > spec.design.t_off
         ends = first.xs(axis, level="axis")["end"].to_numpy()
         # each first off-phase ends when its timer does, or at the tick after (the fleet-wide grid)
-        planned = spec.design.t_off * (np.arange(D) + 1) / D
+        planned = longest * (np.arange(D) + 1) / D
         assert np.all(ends >= planned - 1e-12) and np.all(ends <= planned + sc.timing.Ts + 1e-12)
+
+
+def test_the_off_time_from_the_origin_is_tight_under_the_worst_case_disturbance():
+    """A_D(first + reaction) touches S*_used: inside it at the first off-time, outside a little
+    later (the support functions in the touching direction, in closed form)."""
+    from fleet_sim.margins import _gap, first_off_time
+
+    d = shared_scenario(1.0).axes["north"].design
+    reaction = d.t_contact - d.t_off
+    t = first_off_time(d) + reaction
+    assert _gap(d, t, d.t_max_used)[0] == pytest.approx(0.0, abs=1e-9)
+    assert _gap(d, 0.999 * t, d.t_max_used)[0] < 0 < _gap(d, 1.001 * t, d.t_max_used)[0]
 
 
 def test_together_every_link_is_on_at_the_start():
@@ -42,8 +62,11 @@ def test_a_staggered_start_has_no_first_burst_and_stays_safe():
     staggered = Engine(shared_scenario(1.0, fleet__start="staggered")).run()
     assert together.channel["drones_on"][0] == 30
     assert staggered.channel["drones_on"][0] <= 2
-    worst = summary(Engine(shared_scenario(3.0, fleet__start="staggered", wind={"model": "worst-case"})).run())
-    assert worst["safety_violations"] == 0 and worst["deadline_misses"] == 0
+    for k in (1, 8):
+        worst = summary(Engine(shared_scenario(3.0, fleet__start="staggered", wind={"model": "worst-case"},
+                                               **{f"axes.{a}.arrival_samples": k for a in ("north", "east")})).run())
+        assert worst["safety_violations"] == 0 and worst["deadline_misses"] == 0
+        assert worst["max_gauge"] <= 1.0
 
 
 def test_the_compiled_pass_equals_tick_by_tick_with_a_staggered_start():

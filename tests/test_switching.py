@@ -76,7 +76,7 @@ def test_on_a_shared_channel_only_early_wake_ups_are_commanded():
     assert onb["early_wakes"] > 0
     assert 0 < n_onb <= onb["early_wakes"] < n_cmd
     assert onb["messages_by_type"]["COMMAND_ACK"] == n_onb
-    assert onb["air_load_bps"] < cmd["air_load_bps"]
+    assert onb["bits_per_sample"] < cmd["bits_per_sample"]  # (air load: the runs miss different samples)
     assert onb["safety_violations"] == cmd["safety_violations"] == 0
 
 
