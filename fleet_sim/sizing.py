@@ -52,9 +52,10 @@ its deadline misses per drone-hour (all its runs pooled) are at most the target.
    next ``M`` fresh seeds; at most :data:`MAX_ROUNDS` blocks, else the answer is
    reported as not confirmed. A confirmed answer has passed ``M`` seeds it was not
    chosen on, which bounds the share of runs that fail at it (``holdout_fail_share_hi``,
-   :func:`fail_share_bound`: 9.5 % for 30 runs at 95 %). The held-out block's deadline misses per drone-hour are reported with
-   a two-sided 95 % interval (Garwood's exact Poisson interval, widened by the
-   over-dispersion of the misses across the runs when it exceeds 1).
+   :func:`fail_share_bound`: 9.5 % for 30 runs at 95 %). The held-out block's deadline
+   misses per drone-hour are reported with a two-sided 95 % interval (Garwood's exact
+   Poisson interval, widened by the over-dispersion of the misses across the runs when
+   it exceeds 1).
 
 The searches of all pairs advance in lockstep: each round every unfinished search
 proposes one point (a bitrate or a fleet size) and the runs of all pairs and seeds of
