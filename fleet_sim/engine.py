@@ -339,15 +339,6 @@ class Engine:
             return np.zeros((1, 1, 3))
         return self.wind.sample_block(k0 * self.dt, n_steps)
 
-    def _first_off_times(self) -> np.ndarray:
-        """Per axis, the longest off-phase from the origin itself (s,
-        :func:`fleet_sim.margins.first_off_time`; the link policy's off-time where the
-        design has none)."""
-        from .margins import first_off_time
-
-        first = np.array([first_off_time(self.sc.axes[a].design) or 0.0 for a in self.names])
-        return np.where(first[self.slot_of] > 0, first[self.slot_of], self.tab.off_time)
-
     # ------------------------------------------------------------------- run
     def run(self, progress=None) -> RunResult:
         """Simulate the whole scenario; ``progress(k, steps)`` is called now and then.
@@ -367,9 +358,11 @@ class Engine:
         self.st = st = FleetState.initial(self.batch.to_eigen(x0), D)
         st.entered[:] = self._entered(x0)
         st.gauge[:] = self._gauge(x0)
-        if sc.fleet.start == "staggered":  # the axes at the origin off, drone d's first off-phase (d + 1) / D of the longest
-            rows = np.flatnonzero(np.all(x0 == 0.0, axis=1))
-            start_off(st, rows, self._first_off_times()[rows] * (self.drone_of[rows] + 1) / D)
+        if sc.fleet.start == "staggered":  # the axes at the origin off, drone d's first off-phase (d + 1) / D of
+            rows = np.flatnonzero(np.all(x0 == 0.0, axis=1))  # the longest from the origin (Design.t_off_origin)
+            longest = np.asarray([np.inf if d.t_off_origin is None else d.t_off_origin
+                                  for d in (sc.axes[a].design for a in self.names)])[self.slot_of]
+            start_off(st, rows, longest[rows] * (self.drone_of[rows] + 1) / D)
         self.intervals, self.links, self.misses = IntervalLog(), LinkLog(), MissLog(D)
         self.gauges = GaugeHistogram()
         self.early_wakes = np.zeros(D, dtype=np.int64)

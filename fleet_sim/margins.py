@@ -68,7 +68,7 @@ from policies.sets import (MEMBER_TOL, Design, Sampling, boundary_point_R, desig
 from .kernels import GAUGE_TOL
 
 __all__ = ["Probe", "Bracket", "Measurement", "CRITERIA", "aim_direction", "probe_off_times", "measure_axis", "measure",
-           "decompose", "first_off_time", "AIMS"]
+           "decompose", "AIMS"]
 
 AIMS = ("reach", "margin")
 """Directions the off-phase adversary is aimed at (see the module docstring)."""
@@ -503,8 +503,7 @@ def decompose(model, sampling: Sampling) -> dict:
     prev_reaction = 0.0
     for cause, samp in steps:
         dz = design(model, samp) if samp != Sampling() else None
-        t_max_used = dz.t_max_used if dz is not None else full.t_max
-        t_origin = _off_time_from_origin(full, t_max_used)
+        t_origin = (dz.t_off_origin + samp.reaction) if dz is not None else full.t_off_ideal
         t_robust = (dz.t_off + samp.reaction) if dz is not None else full.t_off_ideal
         shrink[cause] = prev_shrink - t_origin
         arrival[cause] = (prev_robust - t_robust) - shrink[cause]
@@ -523,25 +522,3 @@ def decompose(model, sampling: Sampling) -> dict:
     return {"t_off_ideal": full.t_off_ideal, "t_off_used": full.t_off, "terms": terms, "alone": alone,
             "dominant": {"term": term, "cause": cause}}
 
-
-def first_off_time(d: Design) -> float | None:
-    """The longest off-phase from the origin itself (s): ``A_D(t + reaction) ⊆ S*_used``,
-    eq. (14) with ``S*_used`` for ``S*``, less the reaction time (``docs/theory.md``
-    Section 6.4). At least the design's ``t_off``, which holds from anywhere in the
-    arrival set ``E``, the origin included; an axis whose state at ``t = 0`` is the
-    origin may start in such an off-phase (``[fleet] start = "staggered"``). None where
-    the design has no off-time."""
-    if d.t_off is None:
-        return None
-    return max(d.t_off, _off_time_from_origin(d, d.t_max_used) - (d.t_contact - d.t_off))
-
-
-def _off_time_from_origin(d: Design, t_star: float) -> float:
-    """Eq. (14) with ``R(t_star)`` for ``S*``: the first ``t`` with ``A_D(t) ⊄ R(t_star)`` (s)."""
-    if t_star >= d.t_max:
-        return d.t_off_ideal
-
-    def gap(t):
-        return _gap(d, t, t_star)[0]
-
-    return brentq(gap, 1e-12, d.t_off_ideal, xtol=1e-13)

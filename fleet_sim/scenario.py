@@ -122,7 +122,7 @@ class FleetSpec:
     a first sample; ``"staggered"`` (intermittent feedback), every axis that starts at
     the origin starts in its off-phase, drone ``d``'s (of ``D``) ending after
     ``(d + 1) / D`` of the longest off-phase from the origin itself
-    (:func:`fleet_sim.margins.first_off_time`, at least the design's off-time), so that
+    (``Design.t_off_origin``, at least the design's off-time), so that
     the first contacts spread over that time (ending it early is an early wake-up,
     docs/theory.md Section 6.4).
     """

@@ -844,17 +844,17 @@ class Study:
         """The columns of the held-out validation (NaN and empty where none ran)."""
         rows = self.validation
         rate, lo, hi = miss_rate(rows) if rows else (math.nan,) * 3
+        passed = sum(run_passed(r) for r in rows)
         seeds = sorted(r["seed"] for r in rows)
         return {
             "holdout": self.holdout,
             "holdout_seeds": f"{seeds[0]}-{seeds[-1]}" if seeds else "", "holdout_rounds": self.rounds,
-            "holdout_passed": sum(run_passed(r) for r in rows) if rows else math.nan,
+            "holdout_passed": passed if rows else math.nan,
             "holdout_misses": sum(r["deadline_misses"] for r in rows) if rows else math.nan,
             "holdout_violations": sum(r["safety_violations"] for r in rows) if rows else math.nan,
             "holdout_drone_hours": drone_hours(rows) if rows else math.nan,
             "holdout_miss_rate": rate, "holdout_rate_lo": lo, "holdout_rate_hi": hi,
-            "holdout_fail_share_hi": fail_share_bound(len(rows) - sum(run_passed(r) for r in rows), len(rows))
-            if rows else math.nan,
+            "holdout_fail_share_hi": fail_share_bound(len(rows) - passed, len(rows)),
             "confirmed": bool(self.confirmed),
         }
 

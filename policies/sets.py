@@ -680,6 +680,13 @@ class Design:
         Min-max time (s) of the state the worst off-phase reaches: the longest
         on-phase that follows it. ``t_max`` for ideal feedback; below
         ``t_max_used`` with margins.
+    t_off_origin : float or None
+        The longest off-phase from the origin itself (s): ``A_D(t_off_origin +
+        reaction) ⊆ S*_used``, eq. (14) with ``S*_used`` for ``S*``, less the reaction
+        time; at least ``t_off``, which must hold from anywhere in ``E`` (the origin
+        included). An axis whose state at ``t = 0`` is the origin may start in such an
+        off-phase (``[fleet] start = "staggered"``). ``t_off_ideal`` for ideal feedback;
+        ``None`` if never needed.
     accuracy : dict
         How well the maximisations over directions behind ``t_max``, ``t_off`` (and,
         with margins, ``t_max_used``, ``t_off_used``) were resolved. For n >= 3, per
@@ -708,6 +715,7 @@ class Design:
     arrival_radius: float
     t_reach: float | None
     accuracy: dict = field(default_factory=dict)
+    t_off_origin: float | None = None
 
     @property
     def feedback_needed(self) -> bool:
@@ -919,7 +927,7 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
 
     if sampling.ideal and t_max <= t_cap:
         return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max, t_off_ideal,
-                      t_off_ideal, eta_star, 0.0, t_max, accuracy)
+                      t_off_ideal, eta_star, 0.0, t_max, accuracy, t_off_origin=t_off_ideal)
 
     # ---- margins for a sampled implementation
     horizon = sampling.horizon
@@ -1000,8 +1008,12 @@ def design(model: AxisModel, sampling: Sampling = Sampling()) -> Design:
     t_contact = t_off + sampling.reaction
     t_reach = _reach(lambda t: off_margin(t, t_contact)[0], t_max_used)
     eta_contact = off_margin(t_reach, t_contact)[1]
+    # From the origin itself (E = {0}) the reachable set grows monotonically and leaves
+    # S*_used ⊆ S* by t_off*(0): one crossing on (0, t_off_ideal].
+    t_origin = brentq(lambda t: off_margin(t_max_used, t)[0], 0.0, t_off_ideal, xtol=1e-13)
     return Design(model, sampling, t_max, t_off_ideal, eta_star, t_max_used, t_off,
-                  t_contact, eta_contact, _arrival_radius(model, sampling), t_reach, accuracy)
+                  t_contact, eta_contact, _arrival_radius(model, sampling), t_reach, accuracy,
+                  t_off_origin=t_origin - sampling.reaction)
 
 
 def _W_frame(region) -> np.ndarray | None:

@@ -519,3 +519,14 @@ def shared_scenario(default_duration: float, **overrides):
     base = {"duration": default_duration}
     base.update({k.replace("__", "."): v for k, v in overrides.items()})
     return load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "fleet-30-shared.toml", base)
+
+
+def unconstrained(scenario):
+    """``scenario`` (loaded) on an unconstrained channel: its ``[scheduler]`` and the
+    channel's ``bitrate`` and ``packet_overhead`` removed, the rest as it was."""
+    from fleet_sim.scenario import parse_scenario
+
+    data = dict(scenario.source)
+    data.pop("scheduler")
+    data["channel"] = {k: v for k, v in data["channel"].items() if k not in ("bitrate", "packet_overhead")}
+    return parse_scenario(data, file="free")

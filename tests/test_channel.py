@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import shared_scenario
+from conftest import shared_scenario, unconstrained
 from fleet_sim.engine import Engine
 from fleet_sim.errors import InputError
 from fleet_sim.metrics import summary
@@ -43,13 +43,7 @@ def continuous_load() -> float:
 def test_plenty_of_capacity_equals_the_unconstrained_run():
     """A channel far faster than the traffic changes nothing but the airtime figures."""
     wide = shared(channel__bitrate=1e12)
-    free = shared(channel__latency=0.004)  # unconstrained; commands act at the next tick as on any shared channel
-    free_data = dict(free.source)
-    free_data.pop("scheduler")
-    free_data["channel"] = {k: v for k, v in free_data["channel"].items() if k not in ("bitrate", "packet_overhead")}
-    from fleet_sim.scenario import parse_scenario
-
-    free = parse_scenario(free_data, file="free")
+    free = unconstrained(shared(channel__latency=0.004))  # commands act at the next tick as on any shared channel
     a, b = Engine(wide).run(), Engine(free).run()
     sa, sb = summary(a), summary(b)
     assert sa["deadline_misses"] == sb["deadline_misses"] == 0

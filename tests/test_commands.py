@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import examples, shared_scenario
+from conftest import examples, shared_scenario, unconstrained
 from fleet_sim import mavlink
 from fleet_sim.engine import Engine
 from fleet_sim.errors import InputError
@@ -40,14 +40,9 @@ def run(**overrides) -> dict:
     return summary(Engine(shared(**overrides)).run())
 
 
-def unconstrained(overrides: dict):
+def unconstrained_with(overrides: dict):
     """The example fleet with ``overrides`` on an unconstrained channel (no bitrate, no scheduler)."""
-    from fleet_sim.scenario import parse_scenario
-
-    data = dict(load_scenario(SHARED, {**overrides, "channel.bitrate": 1e12}).source)
-    data.pop("scheduler")
-    data["channel"] = {k: v for k, v in data["channel"].items() if k not in ("bitrate", "packet_overhead")}
-    return parse_scenario(data, file="free")
+    return unconstrained(load_scenario(SHARED, {**overrides, "channel.bitrate": 1e12}))
 
 
 WORST = {"wind": {"model": "worst-case"}, "fleet.drones": 6, "duration": 2.0,
@@ -61,7 +56,7 @@ def test_every_mode_keeps_the_guarantee_under_the_worst_case_adversary(commands,
     """The adversary (f_d* along each plan, the tight off signal after it) finds no violation in any
     mode, with the margins of that mode, on a shared and on an unconstrained channel."""
     ov = {**WORST, "channel.commands": commands, "policy.lost_frames": lost_frames}
-    sc = unconstrained(ov) if bitrate is None else load_scenario(SHARED, ov)
+    sc = unconstrained_with(ov) if bitrate is None else load_scenario(SHARED, ov)
     res = Engine(sc).run()
     s = summary(res)
     assert s["axes_never_in_S_star"] == 0
@@ -366,8 +361,8 @@ def test_summary_says_the_mode_and_what_a_sample_cost():
 def test_fused_pass_equals_tick_by_tick_in_each_mode(commands):
     """On an unconstrained channel the compiled pass of many ticks gives the tick-by-tick
     results, bit for bit, with switches at the ticks too."""
-    free = unconstrained({"duration": 1.0, "channel.commands": commands, "policy.lost_frames": 0,
-                          "fleet.initial_state": {"north": "random", "east": "random"}})
+    free = unconstrained_with({"duration": 1.0, "channel.commands": commands, "policy.lost_frames": 0,
+                                "fleet.initial_state": {"north": "random", "east": "random"}})
     a, b = Engine(free).run(), Engine(free, fused=False).run()
     assert summary(a) == summary(b)
     assert a.intervals.equals(b.intervals)
@@ -382,7 +377,7 @@ def test_a_drones_links_never_overlap_with_off_times_shorter_than_a_period(chann
     pass) the links never overlap either."""
     ov = {"channel.commands": "at-samples", "policy.lost_frames": 1, "policy.arrival_tolerance": 0.02,
           "duration": 2.0, "fleet.drones": 6}
-    sc = load_scenario(SHARED, ov) if channel == "shared" else unconstrained(ov)
+    sc = load_scenario(SHARED, ov) if channel == "shared" else unconstrained_with(ov)
     assert (sc.axes["north"].design.t_off < sc.timing.Ts) == (channel == "shared")
     eng = Engine(sc, fused=fused)
     s = summary(eng.run())

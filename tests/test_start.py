@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import shared_scenario
+from conftest import shared_scenario, unconstrained
 from fleet_sim.engine import Engine
 from fleet_sim.errors import InputError
 from fleet_sim.metrics import summary
@@ -22,14 +22,12 @@ def test_a_staggered_start_spreads_the_first_wakes_over_the_off_time_from_the_or
     """Drone d's first off-phase lasts (d + 1) / D of the longest off-phase from the origin
     itself, longer than the design's t_off (which holds from anywhere in the arrival set E,
     and shrinks with longer final plans) and the same for any k."""
-    from fleet_sim.margins import first_off_time
-
     sc = shared_scenario(1.0, fleet__start="staggered", **{f"axes.{a}.arrival_samples": k for a in ("north", "east")})
     D = sc.fleet.drones
     first = _first_phases(Engine(sc).run())
     assert (first["phase"] == "off").all() and (first["start"] == 0.0).all()
     for axis, spec in sc.axes.items():
-        longest = first_off_time(spec.design)
+        longest = spec.design.t_off_origin
         assert longest > spec.design.t_off
         ends = first.xs(axis, level="axis")["end"].to_numpy()
         # each first off-phase ends when its timer does, or at the tick after (the fleet-wide grid)
@@ -38,13 +36,14 @@ def test_a_staggered_start_spreads_the_first_wakes_over_the_off_time_from_the_or
 
 
 def test_the_off_time_from_the_origin_is_tight_under_the_worst_case_disturbance():
-    """A_D(first + reaction) touches S*_used: inside it at the first off-time, outside a little
-    later (the support functions in the touching direction, in closed form)."""
-    from fleet_sim.margins import _gap, first_off_time
+    """A_D(t_off_origin + reaction) touches S*_used: inside it at the design's value, outside a
+    little later (support functions in closed form, maximised over directions apart from the
+    design's own search)."""
+    from fleet_sim.margins import _gap
 
     d = shared_scenario(1.0).axes["north"].design
     reaction = d.t_contact - d.t_off
-    t = first_off_time(d) + reaction
+    t = d.t_off_origin + reaction
     assert _gap(d, t, d.t_max_used)[0] == pytest.approx(0.0, abs=1e-9)
     assert _gap(d, 0.999 * t, d.t_max_used)[0] < 0 < _gap(d, 1.001 * t, d.t_max_used)[0]
 
@@ -70,12 +69,7 @@ def test_a_staggered_start_has_no_first_burst_and_stays_safe():
 
 
 def test_the_compiled_pass_equals_tick_by_tick_with_a_staggered_start():
-    from fleet_sim.scenario import parse_scenario
-
-    data = dict(shared_scenario(1.0, fleet__start="staggered").source)  # on an unconstrained channel
-    data.pop("scheduler")
-    data["channel"] = {k: v for k, v in data["channel"].items() if k not in ("bitrate", "packet_overhead")}
-    sc = parse_scenario(data, file="free")
+    sc = unconstrained(shared_scenario(1.0, fleet__start="staggered"))
     a, b = Engine(sc).run(), Engine(sc, fused=False).run()
     assert _first_phases(a)["phase"].eq("off").all()
     assert summary(a) == summary(b)

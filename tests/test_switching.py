@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import shared_scenario
+from conftest import shared_scenario, unconstrained
 from fleet_sim import mavlink
 from fleet_sim.engine import Engine
 from fleet_sim.errors import InputError
@@ -23,12 +23,7 @@ SWITCH = ("COMMAND_LONG", "COMMAND_ACK")
 
 def free(**overrides):
     """The example fleet on an unconstrained channel (no bitrate, no scheduler)."""
-    from fleet_sim.scenario import parse_scenario
-
-    data = dict(shared_scenario(1.5, **overrides).source)
-    data.pop("scheduler")
-    data["channel"] = {k: v for k, v in data["channel"].items() if k not in ("bitrate", "packet_overhead")}
-    return parse_scenario(data, file="free")
+    return unconstrained(shared_scenario(1.5, **overrides))
 
 
 def _traffic_free(s: dict) -> dict:
