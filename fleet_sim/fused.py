@@ -20,7 +20,7 @@ import numpy as np
 import numba
 from numba import njit, parallel_chunksize, prange
 
-from policies._kernels import serial_and_parallel
+from policies._kernels import INNER, serial_and_parallel
 from policies.link import wants_off
 
 from . import mavlink
@@ -60,7 +60,6 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
     (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev_u, prev_t, rows,
      at) = out
     # counts columns: samples, telemetry bytes, plan commands, link switches
-    words = np.zeros(7, dtype=np.float32)
     pos = np.zeros(3)
     vel = np.zeros(3)
     M, K = st.xi.shape[1], st.plan_t.shape[1]
@@ -118,7 +117,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                     x0, x1 = state_of(tab.P, first + s, st.xi, first + s, tab.order[first + s])
                     pos[f] = np.float32(x0)
                     vel[f] = np.float32(x1)
-            length = mavlink.telemetry_length(words, pos, vel, overhead)
+            length = mavlink.telemetry_length(0, pos, vel, overhead)
             if length < 0:
                 return False
             counts[d, 0] += 1
@@ -132,8 +131,8 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
                     d_hat = estimate_d_one(i, st.xi, st.gs_xi, st.gs_t, tab.order, tab.lam, tab.dmax, u, c, tab.e_Ts,
                                            tab.psi_Ts, tab.psi_Ts_sq, t0, Ts)
                     u, c = segments(st.plan_u, st.plan_t, i)  # the plan running now
-                    predict_one(i, st.xi, tab.order, tab.lam, u, c, d_hat, t0, t0 + Ts, tab.e_Ts, tab.psi_Ts, ahead[0])
-                    predict_one(i, st.xi, tab.order, tab.lam, u, c, 0.0, t0, t0 + Ts, tab.e_Ts, tab.psi_Ts, ahead[1])
+                    predict_one(i, st.xi, tab.order, tab.lam, u, c, d_hat, t0, t0 + Ts, tab.e_Ts, tab.psi_Ts, ahead, 0)
+                    predict_one(i, st.xi, tab.order, tab.lam, u, c, 0.0, t0, t0 + Ts, tab.e_Ts, tab.psi_Ts, ahead, 1)
                     x0, x1 = state_of(tab.P, i, ahead, 0, tab.order[i])
                     y0, y1 = state_of(tab.P, i, ahead, 1, tab.order[i])
                     for q in range(M):
@@ -179,7 +178,7 @@ def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, toget
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def _interval(r, on, start, end, n, phase, starts, ends):
     """Record a phase of axis ``r`` that ended (into its row of the chunk's buffers)."""
     k = n[r]
@@ -187,7 +186,7 @@ def _interval(r, on, start, end, n, phase, starts, ends):
     n[r] = k + 1
 
 
-@njit(cache=True)
+@njit(cache=True, **INNER)
 def _link(d, S, t0, Ts, key, st, n, keys, starts, ends, counts):
     """Record drone ``d``'s link switch, if any (``key`` orders the records as the
     tick-by-tick run makes them); a switch costs a COMMAND_LONG and a COMMAND_ACK, except

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from policies._kernels import INNER, _plan_one, serial_and_parallel, with_globals
+from policies._kernels import INNER, NO_REFCOUNT, _plan_one, serial_and_parallel, with_globals
 from policies.link import wants_off, wants_on
 
 __all__ = ["integrate_tick", "predict", "estimate_d", "link_changes", "control_level", "PARALLEL_WORK",
@@ -50,7 +50,7 @@ def _psi(lam, h):
 MAX_SEGMENTS = 4  # plan segments an axis row holds at most (orders 2 to 4)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def segments(plan_u, plan_t, r):
     """Row ``r`` of the segment plans ``plan_u``, ``plan_t`` ((N, K), input units and
     absolute s; ``K <= MAX_SEGMENTS``) as two 4-tuples ``(u, c)``, the ends padded with
@@ -176,13 +176,14 @@ def _follow(x, lam, u, c, n, d, t0, t1, e_span, psi_span):
 
 
 @njit(cache=True, error_model="numpy", **INNER)
-def predict_one(r, xi, order, lam, u, c, d, t0, t1, e_span, psi_span, out):
-    """Eigen-state (into ``out``, (M,)) of axis ``r`` at ``t1`` from ``xi[r]`` at ``t0`` along
-    its plan ``u``, ``c`` (:func:`segments`) under the constant disturbance ``d`` (see
-    :func:`predict`)."""
+def predict_one(r, xi, order, lam, u, c, d, t0, t1, e_span, psi_span, out, q):
+    """Eigen-state (into row ``q`` of ``out``, (k, M)) of axis ``r`` at ``t1`` from ``xi[r]``
+    at ``t0`` along its plan ``u``, ``c`` (:func:`segments`) under the constant disturbance
+    ``d`` (see :func:`predict`). (A row and its index, not the row: a view made at every
+    call costs reference counting.)"""
     n = order[r]
     for m in range(n):
-        out[m] = _follow(xi[r, m], lam[r, m], u, c, n, d, t0, t1, e_span[r, m], psi_span[r, m])
+        out[q, m] = _follow(xi[r, m], lam[r, m], u, c, n, d, t0, t1, e_span[r, m], psi_span[r, m])
 
 
 @njit(cache=True, error_model="numpy")
@@ -195,7 +196,7 @@ def predict(rows, xi, order, lam, plan_u, plan_t, d, t0, t1, e_span, psi_span):
     out = np.zeros((rows.size, xi.shape[1]))
     for k in range(rows.size):
         u, c = segments(plan_u, plan_t, rows[k])
-        predict_one(rows[k], xi, order, lam, u, c, d[k], t0, t1, e_span, psi_span, out[k])
+        predict_one(rows[k], xi, order, lam, u, c, d[k], t0, t1, e_span, psi_span, out, k)
     return out
 
 
@@ -229,7 +230,7 @@ def estimate_d(rows, xi, gs_xi, gs_t, order, lam, dmax, plan_u, plan_t, e_Ts, ps
     return d
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", **NO_REFCOUNT)
 def plan_one(model, x0, x1, Z, la, lb, orient, span):
     """(sign, t_switch, t_go) of one state ``(x0, x1)`` of an order-2 plan model ``model``
     (the arrays of :class:`policies.time_optimal.PlanTable`)."""
@@ -397,7 +398,7 @@ def install_plans(rows, u, t, final, off_time, plan_u, plan_t, entered, on, phas
         install_one(r, pc[3], final[j], off_time, entered, on, phase_start, off_until, on_from)
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNT)
 def end_on_phase(r, phase_start, on_from):
     """The start (s) of axis ``r``'s on-phase, which ends now (``on_from`` is cleared)."""
     start = on_from[r]

@@ -135,7 +135,6 @@ import os
 import re
 import socket
 import struct
-import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -769,7 +768,7 @@ def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = Fals
     if p.shape != v.shape:
         raise ValueError(f"'position' {p.shape} and 'velocity' {v.shape} differ in shape")
     k = p.shape[0]
-    if isinstance(time_boot_ms, (int, np.integer)) and 0 <= time_boot_ms < 2**32 and sys.byteorder == "little":
+    if isinstance(time_boot_ms, (int, np.integer)) and 0 <= time_boot_ms < 2**32:
         # Fast path (the engine's, every sample tick), compiled; it declines values
         # beyond float32, which the general path reports.
         out = np.empty(k, dtype=np.int64)
@@ -783,29 +782,42 @@ def telemetry_lengths(position, velocity, time_boot_ms=0, *, signed: bool = Fals
 
 
 @njit(cache=True, **INNER)
-def telemetry_length(words, p, v, overhead):
-    """Bytes of one LOCAL_POSITION_NED frame with position ``p`` and velocity ``v`` ((3,)
-    each, m and m/s, float64), ``overhead`` bytes of header, CRC and signature; ``words``
-    (7,) float32 holds the payload (its first word, ``time_boot_ms``, set by the
-    caller). -1 if a finite value is beyond float32 (the general path reports it)."""
+def _word_bytes(value):
+    """Bytes of a little-endian 32-bit word up to its last non-zero one (0 for 0)."""
+    if value >> 24:
+        return 4
+    if value >> 16:
+        return 3
+    if value >> 8:
+        return 2
+    return 1 if value else 0
+
+
+@njit(cache=True, **INNER)
+def telemetry_length(time_boot_ms, p, v, overhead):
+    """Bytes of one LOCAL_POSITION_NED frame (the payload: the uint32 ``time_boot_ms``,
+    then the float32 ``p`` and ``v``, (3,) each, m and m/s, little-endian), ``overhead``
+    bytes of header, CRC and signature: the payload up to its last non-zero byte, at
+    least one (:func:`_sent_bytes`), read from the fields' bits without packing them.
+    -1 if a finite value is beyond float32 (the general path reports it)."""
     top = np.finfo(np.float32).max
     for j in range(3):
         if abs(p[j]) > top and math.isfinite(p[j]) or abs(v[j]) > top and math.isfinite(v[j]):
             return -1
-        words[1 + j] = p[j]
-        words[4 + j] = v[j]
-    return _sent_bytes(words.view(np.uint8)) + overhead
+    for j in range(5, -1, -1):  # the six float32 fields, last first (payload words 1 to 6)
+        x = v[j - 3] if j >= 3 else p[j]
+        n = _word_bytes(np.float32(x).view(np.uint32))
+        if n:
+            return 4 * (j + 1) + n + overhead
+    return max(1, _word_bytes(np.uint32(time_boot_ms))) + overhead
 
 
 @njit(cache=True)
 def _telemetry_lengths(p, v, time_boot_ms, overhead, out):
-    """LOCAL_POSITION_NED frame lengths into ``out``: the payload is the uint32
-    ``time_boot_ms`` then the six float32 ``p, v`` (little-endian, as on the machines
-    the caller checks for). False if a finite value is beyond float32."""
-    words = np.empty(7, dtype=np.float32)
-    words.view(np.uint32)[0] = time_boot_ms
+    """LOCAL_POSITION_NED frame lengths into ``out`` (see :func:`telemetry_length`).
+    False if a finite value is beyond float32."""
     for i in range(p.shape[0]):
-        n = telemetry_length(words, p[i], v[i], overhead)
+        n = telemetry_length(time_boot_ms, p[i], v[i], overhead)
         if n < 0:
             return False
         out[i] = n

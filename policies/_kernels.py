@@ -21,10 +21,20 @@ def njit(fn):
     return _njit(cache=True, error_model="numpy")(fn)
 
 
-INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+NO_REFCOUNT = {"_nrt": False}
+"""Options of a compiled function that allocates no array and keeps none: it takes its
+arrays from its caller, which holds them for the call, and returns scalars. numba then
+counts no references in it. Counted, each array argument (each member of a tuple of
+arrays, as the engine's state) costs an atomic increment and decrement per call: about
+60 ns a call of :func:`fleet_sim.kernels.predict_one`, and 40 % of the compiled pass's
+time per sample tick (``benchmarks/README.md``). With this option (numba's ``_nrt``)
+an allocation in the function is a compile error."""
+
+INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True, **NO_REFCOUNT}
 """Options of a function that only compiled code calls: numba then builds no wrappers
 to call it from Python or C, which a fresh install would otherwise compile for
-every such function (the most for tuples of arrays, as the engine's state)."""
+every such function (the most for tuples of arrays, as the engine's state), and
+counts no references in it (:data:`NO_REFCOUNT`)."""
 
 
 def inner(fn):
@@ -53,7 +63,7 @@ def serial_and_parallel(fn):
     return njit(fn), _njit(cache=True, error_model="numpy", parallel=True)(with_globals(fn, "_parallel"))
 
 
-__all__ = ["sign_array", "inside_array", "plan_array", "INNER", "inner"]
+__all__ = ["sign_array", "inside_array", "plan_array", "INNER", "NO_REFCOUNT", "inner"]
 
 
 @inner
