@@ -26,9 +26,9 @@ NO_REFCOUNT = {"_nrt": False}
 arrays from its caller, which holds them for the call, and returns scalars. numba then
 counts no references in it. Counted, each array argument (each member of a tuple of
 arrays, as the engine's state) costs an atomic increment and decrement per call: about
-60 ns a call of :func:`fleet_sim.kernels.predict_one`, and 40 % of the compiled pass's
-time per sample tick (``benchmarks/README.md``). With this option (numba's ``_nrt``)
-an allocation in the function is a compile error."""
+60 ns a call of :func:`fleet_sim.kernels.predict_one`, and 60 % of the compiled pass's
+work per axis and sample tick (``benchmarks/README.md``). With this option (numba's
+``_nrt``) an allocation in the function is a compile error."""
 
 INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True, **NO_REFCOUNT}
 """Options of a function that only compiled code calls: numba then builds no wrappers
