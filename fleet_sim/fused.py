@@ -20,7 +20,7 @@ import numpy as np
 import numba
 from numba import njit, parallel_chunksize, prange
 
-from policies._kernels import INNER, serial_and_parallel
+from policies._kernels import INNER, NO_REFCOUNT, serial_and_parallel
 from policies.link import wants_off
 
 from . import mavlink
@@ -52,18 +52,20 @@ def block_size(drones: int, threads: int) -> int:
 
 
 def _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip, overhead,
-                 ned_slots, wind, tab, rule, st, rec, plans, out):
+                 ned_slots, wind, tab, rule, st, rec, plans, out, scratch):
     """Drone ``d`` through the ticks ``c0 .. c0 + n_ticks - 1`` of a chunk whose wind row 0
     is step ``k_base``. ``plans``: the planner's tables; ``out``: the chunk's records
-    and counters (see :func:`run_fused`). Returns False if a telemetry value overflowed."""
+    and counters (see :func:`run_fused`); ``scratch``: arrays of the caller's to work in
+    (this function allocates none, so it is compiled without reference counting:
+    :data:`policies._kernels.NO_REFCOUNT`). Returns False if a telemetry value overflowed."""
     Z, la, lb, orient, span, Z0 = plans  # Z0: the nominal plans' coordinates (the full umax)
     (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev_u, prev_t, rows,
      at) = out
     # counts columns: samples, telemetry bytes, plan commands, link switches
-    pos = np.zeros(3)
-    vel = np.zeros(3)
+    # the sample's position and velocity (3,) and the ground station's predictions with d̂ and with 0
+    # (2, M: eigen-coordinates)
+    pos, vel, ahead = scratch
     M, K = st.xi.shape[1], st.plan_t.shape[1]
-    ahead = np.zeros((2, M))  # the ground station's predictions with d̂ and with 0 (eigen-coordinates)
     first = d * S
     for tk in range(n_ticks):
         tick = c0 + tk
@@ -210,13 +212,14 @@ def _chunk(c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, wors
         iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, hist, prev_u, prev_t, rows, at = out
         mine = (iv_n, iv_on, iv_start, iv_end, ln_n, ln_key, ln_start, ln_end, counts, block_hist[b], prev_u, prev_t,
                 rows, at)
+        scratch = (np.zeros(3), np.zeros(3), np.zeros((2, st.xi.shape[1])))
         for d in range(b * block, min(D, (b + 1) * block)):
             if not _drone_ticks(d, c0, n_ticks, m, steps, k_base, dt, Ts, S, delay, mode, together, worst, clip,
-                                overhead, ned_slots, wind, tab, rule, st, rec, plans, mine):
+                                overhead, ned_slots, wind, tab, rule, st, rec, plans, mine, scratch):
                 ok[0] = False
 
 
-_drone_ticks_2 = njit(cache=True, error_model="numpy")(
+_drone_ticks_2 = njit(cache=True, error_model="numpy", **NO_REFCOUNT)(
     with_globals(_drone_ticks, "_2", advance_3=advance_2, advance_4=advance_2))
 """The build of :func:`_drone_ticks` that the pass runs: it takes fleets whose axes all
 have order 2 (:class:`~fleet_sim.engine.Engine`), so the builds of ``_advance`` for
