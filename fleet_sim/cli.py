@@ -439,9 +439,8 @@ def entry() -> None:
     Likewise the compiled pass's OpenMP threads sleep when they wait for work
     (``OMP_WAIT_POLICY=PASSIVE`` unless set): spinning, a waiting thread takes a core
     from the Python work between two chunks, the figure workers and, on a busy machine,
-    the other processes. With one other CPU-bound process running, a 2000-drone run
-    took 10.3-10.7 s on two threads against 8.9-12.0 s on one; passive, 7.6-9.4 s
-    against 7.7-9.4 s (``benchmarks/README.md``).
+    the other processes (figures in ``benchmarks/README.md``, "Engine as a user
+    measures it").
     """
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads its BLAS
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before numba loads OpenMP

@@ -57,9 +57,10 @@ def segments(plan_u, plan_t, r):
     the arrival ``plan_t[r, K - 1]`` (empty segments; ``c[3]`` is the arrival).
 
     Compiled code hands plans around as these tuples, with the number of arcs ``n`` (the
-    axis's order; only ``u[:n]``, ``c[:n - 1]`` and ``c[3]`` are read): a call that takes
-    arrays costs reference counting, which in the dynamics' loop costs more than the
-    step itself.
+    axis's order; only ``u[:n]``, ``c[:n - 1]`` and ``c[3]`` are read): read once, the
+    plan's values stay in registers through the dynamics' loop, and a call of a function
+    that counts references costs, for every array it takes, more than the step itself
+    (:data:`policies._kernels.NO_REFCOUNT`).
     """
     last = plan_t.shape[1] - 1
     u = (plan_u[r, 0], plan_u[r, min(1, last)], plan_u[r, min(2, last)], plan_u[r, min(3, last)])
